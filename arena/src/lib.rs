@@ -1,0 +1,29 @@
+//! Paddock's arena: the ground truth of a race.
+//!
+//! - [`map`]: occupancy grids (ROS map_server yaml + image) and the exact ray caster;
+//! - [`centerline`]: the centerline, arc length and projection;
+//! - [`track`]: a map plus its centerline, loading by either file, the start grid;
+//! - [`vehicle`]: the F1TENTH single-track dynamics as f1tenth_gym steps them;
+//! - [`lidar`]: the 2-D LiDAR scan (walls and other cars);
+//! - [`collision`]: footprints against walls and cars;
+//! - [`race`]: a whole race in-process (laps, collisions, results);
+//! - [`generate`]: procedural tracks;
+//! - [`pursuit`]: a scripted centerline follower for demos and benchmarks.
+
+pub mod centerline;
+pub mod collision;
+pub mod error;
+pub mod generate;
+pub mod lidar;
+pub mod map;
+pub mod pursuit;
+pub mod race;
+pub mod track;
+pub mod vehicle;
+
+pub use error::LoadError;
+pub use lidar::{Lidar, LidarConfig};
+pub use map::OccupancyMap;
+pub use race::{CarResult, CarSpec, CollisionPolicy, Command, Event, Odometry, Race, RaceSettings};
+pub use track::Track;
+pub use vehicle::{Integrator, State, Vehicle, VehicleParams};

@@ -1,0 +1,158 @@
+//! The 2-D LiDAR: beam i points at `yaw - fov/2 + i * fov/(beams - 1)` (right
+//! to left, the ROS LaserScan order), returns the distance to the first wall
+//! cell (see [`OccupancyMap::cast`]) or other car, at most `max_range`, plus
+//! optional Gaussian noise.
+
+use crate::collision::Footprint;
+use crate::map::OccupancyMap;
+use parry2d_f64::math::{Point, Vector};
+use parry2d_f64::query::{Ray, RayCast};
+use rand::Rng;
+use rand_distr::{Distribution, Normal};
+use serde::{Deserialize, Serialize};
+
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LidarConfig {
+    pub beams: usize,
+    /// Field of view in radians.
+    pub fov: f64,
+    pub max_range: f64,
+    /// Standard deviation of the Gaussian range noise in metres; 0 turns it off.
+    pub noise_std: f64,
+    /// Sensor position ahead of the car's pose along its heading, metres.
+    pub mount_offset: f64,
+}
+
+impl Default for LidarConfig {
+    fn default() -> Self {
+        Self {
+            beams: 1080,
+            fov: 4.7,
+            max_range: 30.0,
+            noise_std: 0.01,
+            mount_offset: 0.0,
+        }
+    }
+}
+
+impl LidarConfig {
+    pub fn angle_increment(&self) -> f64 {
+        if self.beams > 1 {
+            self.fov / (self.beams - 1) as f64
+        } else {
+            0.0
+        }
+    }
+    pub fn angle_min(&self) -> f64 {
+        -self.fov / 2.0
+    }
+}
+
+/// A LiDAR with its beam directions precomputed.
+#[derive(Debug, Clone)]
+pub struct Lidar {
+    pub config: LidarConfig,
+    /// (cos, sin) of each beam's angle relative to the heading.
+    dirs: Vec<(f64, f64)>,
+    noise: Option<Normal<f32>>,
+}
+
+impl Lidar {
+    pub fn new(config: LidarConfig) -> Self {
+        let inc = config.angle_increment();
+        let dirs = (0..config.beams)
+            .map(|i| {
+                let a = config.angle_min() + i as f64 * inc;
+                (a.cos(), a.sin())
+            })
+            .collect();
+        let noise = (config.noise_std > 0.0)
+            .then(|| Normal::new(0.0, config.noise_std as f32).expect("finite std"));
+        Self {
+            config,
+            dirs,
+            noise,
+        }
+    }
+
+    /// Scans from pose (x, y, yaw) into `out` (resized to `beams`), seeing the
+    /// map and the footprints in `cars` (which must not include the scanning car).
+    pub fn scan<R: Rng>(
+        &self,
+        map: &OccupancyMap,
+        pose: [f64; 3],
+        cars: &[Footprint],
+        rng: &mut R,
+        out: &mut Vec<f32>,
+    ) {
+        let [x, y, yaw] = pose;
+        let (s, c) = yaw.sin_cos();
+        let (sx, sy) = (
+            x + self.config.mount_offset * c,
+            y + self.config.mount_offset * s,
+        );
+        let max_range = self.config.max_range;
+        map.cast_fan(sx, sy, yaw, &self.dirs, max_range, out);
+        for car in cars {
+            self.add_car(sx, sy, yaw, car, out);
+        }
+        if let Some(noise) = &self.noise {
+            let max_range = max_range as f32;
+            for r in out.iter_mut() {
+                *r = (*r + noise.sample(rng)).clamp(0.0, max_range);
+            }
+        }
+    }
+
+    /// Shortens the beams that hit `car`; only beams within the angular span
+    /// of its bounding circle are cast.
+    fn add_car(&self, sx: f64, sy: f64, yaw: f64, car: &Footprint, out: &mut [f32]) {
+        let n = self.dirs.len();
+        if n == 0 {
+            return;
+        }
+        let (dx, dy) = (car.x - sx, car.y - sy);
+        let dist = dx.hypot(dy);
+        let r = car.radius();
+        if dist - r > self.config.max_range {
+            return;
+        }
+        let shape = car.shape();
+        let iso = car.isometry();
+        let inc = self.config.angle_increment();
+        let (first, last) = if dist <= r || inc <= 0.0 {
+            (0i64, n as i64 - 1)
+        } else {
+            let centre = wrap_pi(dy.atan2(dx) - yaw) - self.config.angle_min();
+            let half = (r / dist).asin();
+            (
+                ((centre - half) / inc).floor() as i64,
+                ((centre + half) / inc).ceil() as i64,
+            )
+        };
+        let (s, c) = yaw.sin_cos();
+        for i in first.max(0)..=last.min(n as i64 - 1) {
+            let (bc, bs) = self.dirs[i as usize];
+            let ray = Ray::new(
+                Point::new(sx, sy),
+                Vector::new(c * bc - s * bs, s * bc + c * bs),
+            );
+            let current = out[i as usize] as f64;
+            if let Some(toi) = shape.cast_ray(&iso, &ray, current, true) {
+                if toi < current {
+                    out[i as usize] = toi as f32;
+                }
+            }
+        }
+    }
+}
+
+fn wrap_pi(a: f64) -> f64 {
+    let two_pi = 2.0 * std::f64::consts::PI;
+    let mut a = a.rem_euclid(two_pi);
+    if a > std::f64::consts::PI {
+        a -= two_pi;
+    }
+    a
+}

@@ -1,0 +1,690 @@
+//! A race in-process: N cars on one track, stepped one tick at a time.
+//!
+//! Each [`Race::step`] takes one (steer, speed) command per car and, in this
+//! order: advances every racing car's physics, detects collisions (footprint
+//! against walls and against other cars; one event per contact, however long
+//! it lasts) and applies the race's collision policy, updates progress and
+//! laps, and scans every racing car's LiDAR from its new pose. Finished and
+//! retired cars leave the track: they are no longer simulated, seen or hit.
+
+use crate::centerline::Projection;
+use crate::collision::{footprint_hits_wall, footprints_overlap, Footprint};
+use crate::lidar::{Lidar, LidarConfig};
+use crate::track::Track;
+use crate::vehicle::{Integrator, State, Vehicle, VehicleParams};
+use rand::SeedableRng;
+use rand_chacha::ChaCha8Rng;
+use serde::{Deserialize, Serialize};
+use std::sync::Arc;
+
+/// What happens to a car after a collision.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CollisionPolicy {
+    /// Put back on the centerline at the nearest point behind the contact,
+    /// heading along the track, at rest. In a car-to-car contact the car
+    /// behind (less progress) is put back; the car ahead drives on.
+    #[default]
+    Respawn,
+    /// Brought to rest where it is; it may drive on when commanded.
+    Stop,
+    /// Out of the race.
+    Retire,
+}
+
+impl std::str::FromStr for CollisionPolicy {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "respawn" => Ok(Self::Respawn),
+            "stop" => Ok(Self::Stop),
+            "retire" => Ok(Self::Retire),
+            other => Err(format!(
+                "unknown collision policy {other:?} (expected respawn, stop or retire)"
+            )),
+        }
+    }
+}
+
+/// Race-wide settings.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct RaceSettings {
+    pub laps: u32,
+    /// Sim seconds after which the race ends whatever the cars have done.
+    pub time_limit: f64,
+    pub dt: f64,
+    pub integrator: Integrator,
+    pub seed: u64,
+    pub collision: CollisionPolicy,
+    pub lidar: LidarConfig,
+}
+
+impl Default for RaceSettings {
+    fn default() -> Self {
+        Self {
+            laps: 3,
+            time_limit: 600.0,
+            dt: 0.01,
+            integrator: Integrator::Rk4,
+            seed: 0,
+            collision: CollisionPolicy::Respawn,
+            lidar: LidarConfig::default(),
+        }
+    }
+}
+
+/// One car of a race.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CarSpec {
+    pub name: String,
+    pub params: VehicleParams,
+}
+
+impl CarSpec {
+    pub fn new(name: impl Into<String>) -> Self {
+        Self {
+            name: name.into(),
+            params: VehicleParams::default(),
+        }
+    }
+}
+
+/// A drive command: target steering angle (rad) and speed (m/s).
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize, Deserialize)]
+pub struct Command {
+    pub steer: f64,
+    pub speed: f64,
+}
+
+/// What a car's odometry reports.
+#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+pub struct Odometry {
+    pub x: f64,
+    pub y: f64,
+    pub yaw: f64,
+    /// Speed of the centre of gravity (m/s) and its body-frame components.
+    pub v: f64,
+    pub vx: f64,
+    pub vy: f64,
+    pub yaw_rate: f64,
+    pub slip: f64,
+    pub steer: f64,
+}
+
+impl Odometry {
+    fn of(s: &State) -> Self {
+        Self {
+            x: s.x,
+            y: s.y,
+            yaw: s.yaw,
+            v: s.v,
+            vx: s.v * s.slip.cos(),
+            vy: s.v * s.slip.sin(),
+            yaw_rate: s.yaw_rate,
+            slip: s.slip,
+            steer: s.steer,
+        }
+    }
+}
+
+/// What a car collided with.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(rename_all = "lowercase", tag = "kind", content = "car")]
+pub enum Obstacle {
+    Wall,
+    Car(usize),
+}
+
+/// Something that happened to a car during a tick.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+#[serde(rename_all = "lowercase", tag = "event")]
+pub enum Event {
+    Lap {
+        car: usize,
+        lap: u32,
+        lap_time: f64,
+        time: f64,
+    },
+    Collision {
+        car: usize,
+        with: Obstacle,
+        x: f64,
+        y: f64,
+        time: f64,
+    },
+    Finish {
+        car: usize,
+        position: usize,
+        total_time: f64,
+        time: f64,
+    },
+    Retire {
+        car: usize,
+        reason: String,
+        time: f64,
+    },
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "lowercase")]
+pub enum CarStatus {
+    Racing,
+    Finished,
+    Retired,
+}
+
+/// A car's result, as `results.json` reports it.
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CarResult {
+    pub car: String,
+    pub finished: bool,
+    pub retired: bool,
+    pub position: usize,
+    pub laps: u32,
+    pub lap_times: Vec<f64>,
+    /// Time to finish, or the sim time the car stopped racing.
+    pub total_time: f64,
+    pub collisions: u32,
+    /// Mean of |d steer / dt| of the commanded steering (rad/s).
+    pub mean_abs_steer_rate: f64,
+    /// |mean of the signed d steer / dt| (the paper's table figure, rad/s).
+    pub abs_mean_steer_rate: f64,
+    /// Distance covered along the centerline (m), from the start slot.
+    pub progress: f64,
+    pub rejected_commands: u32,
+}
+
+struct CarRuntime {
+    spec: CarSpec,
+    vehicle: Vehicle,
+    rng: ChaCha8Rng,
+    status: CarStatus,
+    scan: Vec<f32>,
+    proj: Projection,
+    /// Signed distance along the centerline since the line (negative on the grid).
+    progress: f64,
+    start_progress: f64,
+    laps: u32,
+    lap_start: f64,
+    lap_times: Vec<f64>,
+    end_time: Option<f64>,
+    collisions: u32,
+    wall_contact: bool,
+    last_cmd: Command,
+    prev_steer: Option<f64>,
+    rate_abs_sum: f64,
+    rate_sum: f64,
+    rate_n: u64,
+    rejected: u32,
+}
+
+/// A race: the track, the cars and the clock.
+pub struct Race {
+    track: Arc<Track>,
+    settings: RaceSettings,
+    lidar: Lidar,
+    cars: Vec<CarRuntime>,
+    /// `car_contact[i * n + j]` while cars i and j overlap.
+    car_contact: Vec<bool>,
+    time: f64,
+    ticks: u64,
+    finish_order: usize,
+    events: Vec<Event>,
+    footprints: Vec<Footprint>,
+}
+
+impl Race {
+    /// Puts the cars on the start grid and takes the first scans.
+    pub fn new(
+        track: Arc<Track>,
+        settings: RaceSettings,
+        cars: Vec<CarSpec>,
+    ) -> Result<Self, crate::LoadError> {
+        let (length, width) = cars.iter().fold((0.0f64, 0.0f64), |(l, w), c| {
+            (l.max(c.params.length), w.max(c.params.width))
+        });
+        let grid = track.start_grid(cars.len(), length, width)?;
+        let lidar = Lidar::new(settings.lidar);
+        let n = cars.len();
+        let cars = cars
+            .into_iter()
+            .zip(grid)
+            .enumerate()
+            .map(|(i, (spec, slot))| {
+                let proj = track.centerline.project(slot.x, slot.y);
+                let progress = track.centerline.delta(0.0, proj.s);
+                CarRuntime {
+                    vehicle: Vehicle::new(
+                        spec.params,
+                        State::at_pose(
+                            slot.x,
+                            slot.y,
+                            slot.yaw.rem_euclid(2.0 * std::f64::consts::PI),
+                        ),
+                    ),
+                    spec,
+                    rng: ChaCha8Rng::seed_from_u64(
+                        settings
+                            .seed
+                            .wrapping_mul(0x9E37_79B9_7F4A_7C15)
+                            .wrapping_add(i as u64),
+                    ),
+                    status: CarStatus::Racing,
+                    scan: Vec::new(),
+                    proj,
+                    progress,
+                    start_progress: progress,
+                    laps: 0,
+                    lap_start: 0.0,
+                    lap_times: Vec::new(),
+                    end_time: None,
+                    collisions: 0,
+                    wall_contact: false,
+                    last_cmd: Command::default(),
+                    prev_steer: None,
+                    rate_abs_sum: 0.0,
+                    rate_sum: 0.0,
+                    rate_n: 0,
+                    rejected: 0,
+                }
+            })
+            .collect();
+        let mut race = Self {
+            track,
+            settings,
+            lidar,
+            cars,
+            car_contact: vec![false; n * n],
+            time: 0.0,
+            ticks: 0,
+            finish_order: 0,
+            events: Vec::new(),
+            footprints: Vec::with_capacity(n),
+        };
+        race.scan_all();
+        Ok(race)
+    }
+
+    pub fn track(&self) -> &Track {
+        &self.track
+    }
+    pub fn settings(&self) -> &RaceSettings {
+        &self.settings
+    }
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+    pub fn ticks(&self) -> u64 {
+        self.ticks
+    }
+    pub fn car_count(&self) -> usize {
+        self.cars.len()
+    }
+    pub fn car_name(&self, car: usize) -> &str {
+        &self.cars[car].spec.name
+    }
+    pub fn status(&self, car: usize) -> CarStatus {
+        self.cars[car].status
+    }
+    /// The latest scan of a car (from its pose after the last tick).
+    pub fn scan(&self, car: usize) -> &[f32] {
+        &self.cars[car].scan
+    }
+    pub fn odometry(&self, car: usize) -> Odometry {
+        Odometry::of(&self.cars[car].vehicle.state)
+    }
+    pub fn state(&self, car: usize) -> State {
+        self.cars[car].vehicle.state
+    }
+    pub fn laps(&self, car: usize) -> u32 {
+        self.cars[car].laps
+    }
+    /// Signed distance along the centerline since the start line.
+    pub fn progress(&self, car: usize) -> f64 {
+        self.cars[car].progress
+    }
+    /// Index of the centerline segment nearest the car (a search hint).
+    pub fn segment(&self, car: usize) -> usize {
+        self.cars[car].proj.segment
+    }
+    /// Whether every car has finished or retired, or the time limit is reached.
+    pub fn is_over(&self) -> bool {
+        self.time >= self.settings.time_limit - 1e-9
+            || self.cars.iter().all(|c| c.status != CarStatus::Racing)
+    }
+
+    /// Takes a car out of the race (for example when its agent is gone).
+    pub fn retire(&mut self, car: usize, reason: &str) {
+        if self.cars[car].status == CarStatus::Racing {
+            self.cars[car].status = CarStatus::Retired;
+            self.cars[car].end_time = Some(self.time);
+            self.events.push(Event::Retire {
+                car,
+                reason: reason.to_string(),
+                time: self.time,
+            });
+        }
+    }
+
+    /// Counts a command the caller refused (undecodable, non-finite, ...).
+    pub fn count_rejected(&mut self, car: usize) {
+        self.cars[car].rejected += 1;
+    }
+
+    /// Advances the race one tick. `commands[i]` drives car i; a non-finite
+    /// command is rejected (counted) and the car keeps its previous one.
+    /// Returns the events of this tick.
+    pub fn step(&mut self, commands: &[Command]) -> Vec<Event> {
+        assert_eq!(commands.len(), self.cars.len(), "one command per car");
+        let dt = self.settings.dt;
+        for (car, cmd) in self.cars.iter_mut().zip(commands) {
+            if car.status != CarStatus::Racing {
+                continue;
+            }
+            let cmd = if cmd.steer.is_finite() && cmd.speed.is_finite() {
+                let p = &car.spec.params;
+                Command {
+                    steer: cmd.steer.clamp(p.s_min, p.s_max),
+                    speed: cmd.speed.clamp(p.v_min, p.v_max),
+                }
+            } else {
+                car.rejected += 1;
+                car.last_cmd
+            };
+            car.last_cmd = cmd;
+            if let Some(prev) = car.prev_steer {
+                let rate = (cmd.steer - prev) / dt;
+                car.rate_abs_sum += rate.abs();
+                car.rate_sum += rate;
+                car.rate_n += 1;
+            }
+            car.prev_steer = Some(cmd.steer);
+            car.vehicle
+                .step(cmd.steer, cmd.speed, dt, self.settings.integrator);
+        }
+        self.ticks += 1;
+        self.time = self.ticks as f64 * dt;
+        self.update_progress();
+        self.collide();
+        self.count_laps();
+        if self.time >= self.settings.time_limit - 1e-9 {
+            for c in self
+                .cars
+                .iter_mut()
+                .filter(|c| c.status == CarStatus::Racing)
+            {
+                c.end_time = Some(self.time);
+            }
+        }
+        self.scan_all();
+        std::mem::take(&mut self.events)
+    }
+
+    fn update_progress(&mut self) {
+        let cl = &self.track.centerline;
+        for car in self
+            .cars
+            .iter_mut()
+            .filter(|c| c.status == CarStatus::Racing)
+        {
+            let s = car.vehicle.state;
+            let proj = cl.project_near(s.x, s.y, car.proj.segment, 8, 3.0);
+            car.progress += cl.delta(car.proj.s, proj.s);
+            car.proj = proj;
+        }
+    }
+
+    fn footprint(&self, i: usize) -> Footprint {
+        let c = &self.cars[i];
+        let s = c.vehicle.state;
+        Footprint {
+            x: s.x,
+            y: s.y,
+            yaw: s.yaw,
+            length: c.spec.params.length,
+            width: c.spec.params.width,
+        }
+    }
+
+    fn collide(&mut self) {
+        let n = self.cars.len();
+        let policy = self.settings.collision;
+        // Walls.
+        for i in 0..n {
+            if self.cars[i].status != CarStatus::Racing {
+                continue;
+            }
+            let fp = self.footprint(i);
+            let hit = footprint_hits_wall(&self.track.map, fp.x, fp.y, fp.yaw, fp.length, fp.width);
+            if hit && !self.cars[i].wall_contact {
+                self.cars[i].collisions += 1;
+                self.events.push(Event::Collision {
+                    car: i,
+                    with: Obstacle::Wall,
+                    x: fp.x,
+                    y: fp.y,
+                    time: self.time,
+                });
+                self.cars[i].wall_contact = true;
+                self.respond(i);
+            } else if !hit {
+                self.cars[i].wall_contact = false;
+            }
+        }
+        // Other cars.
+        for i in 0..n {
+            for j in i + 1..n {
+                let racing = self.cars[i].status == CarStatus::Racing
+                    && self.cars[j].status == CarStatus::Racing;
+                let touching = racing && footprints_overlap(&self.footprint(i), &self.footprint(j));
+                let was = self.car_contact[i * n + j];
+                self.car_contact[i * n + j] = touching;
+                if !touching || was {
+                    continue;
+                }
+                for (a, b) in [(i, j), (j, i)] {
+                    let fp = self.footprint(a);
+                    self.cars[a].collisions += 1;
+                    self.events.push(Event::Collision {
+                        car: a,
+                        with: Obstacle::Car(b),
+                        x: fp.x,
+                        y: fp.y,
+                        time: self.time,
+                    });
+                }
+                match policy {
+                    CollisionPolicy::Respawn => {
+                        let behind = if self.cars[i].progress < self.cars[j].progress {
+                            i
+                        } else {
+                            j
+                        };
+                        self.respawn(behind);
+                        self.car_contact[i * n + j] = false;
+                    }
+                    _ => {
+                        self.respond(i);
+                        self.respond(j);
+                    }
+                }
+            }
+        }
+    }
+
+    fn respond(&mut self, i: usize) {
+        match self.settings.collision {
+            CollisionPolicy::Respawn => self.respawn(i),
+            CollisionPolicy::Stop => {
+                let st = &mut self.cars[i].vehicle.state;
+                st.v = 0.0;
+                st.yaw_rate = 0.0;
+                st.slip = 0.0;
+            }
+            CollisionPolicy::Retire => self.retire(i, "collision"),
+        }
+    }
+
+    /// Puts car i at rest on the centerline at the nearest point behind it
+    /// whose footprint is clear of walls and other cars.
+    fn respawn(&mut self, i: usize) {
+        let cl = &self.track.centerline;
+        let st = self.cars[i].vehicle.state;
+        let proj = cl.project_near(st.x, st.y, self.cars[i].proj.segment, 8, 3.0);
+        let fp = self.footprint(i);
+        // Nearest centerline vertex at or behind the contact, then further
+        // back in 0.25 m steps until the footprint is clear.
+        let mut s = cl.wrap(proj.s - 0.05);
+        for _ in 0..400 {
+            let (x, y, yaw, _) = cl.sample(s);
+            let cand = Footprint { x, y, yaw, ..fp };
+            let clear_wall = !footprint_hits_wall(&self.track.map, x, y, yaw, fp.length, fp.width);
+            let clear_cars = (0..self.cars.len())
+                .filter(|&j| j != i && self.cars[j].status == CarStatus::Racing)
+                .all(|j| !footprints_overlap(&cand, &self.footprint(j)));
+            if clear_wall && clear_cars {
+                let car = &mut self.cars[i];
+                car.vehicle.reset(State::at_pose(
+                    x,
+                    y,
+                    yaw.rem_euclid(2.0 * std::f64::consts::PI),
+                ));
+                let new_proj = cl.project_near(x, y, proj.segment, 8, 3.0);
+                car.progress += cl.delta(car.proj.s, new_proj.s);
+                car.proj = new_proj;
+                car.wall_contact = false;
+                return;
+            }
+            s = cl.wrap(s - 0.25);
+        }
+        // Nowhere clear within 100 m: the car cannot go on.
+        self.retire(i, "no clear respawn point");
+    }
+
+    fn count_laps(&mut self) {
+        let length = self.track.centerline.length();
+        let target = self.settings.laps;
+        for i in 0..self.cars.len() {
+            let car = &mut self.cars[i];
+            if car.status != CarStatus::Racing {
+                continue;
+            }
+            // A lap counts when the car's net progress passes the next
+            // multiple of the loop length: crossing the line forwards after
+            // covering the loop. Backing over the line lowers progress, and a
+            // lap once counted is never counted again.
+            while car.progress >= (car.laps + 1) as f64 * length {
+                car.laps += 1;
+                let lap_time = self.time - car.lap_start;
+                car.lap_start = self.time;
+                car.lap_times.push(lap_time);
+                self.events.push(Event::Lap {
+                    car: i,
+                    lap: car.laps,
+                    lap_time,
+                    time: self.time,
+                });
+                if car.laps >= target {
+                    car.status = CarStatus::Finished;
+                    car.end_time = Some(self.time);
+                    self.finish_order += 1;
+                    self.events.push(Event::Finish {
+                        car: i,
+                        position: self.finish_order,
+                        total_time: self.time,
+                        time: self.time,
+                    });
+                    break;
+                }
+            }
+        }
+    }
+
+    fn scan_all(&mut self) {
+        self.footprints.clear();
+        for i in 0..self.cars.len() {
+            if self.cars[i].status == CarStatus::Racing {
+                let fp = self.footprint(i);
+                self.footprints.push(fp);
+            }
+        }
+        let mut racing_index = 0;
+        let mut others: Vec<Footprint> = Vec::with_capacity(self.footprints.len());
+        for car in self.cars.iter_mut() {
+            if car.status != CarStatus::Racing {
+                continue;
+            }
+            others.clear();
+            others.extend(
+                self.footprints
+                    .iter()
+                    .enumerate()
+                    .filter(|(k, _)| *k != racing_index)
+                    .map(|(_, f)| *f),
+            );
+            let s = car.vehicle.state;
+            self.lidar.scan(
+                &self.track.map,
+                [s.x, s.y, s.yaw],
+                &others,
+                &mut car.rng,
+                &mut car.scan,
+            );
+            racing_index += 1;
+        }
+    }
+
+    /// Car indices from first to last: finished cars by finishing order, then
+    /// racing cars by progress, then retired cars by progress.
+    pub fn standings(&self) -> Vec<usize> {
+        let mut idx: Vec<usize> = (0..self.cars.len()).collect();
+        let key = |i: usize| {
+            let c = &self.cars[i];
+            let class = match c.status {
+                CarStatus::Finished => 0,
+                CarStatus::Racing => 1,
+                CarStatus::Retired => 2,
+            };
+            (class, c.end_time.unwrap_or(f64::INFINITY), -c.progress)
+        };
+        idx.sort_by(|&a, &b| {
+            let (ka, kb) = (key(a), key(b));
+            ka.0.cmp(&kb.0)
+                .then(if ka.0 == 0 {
+                    ka.1.total_cmp(&kb.1)
+                } else {
+                    std::cmp::Ordering::Equal
+                })
+                .then(ka.2.total_cmp(&kb.2))
+                .then(a.cmp(&b))
+        });
+        idx
+    }
+
+    /// Per-car results, in car order.
+    pub fn results(&self) -> Vec<CarResult> {
+        let standings = self.standings();
+        self.cars
+            .iter()
+            .enumerate()
+            .map(|(i, c)| {
+                let n = c.rate_n.max(1) as f64;
+                CarResult {
+                    car: c.spec.name.clone(),
+                    finished: c.status == CarStatus::Finished,
+                    retired: c.status == CarStatus::Retired,
+                    position: standings.iter().position(|&k| k == i).unwrap_or(i) + 1,
+                    laps: c.laps,
+                    lap_times: c.lap_times.clone(),
+                    total_time: c.end_time.unwrap_or(self.time),
+                    collisions: c.collisions,
+                    mean_abs_steer_rate: c.rate_abs_sum / n,
+                    abs_mean_steer_rate: (c.rate_sum / n).abs(),
+                    progress: c.progress - c.start_progress,
+                    rejected_commands: c.rejected,
+                }
+            })
+            .collect()
+    }
+}
