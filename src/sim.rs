@@ -67,7 +67,13 @@ fn parse_pose(s: &str) -> Result<[f64; 3]> {
 }
 
 pub fn scan(a: ScanArgs) -> Result<()> {
-    if a.beams == 0 || !(a.fov > 0.0) || !(a.max_range > 0.0) || !(a.noise_std >= 0.0) {
+    let positive = |x: f64| x.is_finite() && x > 0.0;
+    let valid = a.beams > 0
+        && positive(a.fov)
+        && positive(a.max_range)
+        && a.noise_std.is_finite()
+        && a.noise_std >= 0.0;
+    if !valid {
         bail!("--beams, --fov and --max-range must be > 0 and --noise-std >= 0");
     }
     let map = load_map(&a.map)?;
@@ -113,7 +119,7 @@ pub struct RolloutArgs {
 }
 
 pub fn rollout(a: RolloutArgs) -> Result<()> {
-    if !(a.dt > 0.0) {
+    if !(a.dt.is_finite() && a.dt > 0.0) {
         bail!("--dt must be > 0");
     }
     let text = std::fs::read_to_string(&a.commands)

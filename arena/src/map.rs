@@ -660,12 +660,12 @@ fn cast_fan_sse2(
                 if done != 0 {
                     let mut oe = [0.0f32; 4];
                     _mm_storeu_ps(oe.as_mut_ptr(), old_entry);
-                    for k in 0..4 {
+                    for (k, &entry_k) in oe.iter().enumerate() {
                         let l = o + k;
                         if done & (1 << k) == 0 || lanes.beam[l] == NO_BEAM {
                             continue;
                         }
-                        out[lanes.beam[l]] = if hit & (1 << k) != 0 { oe[k] } else { max_t };
+                        out[lanes.beam[l]] = if hit & (1 << k) != 0 { entry_k } else { max_t };
                         if next < n {
                             lanes.start(l, next, dir(next), t0);
                             next += 1;

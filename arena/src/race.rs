@@ -405,6 +405,16 @@ impl Race {
         }
         self.ticks += 1;
         self.time = self.ticks as f64 * dt;
+        for i in 0..self.cars.len() {
+            let st = self.cars[i].vehicle.state;
+            if self.cars[i].status == CarStatus::Racing
+                && ![st.x, st.y, st.v, st.yaw, st.yaw_rate, st.slip]
+                    .iter()
+                    .all(|v| v.is_finite())
+            {
+                self.retire(i, "vehicle state diverged (non-finite)");
+            }
+        }
         self.update_progress();
         self.collide();
         self.count_laps();

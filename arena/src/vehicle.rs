@@ -7,7 +7,8 @@
 //! 2. the f1tenth "pid" turning (target steer, target speed) into
 //!    (steering velocity, acceleration);
 //! 3. the CommonRoad single-track model (steering-velocity and acceleration
-//!    constraints, kinematic single-track below |v| < 0.5 m/s) integrated
+//!    constraints, kinematic single-track below |v| < 0.5 m/s, and by default
+//!    in reverse too: see [`VehicleParams::kinematic_reverse`]) integrated
 //!    with RK4 or Euler over `dt`;
 //! 4. yaw wrapped once into [0, 2 pi).
 
@@ -41,6 +42,11 @@ pub struct VehicleParams {
     pub length: f64,
     /// Number of commands the steering target lags behind (f1tenth_gym: 2).
     pub steer_delay_steps: usize,
+    /// Use the kinematic model whenever v < 0.5 m/s, reversing included.
+    /// f1tenth_gym switches only for |v| < 0.5 and so integrates the dynamic
+    /// model in reverse, where its 1/v terms are unstable (at -1.5 m/s the
+    /// yaw rate diverges within a second). `false` is f1tenth_gym exactly.
+    pub kinematic_reverse: bool,
 }
 
 impl Default for VehicleParams {
@@ -65,6 +71,7 @@ impl Default for VehicleParams {
             width: 0.31,
             length: 0.58,
             steer_delay_steps: 2,
+            kinematic_reverse: true,
         }
     }
 }
@@ -290,7 +297,7 @@ fn dynamics_st(x: &[f64; 7], u_init: [f64; 2], p: &VehicleParams) -> [f64; 7] {
     let u1 = accl_constraints(x[3], u_init[1], p);
     let (lf, lr, h, m, i, mu) = (p.lf, p.lr, p.h, p.m, p.i, p.mu);
     let (c_sf, c_sr) = (p.c_sf, p.c_sr);
-    if x[3].abs() < 0.5 {
+    if x[3].abs() < 0.5 || (p.kinematic_reverse && x[3] < 0.0) {
         let lwb = lf + lr;
         [
             x[3] * x[4].cos(),
@@ -355,6 +362,19 @@ mod tests {
         assert!(car.state.x > x_at_brake);
         // Stopping distance under a_max deceleration is at least v^2 / (2 a_max).
         assert!(car.state.x - x_at_brake > 25.0 / (2.0 * 9.51) - 1e-6);
+    }
+
+    #[test]
+    fn reversing_is_stable() {
+        let mut car = Vehicle::new(VehicleParams::default(), State::default());
+        for _ in 0..1000 {
+            car.step(0.1, -2.0, 0.01, Integrator::Rk4);
+        }
+        let s = car.state;
+        assert!(
+            (s.v + 2.0).abs() < 1e-3 && s.yaw_rate.abs() < 1.0 && s.x.is_finite(),
+            "{s:?}"
+        );
     }
 
     #[test]

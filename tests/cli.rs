@@ -1,0 +1,273 @@
+//! The `paddock` command line, run as a real process: the formats that users
+//! and conformance checks rely on.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn paddock(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(env!("CARGO_BIN_EXE_paddock"))
+        .args(args)
+        .output()
+        .expect("run paddock");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn ok(args: &[&str]) -> String {
+    let (success, stdout, stderr) = paddock(args);
+    assert!(success, "paddock {args:?} failed: {stderr}");
+    stdout
+}
+
+fn root() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
+}
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("paddock-cli-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn ring_yaml() -> String {
+    root()
+        .join("configs/tracks/paddock_ring/paddock_ring_map.yaml")
+        .display()
+        .to_string()
+}
+
+#[test]
+fn sim_scan_prints_ranges_for_one_pose_and_scans_for_many() {
+    let track = arena::Track::load(Path::new(&ring_yaml())).unwrap();
+    let (x, y, yaw, _) = track.centerline.sample(10.0);
+    let pose = format!("{x},{y},{yaw}");
+    let v: Value = serde_json::from_str(&ok(&[
+        "sim",
+        "scan",
+        "--map",
+        &ring_yaml(),
+        "--pose",
+        &pose,
+    ]))
+    .unwrap();
+    let ranges = v["ranges"].as_array().unwrap();
+    assert_eq!(ranges.len(), 1080);
+    // On the centerline of a 2.2 m wide track: the side beams see walls about 1.1 m away.
+    let side = ranges[80].as_f64().unwrap();
+    assert!((0.9..1.4).contains(&side), "right beam {side}");
+    let dir = tmpdir("poses");
+    let poses = dir.join("poses.json");
+    std::fs::write(&poses, format!("[[{x},{y},{yaw}],[{x},{y},{}]]", yaw + 1.0)).unwrap();
+    let v: Value = serde_json::from_str(&ok(&[
+        "sim",
+        "scan",
+        "--map",
+        &ring_yaml(),
+        "--poses",
+        poses.to_str().unwrap(),
+        "--beams",
+        "360",
+        "--fov",
+        "6.28",
+        "--max-range",
+        "10",
+    ]))
+    .unwrap();
+    let scans = v["scans"].as_array().unwrap();
+    assert_eq!(scans.len(), 2);
+    assert!(scans.iter().all(|s| s.as_array().unwrap().len() == 360));
+    assert!(scans[0]
+        .as_array()
+        .unwrap()
+        .iter()
+        .all(|r| r.as_f64().unwrap() <= 10.0));
+    assert_ne!(scans[0], scans[1]);
+    // Noise on: ranges differ from the noiseless scan.
+    let noisy: Value = serde_json::from_str(&ok(&[
+        "sim",
+        "scan",
+        "--map",
+        &ring_yaml(),
+        "--pose",
+        &pose,
+        "--noise-std",
+        "0.05",
+    ]))
+    .unwrap();
+    assert_ne!(noisy["ranges"], v["ranges"]);
+}
+
+#[test]
+fn sim_rollout_prints_one_state_row_per_command() {
+    let dir = tmpdir("rollout");
+    let cmds = dir.join("cmds.csv");
+    let rows: Vec<String> = (0..200)
+        .map(|i| format!("{},{}", if i < 100 { 0.2 } else { -0.2 }, 3.0))
+        .collect();
+    std::fs::write(&cmds, rows.join("\n")).unwrap();
+    for integrator in ["rk4", "euler"] {
+        let out = ok(&[
+            "sim",
+            "rollout",
+            "--commands",
+            cmds.to_str().unwrap(),
+            "--integrator",
+            integrator,
+            "--dt",
+            "0.01",
+        ]);
+        let lines: Vec<&str> = out.lines().collect();
+        assert_eq!(lines[0], "x,y,steer,v,yaw,yaw_rate,slip");
+        assert_eq!(lines.len(), 201);
+        let last: Vec<f64> = lines[200].split(',').map(|x| x.parse().unwrap()).collect();
+        assert_eq!(last.len(), 7);
+        assert!(last[0] > 2.0 && (last[3] - 3.0).abs() < 0.2, "{last:?}");
+    }
+    // A malformed row is an error naming the line.
+    std::fs::write(&cmds, "0.1,2\nfast,2\n").unwrap();
+    let (success, _, stderr) = paddock(&["sim", "rollout", "--commands", cmds.to_str().unwrap()]);
+    assert!(!success && stderr.contains("line 2"), "{stderr}");
+}
+
+#[test]
+fn track_generate_writes_a_loadable_closed_track_of_the_requested_length() {
+    let dir = tmpdir("generate").join("gen_track");
+    let v: Value = serde_json::from_str(&ok(&[
+        "track",
+        "generate",
+        "--seed",
+        "5",
+        "--length",
+        "180",
+        "--out",
+        dir.to_str().unwrap(),
+    ]))
+    .unwrap();
+    for f in [
+        "gen_track_map.yaml",
+        "gen_track_map.png",
+        "gen_track_centerline.csv",
+    ] {
+        assert!(dir.join(f).exists(), "{f} missing");
+    }
+    let track = arena::Track::load(&dir.join("gen_track_map.yaml")).unwrap();
+    let length = track.centerline.length();
+    assert!((length - 180.0).abs() < 2.0, "length {length}");
+    assert!(v["longest_straight_m"].as_f64().unwrap() >= 12.0);
+    assert!(v["max_turn_in_16m_deg"].as_f64().unwrap() >= 150.0);
+    // 2.2 m wide everywhere, and the same seed gives the same track.
+    assert!(track
+        .centerline
+        .points
+        .iter()
+        .all(|p| p.w_left == 1.1 && p.w_right == 1.1));
+    let again = tmpdir("generate2").join("gen_track");
+    ok(&[
+        "track",
+        "generate",
+        "--seed",
+        "5",
+        "--length",
+        "180",
+        "--out",
+        again.to_str().unwrap(),
+    ]);
+    assert_eq!(
+        std::fs::read(dir.join("gen_track_centerline.csv")).unwrap(),
+        std::fs::read(again.join("gen_track_centerline.csv")).unwrap()
+    );
+    // Every point of the centerline is free, and so is the footprint of a car on it.
+    for p in track.centerline.points.iter().step_by(10) {
+        assert!(!track.footprint_hits_wall(p.x, p.y, 0.0, 0.31, 0.31));
+    }
+}
+
+#[test]
+fn the_shipped_tracks_are_between_100_and_450_m_and_one_is_the_default() {
+    let out = ok(&["track", "list"]);
+    let names: Vec<&str> = out
+        .lines()
+        .map(|l| l.split_whitespace().next().unwrap())
+        .collect();
+    assert!(names.len() >= 4, "{names:?}");
+    assert_eq!(out.lines().filter(|l| l.contains("(default)")).count(), 1);
+    for name in names {
+        let track =
+            arena::Track::load(&root().join(format!("configs/tracks/{name}/{name}_map.yaml")))
+                .unwrap();
+        let l = track.centerline.length();
+        assert!((100.0..=450.0).contains(&l), "{name}: {l} m");
+    }
+}
+
+#[test]
+fn bench_sim_prints_its_figures() {
+    let v: Value = serde_json::from_str(&ok(&[
+        "bench",
+        "sim",
+        "--track",
+        &ring_yaml(),
+        "--cars",
+        "2",
+        "--steps",
+        "300",
+    ]))
+    .unwrap();
+    assert_eq!(v["cars"], 2);
+    for key in ["steps_per_second", "scan_us_p50", "step_us_p50"] {
+        assert!(v[key].as_f64().unwrap() > 0.0, "{key}: {v}");
+    }
+}
+
+#[test]
+fn the_demo_race_finishes_and_writes_results() {
+    let dir = tmpdir("demo");
+    let out = ok(&[
+        "sim",
+        "race",
+        "--track",
+        "paddock_esses",
+        "--cars",
+        "2",
+        "--laps",
+        "1",
+        "--out",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(out.contains("pos"), "{out}");
+    let v: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap()).unwrap();
+    let cars = v["cars"].as_array().unwrap();
+    assert_eq!(cars.len(), 2);
+    assert!(
+        cars.iter()
+            .all(|c| c["finished"] == true && c["lap_times"].as_array().unwrap().len() == 1),
+        "{v}"
+    );
+    let mut positions: Vec<u64> = cars
+        .iter()
+        .map(|c| c["position"].as_u64().unwrap())
+        .collect();
+    positions.sort();
+    assert_eq!(positions, [1, 2]);
+}
+
+#[test]
+fn bad_input_gives_a_clear_error() {
+    let (success, _, stderr) = paddock(&[
+        "sim",
+        "scan",
+        "--map",
+        "no/such_map.yaml",
+        "--pose",
+        "0,0,0",
+    ]);
+    assert!(!success && stderr.contains("no/such_map.yaml"), "{stderr}");
+    let (success, _, stderr) = paddock(&["sim", "scan", "--map", &ring_yaml(), "--pose", "1,2"]);
+    assert!(!success && stderr.contains("X,Y,YAW"), "{stderr}");
+}
