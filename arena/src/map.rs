@@ -595,6 +595,9 @@ fn cast_fan_sse2(
         let vnudge = _mm_set1_ps(NUDGE);
         let vtiles = _mm_set1_ps(field.tiles_x as f32);
         let seven = _mm_set1_epi32(7);
+        let sign = _mm_set1_epi32(i32::MIN);
+        let vwidth = _mm_set1_epi32((field.width as u32 ^ 0x8000_0000) as i32);
+        let vheight = _mm_set1_epi32((field.height as u32 ^ 0x8000_0000) as i32);
         while active > 0 {
             for v in 0..V {
                 let o = 4 * v;
@@ -615,26 +618,25 @@ fn cast_fan_sse2(
                 );
                 let idx = _mm_or_si128(tile, within);
                 // Off-grid coordinates (negative, or past the padded size)
-                // read as wall.
-                let mut ia = [0i32; 4];
-                _mm_storeu_si128(ia.as_mut_ptr() as *mut __m128i, idx);
-                let mut ca = [0i32; 4];
-                let mut ra = [0i32; 4];
-                _mm_storeu_si128(ca.as_mut_ptr() as *mut __m128i, cx);
-                _mm_storeu_si128(ra.as_mut_ptr() as *mut __m128i, cy);
-                let mut jumps = Lanes([0.0; 4]);
-                let mut hit = 0u32;
-                for k in 0..4 {
-                    let inside =
-                        (ca[k] as u32) < field.width as u32 && (ra[k] as u32) < field.height as u32;
-                    let q = if inside {
-                        data.get(ia[k] as usize).copied().unwrap_or(0)
-                    } else {
-                        0
-                    };
-                    jumps.0[k] = JUMPS[q as usize];
-                    hit |= ((q == 0) as u32) << k;
-                }
+                // read cell 0, a border wall (unsigned compares by flipping
+                // the sign bit).
+                let inside = _mm_and_si128(
+                    _mm_cmplt_epi32(_mm_xor_si128(cx, sign), vwidth),
+                    _mm_cmplt_epi32(_mm_xor_si128(cy, sign), vheight),
+                );
+                let mut ia = [0u32; 4];
+                _mm_storeu_si128(ia.as_mut_ptr() as *mut __m128i, _mm_and_si128(idx, inside));
+                let q = ia.map(|i| data.get(i as usize).copied().unwrap_or(0));
+                let hit = (q[0] == 0) as u32
+                    | ((q[1] == 0) as u32) << 1
+                    | ((q[2] == 0) as u32) << 2
+                    | ((q[3] == 0) as u32) << 3;
+                let jumps = _mm_setr_ps(
+                    JUMPS[q[0] as usize],
+                    JUMPS[q[1] as usize],
+                    JUMPS[q[2] as usize],
+                    JUMPS[q[3] as usize],
+                );
                 let exit_x = _mm_mul_ps(
                     _mm_sub_ps(
                         _mm_add_ps(_mm_cvtepi32_ps(cx), _mm_load_ps(lanes.bx.0.as_ptr().add(o))),
@@ -650,7 +652,7 @@ fn cast_fan_sse2(
                     _mm_load_ps(lanes.rdy.0.as_ptr().add(o)),
                 );
                 let exit = _mm_min_ps(exit_x, exit_y);
-                let step = _mm_max_ps(_mm_load_ps(jumps.0.as_ptr()), _mm_add_ps(exit, vnudge));
+                let step = _mm_max_ps(jumps, _mm_add_ps(exit, vnudge));
                 let far = _mm_movemask_ps(_mm_cmpge_ps(vt, vmax)) as u32;
                 let done = hit | far;
                 // Keep the entry of the cell being left for lanes still going.
