@@ -1,7 +1,12 @@
 //! `paddock`: the one command-line interface of Paddock.
 
+mod arena_server;
 mod bench;
 mod builtin;
+mod progress;
+mod race_cmd;
+mod race_config;
+mod racelog;
 mod sim;
 
 use anyhow::Result;
@@ -21,6 +26,12 @@ struct Cli {
 
 #[derive(Subcommand)]
 enum Command {
+    /// Runs a race: the arena here, one agent process per car, over Zenoh on loopback.
+    Race(race_cmd::RaceArgs),
+    /// Runs the arena process of a race config.
+    Arena(ArenaArgs),
+    /// Runs an agent process that drives one car.
+    Agent(AgentArgs),
     /// Simulator conformance tools and the in-process demo race.
     #[command(subcommand)]
     Sim(SimCommand),
@@ -57,6 +68,40 @@ enum TrackCommand {
 }
 
 #[derive(Args)]
+struct ArenaArgs {
+    #[arg(long)]
+    config: PathBuf,
+    /// Zenoh endpoints to listen on (e.g. tcp/0.0.0.0:7447).
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Zenoh endpoints to connect to.
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Output folder for results.json and race.mcap (default runs/<timestamp>/).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    quiet: bool,
+}
+
+#[derive(Args)]
+struct AgentArgs {
+    /// The policy: ftg.
+    kind: String,
+    #[arg(long)]
+    race: String,
+    #[arg(long)]
+    car: String,
+    #[arg(long)]
+    connect: Vec<String>,
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Policy parameters as JSON (for ftg: the FtgConfig fields).
+    #[arg(long)]
+    params: Option<String>,
+}
+
+#[derive(Args)]
 struct GenerateArgs {
     #[arg(long)]
     seed: u64,
@@ -76,8 +121,57 @@ fn main() {
 }
 
 fn run() -> Result<()> {
+    tracing_subscriber::fmt()
+        .with_env_filter(
+            tracing_subscriber::EnvFilter::try_from_default_env()
+                .unwrap_or_else(|_| "warn,zenoh=error".into()),
+        )
+        .with_writer(std::io::stderr)
+        .init();
     let cli = Cli::parse();
     match cli.command {
+        Command::Race(a) => race_cmd::run(a),
+        Command::Arena(a) => {
+            let cfg = race_config::RaceConfig::load(&a.config)?;
+            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+            let s = stop.clone();
+            ctrlc::set_handler(move || s.store(true, std::sync::atomic::Ordering::Relaxed))?;
+            let out = a.out.unwrap_or_else(sim::default_run_dir);
+            let opts = arena_server::ArenaOptions {
+                endpoints: agents::session::Endpoints {
+                    listen: a.listen,
+                    connect: a.connect,
+                    mode: None,
+                },
+                out: out.clone(),
+                progress: !a.quiet,
+                stop,
+            };
+            let results = arena_server::run(&cfg, &opts)?;
+            race_cmd::print_table(&results);
+            println!("results: {}", out.join("results.json").display());
+            Ok(())
+        }
+        Command::Agent(a) => {
+            let endpoints = agents::session::Endpoints {
+                listen: a.listen,
+                connect: a.connect,
+                mode: None,
+            };
+            match a.kind.as_str() {
+                "ftg" => {
+                    let config: agents::ftg::FtgConfig = match &a.params {
+                        Some(p) => {
+                            serde_json::from_str(p).map_err(|e| anyhow::anyhow!("--params: {e}"))?
+                        }
+                        None => Default::default(),
+                    };
+                    let mut ftg = agents::ftg::Ftg::new(config);
+                    agents::runtime::run_cli(&endpoints, &a.race, &a.car, &mut ftg)
+                }
+                other => anyhow::bail!("unknown agent kind {other:?} (available: ftg)"),
+            }
+        }
         Command::Sim(SimCommand::Scan(a)) => sim::scan(a),
         Command::Sim(SimCommand::Rollout(a)) => sim::rollout(a),
         Command::Sim(SimCommand::Race(a)) => sim::demo(a),

@@ -1,0 +1,180 @@
+//! The agent runtime: subscribes a car's odometry and scan, calls a
+//! [`Policy`] on each scan, and publishes the drive command stamped with the
+//! scan's stamp (the arena's lockstep matches on it). A new policy is one
+//! small type implementing [`Policy`].
+
+use crate::session::{open, Endpoints};
+use anyhow::{Context, Result};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use wire::{keys, AckermannDriveStamped, Header, LaserScan, Odometry};
+use zenoh::bytes::Encoding;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::{Locality, SampleKind};
+use zenoh::Wait;
+
+/// A drive command.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Drive {
+    pub steer: f64,
+    pub speed: f64,
+}
+
+/// What a policy sees each tick.
+pub struct Observation<'a> {
+    pub scan: &'a LaserScan,
+    /// The latest odometry (published by the arena just before the scan).
+    pub odom: Option<&'a Odometry>,
+}
+
+pub trait Policy: Send {
+    fn act(&mut self, obs: &Observation) -> Drive;
+}
+
+/// Counters an agent reports when it stops.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct AgentStats {
+    pub ticks: u64,
+    pub undecodable: u64,
+    pub policy_us_p50: f64,
+    pub policy_us_p99: f64,
+}
+
+/// Runs `policy` for car `car` of race `race` until the race ends, `stop` is
+/// set, or no scan arrives for `idle_timeout`.
+pub fn run(
+    endpoints: &Endpoints,
+    race: &str,
+    car: &str,
+    policy: &mut dyn Policy,
+    stop: Arc<AtomicBool>,
+    idle_timeout: Duration,
+) -> Result<AgentStats> {
+    let session = open(endpoints)?;
+    let _token = session
+        .liveliness()
+        .declare_token(keys::agent_token(race, car))
+        .wait()
+        .map_err(zerr)?;
+    let inputs = session
+        .declare_subscriber(format!("{}/{race}/{car}/*", keys::ROOT))
+        .allowed_origin(Locality::Remote)
+        .wait()
+        .map_err(zerr)?;
+    let events = session
+        .declare_subscriber(keys::events(race))
+        .wait()
+        .map_err(zerr)?;
+    let publisher = session
+        .declare_publisher(keys::drive(race, car))
+        .encoding(Encoding::APPLICATION_CDR.with_schema(wire::msgs::ACKERMANN_DRIVE_STAMPED))
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .wait()
+        .map_err(zerr)?;
+    let mut odom: Option<Odometry> = None;
+    let mut stats = AgentStats::default();
+    let mut times: Vec<f64> = Vec::new();
+    let mut last_input = Instant::now();
+    let scan_suffix = "/scan";
+    let odom_suffix = "/odom";
+    while !stop.load(Ordering::Relaxed) {
+        if let Ok(Some(ev)) = events.try_recv() {
+            if race_ended(&ev.payload().to_bytes(), car) {
+                break;
+            }
+        }
+        let Some(sample) = inputs
+            .recv_timeout(Duration::from_millis(100))
+            .map_err(zerr)?
+        else {
+            if last_input.elapsed() > idle_timeout {
+                tracing::info!("no input for {idle_timeout:?}: stopping");
+                break;
+            }
+            continue;
+        };
+        if sample.kind() != SampleKind::Put {
+            continue;
+        }
+        last_input = Instant::now();
+        let key = sample.key_expr().as_str();
+        let bytes = sample.payload().to_bytes();
+        if key.ends_with(odom_suffix) {
+            match Odometry::decode(&bytes) {
+                Ok(o) => odom = Some(o),
+                Err(_) => stats.undecodable += 1,
+            }
+        } else if key.ends_with(scan_suffix) {
+            let Ok(scan) = LaserScan::decode(&bytes) else {
+                stats.undecodable += 1;
+                continue;
+            };
+            let t0 = Instant::now();
+            let drive = policy.act(&Observation {
+                scan: &scan,
+                odom: odom.as_ref(),
+            });
+            times.push(t0.elapsed().as_secs_f64() * 1e6);
+            let msg = AckermannDriveStamped {
+                header: Header {
+                    stamp: scan.header.stamp,
+                    frame_id: car.to_string(),
+                },
+                steering_angle: drive.steer as f32,
+                speed: drive.speed as f32,
+                ..Default::default()
+            };
+            publisher.put(msg.encode()).wait().map_err(zerr)?;
+            stats.ticks += 1;
+        }
+    }
+    times.sort_by(f64::total_cmp);
+    let pct = |q: f64| {
+        if times.is_empty() {
+            0.0
+        } else {
+            times[((times.len() - 1) as f64 * q).round() as usize]
+        }
+    };
+    stats.policy_us_p50 = pct(0.5);
+    stats.policy_us_p99 = pct(0.99);
+    Ok(stats)
+}
+
+/// Whether an event says the race is over, or this car is out of it.
+fn race_ended(payload: &[u8], car: &str) -> bool {
+    let Ok(v) = serde_json::from_slice::<serde_json::Value>(payload) else {
+        return false;
+    };
+    match v["event"].as_str() {
+        Some("end") => true,
+        Some("finish") | Some("retire") => v["car"].as_str() == Some(car),
+        _ => false,
+    }
+}
+
+pub fn zerr(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("zenoh: {e}")
+}
+
+/// Runs a policy from the command line: connects, drives, prints its stats.
+pub fn run_cli(
+    endpoints: &Endpoints,
+    race: &str,
+    car: &str,
+    policy: &mut dyn Policy,
+) -> Result<()> {
+    anyhow::ensure!(
+        keys::valid_name(race) && keys::valid_name(car),
+        "--race and --car must be non-empty names of [A-Za-z0-9_.-]"
+    );
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
+        .context("installing the Ctrl-C handler")?;
+    let stats = run(endpoints, race, car, policy, stop, Duration::from_secs(120))?;
+    println!("{}", serde_json::to_string(&stats)?);
+    Ok(())
+}

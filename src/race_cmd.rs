@@ -1,0 +1,210 @@
+//! `paddock race`: the one-command race. It is the arena process, and it
+//! starts one agent process per car (`external` cars wait for an agent the
+//! user starts) on loopback, Zenoh peer mode with explicit endpoints.
+
+use crate::arena_server::{self, ArenaOptions};
+use crate::race_config::{CarConfig, Mode, RaceConfig};
+use agents::session::Endpoints;
+use anyhow::{bail, Context, Result};
+use clap::Args;
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+
+#[derive(Args)]
+pub struct RaceArgs {
+    /// Race config (TOML); without it, the built-in race.
+    config: Option<PathBuf>,
+    /// Output folder (default runs/<timestamp>/).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    /// Track: built-in name, map yaml or centerline csv.
+    #[arg(long)]
+    track: Option<String>,
+    #[arg(long)]
+    laps: Option<u32>,
+    /// One car per entry: ftg or external.
+    #[arg(long, value_delimiter = ',')]
+    agents: Option<Vec<String>>,
+    #[arg(long)]
+    noise_std: Option<f64>,
+    #[arg(long)]
+    mode: Option<Mode>,
+    #[arg(long)]
+    seed: Option<u64>,
+    /// Also join a wider Zenoh network (e.g. a router).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// Loopback port the arena listens on (default: a free one).
+    #[arg(long)]
+    port: Option<u16>,
+    /// No progress bar.
+    #[arg(long)]
+    quiet: bool,
+}
+
+fn free_port() -> Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
+pub fn build_config(a: &RaceArgs) -> Result<RaceConfig> {
+    let mut cfg = match &a.config {
+        Some(p) => RaceConfig::load(p)?,
+        None => RaceConfig::default(),
+    };
+    if let Some(t) = &a.track {
+        cfg.track = t.clone();
+    }
+    if let Some(l) = a.laps {
+        cfg.laps = l;
+    }
+    if let Some(list) = &a.agents {
+        cfg.cars = list
+            .iter()
+            .enumerate()
+            .map(|(i, kind)| CarConfig {
+                name: format!("car{}", i + 1),
+                agent: kind.trim().to_string(),
+                params: Default::default(),
+                vehicle: Default::default(),
+            })
+            .collect();
+    }
+    if let Some(x) = a.noise_std {
+        if !(x.is_finite() && x >= 0.0) {
+            bail!("--noise-std must be >= 0");
+        }
+        cfg.lidar.noise_std = x;
+    }
+    if let Some(m) = a.mode {
+        cfg.mode = m;
+    }
+    if let Some(s) = a.seed {
+        cfg.seed = s;
+    }
+    cfg.validate()?;
+    Ok(cfg)
+}
+
+struct Agents(Vec<Child>);
+
+impl Drop for Agents {
+    fn drop(&mut self) {
+        for c in &mut self.0 {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+    }
+}
+
+pub fn run(a: RaceArgs) -> Result<()> {
+    let cfg = build_config(&a)?;
+    let out = a.out.clone().unwrap_or_else(crate::sim::default_run_dir);
+    std::fs::create_dir_all(&out).with_context(|| format!("{}: cannot create", out.display()))?;
+    let port = match a.port {
+        Some(p) => p,
+        None => free_port()?,
+    };
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let exe = std::env::current_exe()?;
+    let mut children = Agents(Vec::new());
+    for car in &cfg.cars {
+        if car.agent == "external" {
+            eprintln!(
+                "{}: waiting for an external agent on race {:?} (connect to {endpoint})",
+                car.name, cfg.name
+            );
+            continue;
+        }
+        let mut cmd = Command::new(&exe);
+        cmd.args([
+            "agent",
+            &car.agent,
+            "--race",
+            &cfg.name,
+            "--car",
+            &car.name,
+            "--connect",
+            &endpoint,
+        ]);
+        if !car.params.is_empty() {
+            cmd.args(["--params", &serde_json::to_string(&car.params)?]);
+        }
+        let child = cmd
+            .stdout(Stdio::null())
+            .stderr(Stdio::inherit())
+            .spawn()
+            .with_context(|| format!("starting the agent of {}", car.name))?;
+        children.0.push(child);
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
+        .context("installing the Ctrl-C handler")?;
+    let opts = ArenaOptions {
+        endpoints: Endpoints {
+            listen: vec![endpoint.clone()],
+            connect: a.connect.clone(),
+            mode: None,
+        },
+        out: out.clone(),
+        progress: !a.quiet,
+        stop,
+    };
+    let results = arena_server::run(&cfg, &opts)?;
+    drop(children);
+    print_table(&results);
+    println!(
+        "results: {}\nlog:     {}",
+        out.join("results.json").display(),
+        out.join("race.mcap").display()
+    );
+    Ok(())
+}
+
+pub fn print_table(results: &serde_json::Value) {
+    println!(
+        "{} laps of {} ({}), {:.2} s of sim time",
+        results["laps"],
+        results["track"].as_str().unwrap_or("?"),
+        results["mode"].as_str().unwrap_or("?"),
+        results["sim_time"].as_f64().unwrap_or(0.0)
+    );
+    println!(
+        "{:<4} {:<10} {:<9} {:>5} {:>10} {:>9} {:>10} {:>8} {:>8}",
+        "pos", "car", "agent", "laps", "total s", "best lap", "collisions", "missed", "rejected"
+    );
+    let mut cars: Vec<&serde_json::Value> = results["cars"]
+        .as_array()
+        .map(|v| v.iter().collect())
+        .unwrap_or_default();
+    cars.sort_by_key(|c| c["position"].as_u64().unwrap_or(99));
+    for c in cars {
+        let best = c["lap_times"]
+            .as_array()
+            .and_then(|v| v.iter().filter_map(|x| x.as_f64()).reduce(f64::min));
+        let state = if c["finished"] == true {
+            ""
+        } else if c["retired"] == true {
+            " (retired)"
+        } else {
+            " (running)"
+        };
+        println!(
+            "{:<4} {:<10} {:<9} {:>5} {:>10.2} {:>9} {:>10} {:>8} {:>8}{state}",
+            c["position"].to_string(),
+            c["car"].as_str().unwrap_or("?"),
+            c["agent"].as_str().unwrap_or("?"),
+            c["laps_completed"].to_string(),
+            c["total_time"].as_f64().unwrap_or(0.0),
+            best.map(|b| format!("{b:.2}"))
+                .unwrap_or_else(|| "-".into()),
+            c["collisions"].to_string(),
+            c["missed_deadlines"].to_string(),
+            c["rejected_commands"].to_string(),
+        );
+    }
+}
