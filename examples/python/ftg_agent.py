@@ -1,0 +1,127 @@
+#!/usr/bin/env python3
+"""The paper's Follow-the-Gap as a Paddock agent in Python.
+
+Everything it needs is in docs/protocol.md: a Zenoh session, the CDR layout of
+sensor_msgs/msg/LaserScan and ackermann_msgs/msg/AckermannDriveStamped, and
+the key expressions. Run it against `paddock race --agents external` or
+`paddock arena`:
+
+    pip install eclipse-zenoh numpy
+    python3 examples/python/ftg_agent.py --race paddock --car car1 --connect tcp/127.0.0.1:7447
+"""
+import argparse
+import json
+import math
+import struct
+import sys
+import threading
+
+import numpy as np
+import zenoh
+
+
+def align(off, n):
+    # CDR aligns each field to its size, counted from after the 4-byte header.
+    return off + (-(off - 4)) % n
+
+
+def decode_header(buf):
+    """(sec, nanosec, frame_id, offset after the header)."""
+    if len(buf) < 16 or buf[0:2] != b"\x00\x01":
+        raise ValueError("not little-endian CDR")
+    sec, nanosec, n = struct.unpack_from("<iII", buf, 4)
+    frame = buf[16:16 + n - 1].decode()
+    return sec, nanosec, frame, 16 + n
+
+
+def decode_scan(buf):
+    sec, nanosec, _, off = decode_header(buf)
+    off = align(off, 4)
+    off += 7 * 4  # angle_min .. range_max
+    (count,) = struct.unpack_from("<I", buf, off)
+    ranges = np.frombuffer(buf, dtype="<f4", count=count, offset=off + 4)
+    return sec, nanosec, ranges
+
+
+def encode_drive(sec, nanosec, frame, steer, speed):
+    name = frame.encode() + b"\x00"
+    out = bytearray(b"\x00\x01\x00\x00")
+    out += struct.pack("<iII", sec, nanosec, len(name)) + name
+    out += b"\x00" * ((-(len(out) - 4)) % 4)
+    out += struct.pack("<5f", steer, 0.0, speed, 0.0, 0.0)
+    return bytes(out)
+
+
+def ftg(ranges):
+    """The published node's FTG, step for step (see agents/src/ftg.rs)."""
+    r = np.nan_to_num(np.asarray(ranges, dtype=np.float64), nan=0.0, posinf=6.0)
+    r = np.clip(r, 0.0, 6.0)[135:945]
+    r = np.clip(np.convolve(r, np.ones(3), "same") / 3.0, 0.0, 6.0)
+    closest = int(np.argmin(r))
+    r[max(0, closest - 30):closest + 30] = 0.0
+    best_len, start, end, run = 0, 0, 0, None
+    for i, v in enumerate(np.append(r, 0.0)):
+        if v > 0.0 and run is None:
+            run = i
+        elif v <= 0.0 and run is not None:
+            if i - run > best_len:
+                best_len, start, end = i - run, run, i
+            run = None
+    if end - start < 400:
+        best = start + (end - start) // 2
+    else:
+        best = start + int(np.argmax(np.convolve(r[start:end], np.ones(400), "same") / 400.0))
+    steer = float(np.clip((best - 405) * (2 * math.pi / 1080) / 2, -0.6981, 0.6981))
+    a = abs(steer)
+    speed = 1.5 if a > math.radians(10) else 3.0 if a > math.radians(5) else 5.0
+    return steer, speed
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--race", default="paddock")
+    ap.add_argument("--car", required=True)
+    ap.add_argument("--connect", action="append", default=[])
+    args = ap.parse_args()
+
+    conf = zenoh.Config()
+    conf.insert_json5("mode", '"peer"')
+    conf.insert_json5("scouting/multicast/enabled", "false")
+    conf.insert_json5("connect/endpoints", json.dumps(args.connect))
+    session = zenoh.open(conf)
+    base = f"paddock/{args.race}/{args.car}"
+    drive = session.declare_publisher(
+        base + "/drive",
+        encoding=zenoh.Encoding.APPLICATION_CDR.with_schema("ackermann_msgs/msg/AckermannDriveStamped"),
+        congestion_control=zenoh.CongestionControl.BLOCK,
+        express=True,
+    )
+    done = threading.Event()
+    ticks = [0]
+
+    def on_scan(sample):
+        try:
+            sec, nanosec, ranges = decode_scan(bytes(sample.payload.to_bytes()))
+        except (ValueError, struct.error):
+            return
+        steer, speed = ftg(ranges)
+        drive.put(encode_drive(sec, nanosec, args.car, steer, speed))
+        ticks[0] += 1
+
+    def on_event(sample):
+        ev = json.loads(bytes(sample.payload.to_bytes()))
+        if ev.get("event") == "end" or (ev.get("event") in ("finish", "retire") and ev.get("car") == args.car):
+            done.set()
+
+    session.declare_subscriber(base + "/scan", on_scan)
+    session.declare_subscriber(f"paddock/{args.race}/events", on_event)
+    token = session.liveliness().declare_token(base + "/agent")
+    done.wait(timeout=600)
+    token.undeclare()
+    print(json.dumps({"ticks": ticks[0]}))
+    session.close()
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

@@ -1,0 +1,424 @@
+//! Races over real Zenoh on loopback with real processes: the arena
+//! (`paddock race`), agent processes (Rust and Python), a killed agent, bad
+//! drive commands, and the MCAP log read by independent decoders.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output, Stdio};
+use std::time::{Duration, Instant};
+use zenoh::Wait;
+
+fn exe() -> &'static str {
+    env!("CARGO_BIN_EXE_paddock")
+}
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("paddock-e2e-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port()
+}
+
+fn results(dir: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).expect("results.json"))
+        .unwrap()
+}
+
+fn car<'a>(r: &'a Value, name: &str) -> &'a Value {
+    r["cars"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|c| c["car"] == name)
+        .unwrap()
+}
+
+/// Waits for a child with a timeout, killing it past the limit.
+fn wait(mut child: Child, limit: Duration) -> Output {
+    let start = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            panic!("process did not end within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child.wait_with_output().unwrap()
+}
+
+fn race(args: &[&str], out: &Path) -> Child {
+    Command::new(exe())
+        .arg("race")
+        .args(args)
+        .args(["--quiet", "--out", out.to_str().unwrap()])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap()
+}
+
+/// Python with the packages a test needs; None (skip) when absent outside CI.
+fn python(modules: &[&str]) -> Option<&'static str> {
+    let probe = Command::new("python3")
+        .arg("-c")
+        .arg(format!("import {}", modules.join(", ")))
+        .output();
+    if probe.map(|o| o.status.success()).unwrap_or(false) {
+        return Some("python3");
+    }
+    assert!(
+        std::env::var_os("CI").is_none(),
+        "CI must have the Python packages {modules:?} (.ci/run installs them)"
+    );
+    eprintln!("SKIP: python3 with {modules:?} is not installed (pip install eclipse-zenoh numpy mcap mcap-ros2-support rosbags)");
+    None
+}
+
+#[test]
+fn the_default_race_finishes_with_every_lap_counted() {
+    let out = tmpdir("default");
+    let o = wait(race(&[], &out), Duration::from_secs(240));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = results(&out);
+    assert_eq!(r["mode"], "lockstep");
+    assert_eq!(r["laps"], 3);
+    let cars = r["cars"].as_array().unwrap();
+    assert_eq!(cars.len(), 3);
+    for c in cars {
+        assert_eq!(c["finished"], true, "{c}");
+        assert_eq!(c["lap_times"].as_array().unwrap().len(), 3, "{c}");
+        assert_eq!(c["agent"], "ftg");
+        for key in [
+            "position",
+            "total_time",
+            "collisions",
+            "mean_abs_steer_rate",
+            "abs_mean_steer_rate",
+            "missed_deadlines",
+            "rejected_commands",
+        ] {
+            assert!(c[key].is_number(), "{key} missing in {c}");
+        }
+    }
+    let stdout = String::from_utf8_lossy(&o.stdout);
+    assert!(
+        stdout.contains("pos") && stdout.contains("car1"),
+        "{stdout}"
+    );
+    assert!(out.join("race.mcap").metadata().unwrap().len() > 1000);
+}
+
+#[test]
+fn a_python_agent_completes_a_lockstep_race() {
+    let Some(py) = python(&["zenoh", "numpy"]) else {
+        return;
+    };
+    let out = tmpdir("python");
+    let port = free_port();
+    let arena = race(
+        &[
+            "--agents",
+            "external",
+            "--laps",
+            "1",
+            "--track",
+            "paddock_esses",
+            "--port",
+            &port.to_string(),
+        ],
+        &out,
+    );
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/python/ftg_agent.py");
+    let agent = Command::new(py)
+        .arg(script)
+        .args([
+            "--race",
+            "paddock",
+            "--car",
+            "car1",
+            "--connect",
+            &format!("tcp/127.0.0.1:{port}"),
+        ])
+        .stdout(Stdio::piped())
+        .stderr(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let o = wait(arena, Duration::from_secs(120));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let a = wait(agent, Duration::from_secs(30));
+    let r = results(&out);
+    let c = car(&r, "car1");
+    assert_eq!(c["finished"], true, "{c}");
+    assert_eq!(c["agent"], "external");
+    assert_eq!(c["lap_times"].as_array().unwrap().len(), 1);
+    // The agent answered (nearly) every tick within the deadline.
+    let ticks: Value = serde_json::from_slice(&a.stdout).unwrap_or(Value::Null);
+    assert!(ticks["ticks"].as_u64().unwrap_or(0) > 1000, "{ticks}");
+    assert!(c["missed_deadlines"].as_u64().unwrap() < 20, "{c}");
+}
+
+#[test]
+fn killing_an_agent_retires_its_car_and_the_race_still_ends() {
+    let out = tmpdir("kill");
+    let port = free_port();
+    let arena = race(
+        &[
+            "--agents",
+            "ftg,external",
+            "--laps",
+            "1",
+            "--track",
+            "paddock_esses",
+            "--port",
+            &port.to_string(),
+        ],
+        &out,
+    );
+    let mut victim = Command::new(exe())
+        .args([
+            "agent",
+            "ftg",
+            "--race",
+            "paddock",
+            "--car",
+            "car2",
+            "--connect",
+            &format!("tcp/127.0.0.1:{port}"),
+        ])
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .spawn()
+        .unwrap();
+    // Let the race run a while, then kill the external agent.
+    let session = zenoh::open(client(port)).wait().unwrap();
+    let status = session
+        .declare_subscriber("paddock/paddock/status")
+        .wait()
+        .unwrap();
+    let start = Instant::now();
+    loop {
+        let s = status.recv_timeout(Duration::from_secs(1)).unwrap();
+        if let Some(s) = s {
+            let v: Value = serde_json::from_slice(&s.payload().to_bytes()).unwrap();
+            if v["time"].as_f64().unwrap() > 3.0 {
+                break;
+            }
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "the race never got going"
+        );
+    }
+    victim.kill().unwrap();
+    victim.wait().unwrap();
+    let o = wait(arena, Duration::from_secs(120));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = results(&out);
+    let killed = car(&r, "car2");
+    assert_eq!(killed["retired"], true, "{killed}");
+    assert_eq!(killed["finished"], false);
+    assert!(killed["total_time"].as_f64().unwrap() >= 3.0);
+    assert_eq!(car(&r, "car1")["finished"], true);
+}
+
+fn client(port: u16) -> zenoh::Config {
+    let mut c = zenoh::Config::default();
+    c.insert_json5("mode", "\"peer\"").unwrap();
+    c.insert_json5("scouting/multicast/enabled", "false")
+        .unwrap();
+    c.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]"))
+        .unwrap();
+    c
+}
+
+#[test]
+fn garbage_and_nan_drive_commands_are_counted_and_ignored_and_the_log_decodes() {
+    let out = tmpdir("garbage");
+    let port = free_port();
+    let arena = race(
+        &[
+            "--agents",
+            "ftg",
+            "--laps",
+            "1",
+            "--track",
+            "paddock_esses",
+            "--noise-std",
+            "0",
+            "--port",
+            &port.to_string(),
+        ],
+        &out,
+    );
+    let session = zenoh::open(client(port)).wait().unwrap();
+    let scans = session
+        .declare_subscriber("paddock/paddock/car1/scan")
+        .wait()
+        .unwrap();
+    // Wait until the race runs.
+    let first = scans
+        .recv_timeout(Duration::from_secs(60))
+        .unwrap()
+        .expect("no scan within 60 s");
+    let scan = wire::LaserScan::decode(&first.payload().to_bytes()).unwrap();
+    let drive = session
+        .declare_publisher("paddock/paddock/car1/drive")
+        .wait()
+        .unwrap();
+    let nan = |steer: f32, speed: f32, stamp: wire::Time| {
+        wire::AckermannDriveStamped {
+            header: wire::Header {
+                stamp,
+                frame_id: "car1".into(),
+            },
+            steering_angle: steer,
+            speed,
+            ..Default::default()
+        }
+        .encode()
+    };
+    for i in 0..5u8 {
+        drive.put(vec![0xde, 0xad, i]).wait().unwrap(); // undecodable
+        drive
+            .put(nan(f32::NAN, 3.0, scan.header.stamp))
+            .wait()
+            .unwrap();
+        drive
+            .put(nan(0.1, f32::INFINITY, scan.header.stamp))
+            .wait()
+            .unwrap();
+        drive
+            .put(nan(
+                0.0,
+                2.0,
+                wire::Time {
+                    sec: 9999,
+                    nanosec: 0,
+                },
+            ))
+            .wait()
+            .unwrap(); // wrong stamp
+    }
+    drop(drive);
+    let o = wait(arena, Duration::from_secs(120));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = results(&out);
+    let c = car(&r, "car1");
+    assert_eq!(c["finished"], true, "{c}");
+    let rejected = c["rejected_commands"].as_u64().unwrap();
+    let missed = c["missed_deadlines"].as_u64().unwrap();
+    assert!(
+        rejected >= 20 && rejected <= 20 + missed,
+        "rejected {rejected}, missed {missed}"
+    );
+    assert_eq!(c["collisions"], 0);
+
+    // The log: read by the `mcap` package, decoded by two independent decoders.
+    let Some(py) = python(&["mcap", "mcap_ros2", "rosbags"]) else {
+        return;
+    };
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_mcap.py");
+    let o = Command::new(py)
+        .arg(script)
+        .arg(out.join("race.mcap"))
+        .arg("car1")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let counts = &v["counts"];
+    let ticks = (c["total_time"].as_f64().unwrap() * 100.0).round() as u64;
+    for topic in ["/car1/scan", "/car1/odom"] {
+        let n = counts[topic].as_u64().unwrap();
+        assert!(
+            n.abs_diff(ticks) <= 1,
+            "{topic}: {n} messages for {ticks} ticks"
+        );
+    }
+    assert!(counts["/car1/drive"].as_u64().unwrap() + missed >= ticks - 1);
+    assert_eq!(counts["/map"], 1);
+    assert!(counts["/events"].as_u64().unwrap() >= 3);
+    assert!(counts["/status"].as_u64().unwrap() >= 1);
+    assert_eq!(v["schemas"]["/car1/scan"], "sensor_msgs/msg/LaserScan");
+    assert_eq!(v["schemas"]["/map"], "nav_msgs/msg/OccupancyGrid");
+    assert!(v["map"]["walls"].as_u64().unwrap() > 0);
+    // Both decoders agree, and the ranges are the arena's: the scan at the
+    // logged pose, recomputed by `paddock sim scan`.
+    let ranges: Vec<f64> = serde_json::from_value(v["scan"]["ranges"].clone()).unwrap();
+    let other: Vec<f64> = serde_json::from_value(v["scan_rosbags"].clone()).unwrap();
+    assert_eq!(ranges, other);
+    assert_eq!(v["scan"]["stamp"], v["odom"]["stamp"]);
+    let pose: Vec<f64> = serde_json::from_value(v["odom"]["pose"].clone()).unwrap();
+    let map = Path::new(env!("CARGO_MANIFEST_DIR"))
+        .join("configs/tracks/paddock_esses/paddock_esses_map.yaml");
+    let o = Command::new(exe())
+        .args([
+            "sim",
+            "scan",
+            "--map",
+            map.to_str().unwrap(),
+            "--pose",
+            &format!("{},{},{}", pose[0], pose[1], pose[2]),
+        ])
+        .output()
+        .unwrap();
+    let want: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let want: Vec<f64> = serde_json::from_value(want["ranges"].clone()).unwrap();
+    assert_eq!(ranges.len(), 1080);
+    let close = ranges
+        .iter()
+        .zip(&want)
+        .filter(|(a, b)| (*a - *b).abs() < 1e-3)
+        .count();
+    assert!(
+        close >= 1075,
+        "{close} of 1080 beams match the arena's scan"
+    );
+}
+
+#[test]
+fn ftg_drives_spielberg_like_the_paper() {
+    let shared =
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/tracks/Spielberg/Spielberg_map.yaml");
+    if !shared.exists() {
+        eprintln!("SKIP: ../shared/tracks is absent");
+        return;
+    }
+    let out = tmpdir("spielberg");
+    let track = shared.to_str().unwrap();
+    let o = wait(
+        race(
+            &[
+                "--agents",
+                "ftg",
+                "--laps",
+                "2",
+                "--track",
+                track,
+                "--noise-std",
+                "0",
+                "--mode",
+                "lockstep",
+            ],
+            &out,
+        ),
+        Duration::from_secs(300),
+    );
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = results(&out);
+    let c = car(&r, "car1");
+    assert_eq!(c["collisions"], 0, "{c}");
+    let laps: Vec<f64> = serde_json::from_value(c["lap_times"].clone()).unwrap();
+    assert_eq!(laps.len(), 2);
+    for lap in laps {
+        assert!((lap - 71.2).abs() <= 0.03 * 71.2, "lap {lap} s vs 71.2 s");
+    }
+}
