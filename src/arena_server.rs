@@ -35,6 +35,8 @@ pub struct ArenaOptions {
     pub progress: bool,
     /// Set to end the race early (Ctrl-C); results and log are still written.
     pub stop: Arc<AtomicBool>,
+    /// Write race.mcap (benchmarks turn it off to time the loop alone).
+    pub log: bool,
 }
 
 /// Per-car bookkeeping of the process (the simulator keeps the rest).
@@ -138,7 +140,7 @@ pub fn run(cfg: &RaceConfig, opts: &ArenaOptions) -> Result<serde_json::Value> {
         .map_err(zerr)?;
     let car_index = |key: &str| keys::car_of(key).and_then(|c| names.iter().position(|n| n == c));
     let mut links = vec![CarLink::default(); n];
-    let mut log = RaceLog::create(&opts.out.join("race.mcap"))?;
+    let mut log = RaceLog::create(&opts.out.join("race.mcap"), opts.log)?;
     log.write_map(&track)?;
 
     // Wait for every car's agent.
@@ -184,6 +186,8 @@ pub fn run(cfg: &RaceConfig, opts: &ArenaOptions) -> Result<serde_json::Value> {
     let tick_period = Duration::from_nanos(dt_ns);
     let lidar = cfg.lidar;
     let mut events: Vec<Event> = Vec::new();
+    let mut round_trips: Vec<f64> = Vec::new();
+    let loop_start = Instant::now();
     while !race.is_over() {
         if opts.stop.load(Ordering::Relaxed) {
             break;
@@ -202,6 +206,7 @@ pub fn run(cfg: &RaceConfig, opts: &ArenaOptions) -> Result<serde_json::Value> {
             }
         }
         // Publish odometry then scan of every racing car.
+        let mut sent = vec![None; n];
         for i in 0..n {
             if race.status(i) != arena::race::CarStatus::Racing {
                 continue;
@@ -238,6 +243,7 @@ pub fn run(cfg: &RaceConfig, opts: &ArenaOptions) -> Result<serde_json::Value> {
                 intensities: Vec::new(),
             };
             let bytes = scan.encode();
+            sent[i] = Some(Instant::now());
             scan_pubs[i].put(bytes.clone()).wait().map_err(zerr)?;
             log.write(
                 &format!("/{}/scan", names[i]),
@@ -297,6 +303,9 @@ pub fn run(cfg: &RaceConfig, opts: &ArenaOptions) -> Result<serde_json::Value> {
                         speed: d.speed as f64,
                     };
                     answered[i] = true;
+                    if let Some(t) = sent[i] {
+                        round_trips.push(t.elapsed().as_secs_f64() * 1e6);
+                    }
                     log.write(
                         &format!("/{}/drive", names[i]),
                         msgs::ACKERMANN_DRIVE_STAMPED,
@@ -363,7 +372,22 @@ pub fn run(cfg: &RaceConfig, opts: &ArenaOptions) -> Result<serde_json::Value> {
         json!({"event": "end", "time": race.time(), "reason": reason}),
     )?;
     progress.finish();
-    let results = results_json(cfg, &track.name, &race, &links);
+    let loop_seconds = loop_start.elapsed().as_secs_f64();
+    let mut results = results_json(cfg, &track.name, &race, &links);
+    round_trips.sort_by(f64::total_cmp);
+    let pct = |q: f64| {
+        round_trips
+            .get(((round_trips.len().max(1) - 1) as f64 * q).round() as usize)
+            .copied()
+            .unwrap_or(0.0)
+    };
+    results["timing"] = json!({
+        "ticks": race.ticks(),
+        "ticks_per_second": race.ticks() as f64 / loop_seconds.max(1e-9),
+        "real_time_factor": race.time() / loop_seconds.max(1e-9),
+        "round_trip_us_p50": pct(0.5),
+        "round_trip_us_p99": pct(0.99),
+    });
     std::fs::write(
         opts.out.join("results.json"),
         serde_json::to_string_pretty(&results)?,

@@ -57,6 +57,8 @@ enum SimCommand {
 enum BenchCommand {
     /// Simulator speed: steps per second, scan and step latency.
     Sim(bench::SimBenchArgs),
+    /// The lockstep loop over Zenoh with N FTG agent processes.
+    Loop(bench::LoopBenchArgs),
 }
 
 #[derive(Subcommand)]
@@ -146,6 +148,7 @@ fn run() -> Result<()> {
                 out: out.clone(),
                 progress: !a.quiet,
                 stop,
+                log: true,
             };
             let results = arena_server::run(&cfg, &opts)?;
             race_cmd::print_table(&results);
@@ -166,8 +169,12 @@ fn run() -> Result<()> {
                         }
                         None => Default::default(),
                     };
-                    let mut ftg = agents::ftg::Ftg::new(config);
-                    agents::runtime::run_cli(&endpoints, &a.race, &a.car, &mut ftg)
+                    agents::runtime::run_cli(
+                        &endpoints,
+                        &a.race,
+                        &a.car,
+                        Box::new(agents::ftg::Ftg::new(config)),
+                    )
                 }
                 other => anyhow::bail!("unknown agent kind {other:?} (available: ftg)"),
             }
@@ -176,6 +183,7 @@ fn run() -> Result<()> {
         Command::Sim(SimCommand::Rollout(a)) => sim::rollout(a),
         Command::Sim(SimCommand::Race(a)) => sim::demo(a),
         Command::Bench(BenchCommand::Sim(a)) => bench::sim(a),
+        Command::Bench(BenchCommand::Loop(a)) => bench::lockstep_loop(a),
         Command::Track(TrackCommand::Generate(a)) => {
             let name = a
                 .out

@@ -153,6 +153,7 @@ pub fn run(a: RaceArgs) -> Result<()> {
         out: out.clone(),
         progress: !a.quiet,
         stop,
+        log: true,
     };
     let results = arena_server::run(&cfg, &opts)?;
     drop(children);

@@ -16,7 +16,8 @@ use wire::msgs;
 const FLUSH_EVERY: Duration = Duration::from_secs(1);
 
 pub struct RaceLog {
-    writer: mcap::Writer<BufWriter<File>>,
+    /// None: logging is off and every write is a no-op.
+    writer: Option<mcap::Writer<BufWriter<File>>>,
     channels: HashMap<String, u16>,
     schemas: HashMap<&'static str, u16>,
     sequence: u32,
@@ -24,14 +25,18 @@ pub struct RaceLog {
 }
 
 impl RaceLog {
-    pub fn create(path: &Path) -> Result<Self> {
-        let file =
-            File::create(path).with_context(|| format!("{}: cannot create", path.display()))?;
-        let opts = mcap::WriteOptions::new()
-            .compression(Some(mcap::Compression::Zstd))
-            .chunk_size(Some(1 << 20))
-            .profile("ros2");
-        let writer = mcap::Writer::with_options(BufWriter::new(file), opts)?;
+    pub fn create(path: &Path, enabled: bool) -> Result<Self> {
+        let writer = if enabled {
+            let file =
+                File::create(path).with_context(|| format!("{}: cannot create", path.display()))?;
+            let opts = mcap::WriteOptions::new()
+                .compression(Some(mcap::Compression::Zstd))
+                .chunk_size(Some(1 << 20))
+                .profile("ros2");
+            Some(mcap::Writer::with_options(BufWriter::new(file), opts)?)
+        } else {
+            None
+        };
         Ok(Self {
             writer,
             channels: HashMap::new(),
@@ -39,32 +44,6 @@ impl RaceLog {
             sequence: 0,
             last_flush: Instant::now(),
         })
-    }
-
-    fn channel(&mut self, topic: &str, type_name: &'static str) -> Result<u16> {
-        if let Some(&id) = self.channels.get(topic) {
-            return Ok(id);
-        }
-        let id = if type_name == "json" {
-            self.writer
-                .add_channel(0, topic, "json", &BTreeMap::new())?
-        } else {
-            let schema = match self.schemas.get(type_name) {
-                Some(&s) => s,
-                None => {
-                    let def = msgs::definition(type_name).expect("known type");
-                    let s = self
-                        .writer
-                        .add_schema(type_name, "ros2msg", def.as_bytes())?;
-                    self.schemas.insert(type_name, s);
-                    s
-                }
-            };
-            self.writer
-                .add_channel(schema, topic, "cdr", &BTreeMap::new())?
-        };
-        self.channels.insert(topic.to_string(), id);
-        Ok(id)
     }
 
     /// Writes one message at sim time `t_ns` (log and publish time).
@@ -75,7 +54,30 @@ impl RaceLog {
         t_ns: u64,
         data: &[u8],
     ) -> Result<()> {
-        let channel_id = self.channel(topic, type_name)?;
+        let Some(writer) = self.writer.as_mut() else {
+            return Ok(());
+        };
+        let channel_id = match self.channels.get(topic) {
+            Some(&id) => id,
+            None => {
+                let id = if type_name == "json" {
+                    writer.add_channel(0, topic, "json", &BTreeMap::new())?
+                } else {
+                    let schema = match self.schemas.get(type_name) {
+                        Some(&s) => s,
+                        None => {
+                            let def = msgs::definition(type_name).expect("known type");
+                            let s = writer.add_schema(type_name, "ros2msg", def.as_bytes())?;
+                            self.schemas.insert(type_name, s);
+                            s
+                        }
+                    };
+                    writer.add_channel(schema, topic, "cdr", &BTreeMap::new())?
+                };
+                self.channels.insert(topic.to_string(), id);
+                id
+            }
+        };
         self.sequence = self.sequence.wrapping_add(1);
         let header = mcap::records::MessageHeader {
             channel_id,
@@ -83,9 +85,9 @@ impl RaceLog {
             log_time: t_ns,
             publish_time: t_ns,
         };
-        self.writer.write_to_known_channel(&header, data)?;
+        writer.write_to_known_channel(&header, data)?;
         if self.last_flush.elapsed() >= FLUSH_EVERY {
-            self.writer.flush()?;
+            writer.flush()?;
             self.last_flush = Instant::now();
         }
         Ok(())
@@ -116,7 +118,9 @@ impl RaceLog {
     }
 
     pub fn finish(mut self) -> Result<()> {
-        self.writer.finish()?;
+        if let Some(w) = self.writer.as_mut() {
+            w.finish()?;
+        }
         Ok(())
     }
 }

@@ -422,3 +422,24 @@ fn ftg_drives_spielberg_like_the_paper() {
         assert!((lap - 71.2).abs() <= 0.03 * 71.2, "lap {lap} s vs 71.2 s");
     }
 }
+
+#[test]
+fn bench_loop_prints_its_figures() {
+    let o = Command::new(exe())
+        .args(["bench", "loop", "--agents", "2", "--ticks", "300"])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    assert_eq!(v["agents"], 2);
+    assert_eq!(v["ticks"], 300);
+    for key in [
+        "round_trip_us_p50",
+        "round_trip_us_p99",
+        "policy_us_p50",
+        "ticks_per_second",
+    ] {
+        assert!(v[key].as_f64().unwrap() > 0.0, "{key}: {v}");
+    }
+    assert!(v["round_trip_us_p99"].as_f64() >= v["round_trip_us_p50"].as_f64());
+}

@@ -283,11 +283,23 @@ mod tests {
     #[test]
     fn open_space_ahead_steers_straight_and_fast() {
         let mut ftg = Ftg::new(FtgConfig::default());
-        let scan = vec![10.0f32; 1080];
+        // A corridor: the farthest ranges straight ahead (beam 540 of 1080).
+        let scan: Vec<f32> = (0..1080)
+            .map(|i| 8.0 - (i as f32 - 539.5).abs() * 0.01)
+            .collect();
         let out = ftg.compute(&scan);
-        // All beams equal: the bubble sits at the first beam, the gap is the rest.
+        // The closest point is the first kept beam: the bubble covers 30.
         assert_eq!(out.gap, (30, 810));
-        assert!(out.steer.abs() < 0.05, "{out:?}");
+        assert!(out.steer.abs() < 0.01, "{out:?}");
+        assert_eq!(out.speed, 5.0);
+    }
+
+    #[test]
+    fn equal_ranges_take_the_first_maximum_as_numpy_argmax() {
+        let mut ftg = Ftg::new(FtgConfig::default());
+        let out = ftg.compute(&vec![10.0f32; 1080]);
+        // Gap 30..810; the 400-wide average is flat from gap index 200 on.
+        assert_eq!(out.best, 230);
     }
 
     #[test]

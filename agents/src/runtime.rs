@@ -6,7 +6,7 @@
 use crate::session::{open, Endpoints};
 use anyhow::{Context, Result};
 use std::sync::atomic::{AtomicBool, Ordering};
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use wire::{keys, AckermannDriveStamped, Header, LaserScan, Odometry};
 use zenoh::bytes::Encoding;
@@ -28,7 +28,7 @@ pub struct Observation<'a> {
     pub odom: Option<&'a Odometry>,
 }
 
-pub trait Policy: Send {
+pub trait Policy: Send + 'static {
     fn act(&mut self, obs: &Observation) -> Drive;
 }
 
@@ -41,31 +41,27 @@ pub struct AgentStats {
     pub policy_us_p99: f64,
 }
 
+struct AgentState {
+    policy: Box<dyn Policy>,
+    odom: Option<Odometry>,
+    stats: AgentStats,
+    times: Vec<f64>,
+    last_input: Instant,
+    error: Option<String>,
+}
+
 /// Runs `policy` for car `car` of race `race` until the race ends, `stop` is
-/// set, or no scan arrives for `idle_timeout`.
+/// set, or no scan arrives for `idle_timeout`. The policy runs in the Zenoh
+/// subscriber's callback: a scan is answered without a thread hand-off.
 pub fn run(
     endpoints: &Endpoints,
     race: &str,
     car: &str,
-    policy: &mut dyn Policy,
+    policy: Box<dyn Policy>,
     stop: Arc<AtomicBool>,
     idle_timeout: Duration,
 ) -> Result<AgentStats> {
     let session = open(endpoints)?;
-    let _token = session
-        .liveliness()
-        .declare_token(keys::agent_token(race, car))
-        .wait()
-        .map_err(zerr)?;
-    let inputs = session
-        .declare_subscriber(format!("{}/{race}/{car}/*", keys::ROOT))
-        .allowed_origin(Locality::Remote)
-        .wait()
-        .map_err(zerr)?;
-    let events = session
-        .declare_subscriber(keys::events(race))
-        .wait()
-        .map_err(zerr)?;
     let publisher = session
         .declare_publisher(keys::drive(race, car))
         .encoding(Encoding::APPLICATION_CDR.with_schema(wire::msgs::ACKERMANN_DRIVE_STAMPED))
@@ -73,63 +69,91 @@ pub fn run(
         .express(true)
         .wait()
         .map_err(zerr)?;
-    let mut odom: Option<Odometry> = None;
-    let mut stats = AgentStats::default();
-    let mut times: Vec<f64> = Vec::new();
-    let mut last_input = Instant::now();
-    let scan_suffix = "/scan";
-    let odom_suffix = "/odom";
+    let state = Arc::new(Mutex::new(AgentState {
+        policy,
+        odom: None,
+        stats: AgentStats::default(),
+        times: Vec::new(),
+        last_input: Instant::now(),
+        error: None,
+    }));
+    let st = state.clone();
+    let frame = car.to_string();
+    let _inputs = session
+        .declare_subscriber(format!("{}/{race}/{car}/*", keys::ROOT))
+        .allowed_origin(Locality::Remote)
+        .callback(move |sample| {
+            if sample.kind() != SampleKind::Put {
+                return;
+            }
+            let mut s = st.lock().unwrap_or_else(|e| e.into_inner());
+            s.last_input = Instant::now();
+            let key = sample.key_expr().as_str();
+            let bytes = sample.payload().to_bytes();
+            if key.ends_with("/odom") {
+                match Odometry::decode(&bytes) {
+                    Ok(o) => s.odom = Some(o),
+                    Err(_) => s.stats.undecodable += 1,
+                }
+            } else if key.ends_with("/scan") {
+                let Ok(scan) = LaserScan::decode(&bytes) else {
+                    s.stats.undecodable += 1;
+                    return;
+                };
+                let t0 = Instant::now();
+                let s = &mut *s;
+                let drive = s.policy.act(&Observation {
+                    scan: &scan,
+                    odom: s.odom.as_ref(),
+                });
+                s.times.push(t0.elapsed().as_secs_f64() * 1e6);
+                let msg = AckermannDriveStamped {
+                    header: Header {
+                        stamp: scan.header.stamp,
+                        frame_id: frame.clone(),
+                    },
+                    steering_angle: drive.steer as f32,
+                    speed: drive.speed as f32,
+                    ..Default::default()
+                };
+                if let Err(e) = publisher.put(msg.encode()).wait() {
+                    s.error = Some(format!("publishing the drive: {e}"));
+                }
+                s.stats.ticks += 1;
+            }
+        })
+        .wait()
+        .map_err(zerr)?;
+    let events = session
+        .declare_subscriber(keys::events(race))
+        .wait()
+        .map_err(zerr)?;
+    let _token = session
+        .liveliness()
+        .declare_token(keys::agent_token(race, car))
+        .wait()
+        .map_err(zerr)?;
     while !stop.load(Ordering::Relaxed) {
-        if let Ok(Some(ev)) = events.try_recv() {
+        if let Some(ev) = events
+            .recv_timeout(Duration::from_millis(50))
+            .map_err(zerr)?
+        {
             if race_ended(&ev.payload().to_bytes(), car) {
                 break;
             }
         }
-        let Some(sample) = inputs
-            .recv_timeout(Duration::from_millis(100))
-            .map_err(zerr)?
-        else {
-            if last_input.elapsed() > idle_timeout {
-                tracing::info!("no input for {idle_timeout:?}: stopping");
-                break;
-            }
-            continue;
-        };
-        if sample.kind() != SampleKind::Put {
-            continue;
+        let s = state.lock().unwrap_or_else(|e| e.into_inner());
+        if let Some(e) = &s.error {
+            anyhow::bail!("{e}");
         }
-        last_input = Instant::now();
-        let key = sample.key_expr().as_str();
-        let bytes = sample.payload().to_bytes();
-        if key.ends_with(odom_suffix) {
-            match Odometry::decode(&bytes) {
-                Ok(o) => odom = Some(o),
-                Err(_) => stats.undecodable += 1,
-            }
-        } else if key.ends_with(scan_suffix) {
-            let Ok(scan) = LaserScan::decode(&bytes) else {
-                stats.undecodable += 1;
-                continue;
-            };
-            let t0 = Instant::now();
-            let drive = policy.act(&Observation {
-                scan: &scan,
-                odom: odom.as_ref(),
-            });
-            times.push(t0.elapsed().as_secs_f64() * 1e6);
-            let msg = AckermannDriveStamped {
-                header: Header {
-                    stamp: scan.header.stamp,
-                    frame_id: car.to_string(),
-                },
-                steering_angle: drive.steer as f32,
-                speed: drive.speed as f32,
-                ..Default::default()
-            };
-            publisher.put(msg.encode()).wait().map_err(zerr)?;
-            stats.ticks += 1;
+        if s.last_input.elapsed() > idle_timeout {
+            tracing::info!("no input for {idle_timeout:?}: stopping");
+            break;
         }
     }
+    drop(_inputs);
+    let mut s = state.lock().unwrap_or_else(|e| e.into_inner());
+    let mut times = std::mem::take(&mut s.times);
     times.sort_by(f64::total_cmp);
     let pct = |q: f64| {
         if times.is_empty() {
@@ -138,6 +162,7 @@ pub fn run(
             times[((times.len() - 1) as f64 * q).round() as usize]
         }
     };
+    let mut stats = s.stats.clone();
     stats.policy_us_p50 = pct(0.5);
     stats.policy_us_p99 = pct(0.99);
     Ok(stats)
@@ -164,7 +189,7 @@ pub fn run_cli(
     endpoints: &Endpoints,
     race: &str,
     car: &str,
-    policy: &mut dyn Policy,
+    policy: Box<dyn Policy>,
 ) -> Result<()> {
     anyhow::ensure!(
         keys::valid_name(race) && keys::valid_name(car),
