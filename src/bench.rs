@@ -1,9 +1,10 @@
 //! `paddock bench ...`: speed measurements printed as JSON.
 
-use crate::{builtin, sim::demo_driver};
+use crate::builtin;
+use crate::sim::{demo_driver, scripted_commands};
 use anyhow::{bail, Result};
 use arena::pursuit::PurePursuit;
-use arena::{CarSpec, Command, Lidar, LidarConfig, Race, RaceSettings, VehicleParams};
+use arena::{CarSpec, Command, Lidar, LidarConfig, Race, RaceSettings};
 use clap::Args;
 use std::sync::Arc;
 use std::time::Instant;
@@ -53,7 +54,6 @@ pub fn sim(a: SimBenchArgs) -> Result<()> {
         .collect();
     let mut race = Race::new(track.clone(), settings, specs)?;
     let drivers: Vec<PurePursuit> = (0..a.cars).map(demo_driver).collect();
-    let params = VehicleParams::default();
     let lidar = Lidar::new(lidar_cfg);
     let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
     let mut scan_buf = Vec::with_capacity(a.beams);
@@ -63,14 +63,7 @@ pub fn sim(a: SimBenchArgs) -> Result<()> {
     let mut loop_time = 0.0;
     for _ in 0..a.steps {
         let t0 = Instant::now();
-        for (i, cmd) in cmds.iter_mut().enumerate() {
-            let st = race.state(i);
-            let s = track
-                .centerline
-                .project_near(st.x, st.y, race.segment(i), 8, 3.0)
-                .s;
-            *cmd = drivers[i].command(&track.centerline, &params, &st, s);
-        }
+        scripted_commands(&race, &drivers, &mut cmds);
         let t1 = Instant::now();
         race.step(&cmds);
         let t2 = Instant::now();

@@ -135,9 +135,7 @@ fn run() -> Result<()> {
         Command::Race(a) => race_cmd::run(a),
         Command::Arena(a) => {
             let cfg = race_config::RaceConfig::load(&a.config)?;
-            let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-            let s = stop.clone();
-            ctrlc::set_handler(move || s.store(true, std::sync::atomic::Ordering::Relaxed))?;
+            let stop = race_cmd::ctrl_c_flag()?;
             let out = a.out.unwrap_or_else(sim::default_run_dir);
             let opts = arena_server::ArenaOptions {
                 endpoints: agents::session::Endpoints {

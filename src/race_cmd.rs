@@ -140,10 +140,7 @@ pub fn run(a: RaceArgs) -> Result<()> {
             .with_context(|| format!("starting the agent of {}", car.name))?;
         children.0.push(child);
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    let s = stop.clone();
-    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
-        .context("installing the Ctrl-C handler")?;
+    let stop = ctrl_c_flag()?;
     let opts = ArenaOptions {
         endpoints: Endpoints {
             listen: vec![endpoint.clone()],
@@ -164,6 +161,15 @@ pub fn run(a: RaceArgs) -> Result<()> {
         out.join("race.mcap").display()
     );
     Ok(())
+}
+
+/// A flag that Ctrl-C sets (the race then ends cleanly and keeps its log).
+pub fn ctrl_c_flag() -> Result<Arc<AtomicBool>> {
+    let stop = Arc::new(AtomicBool::new(false));
+    let s = stop.clone();
+    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
+        .context("installing the Ctrl-C handler")?;
+    Ok(stop)
 }
 
 pub fn print_table(results: &serde_json::Value) {

@@ -179,6 +179,17 @@ pub struct DemoArgs {
     out: Option<PathBuf>,
 }
 
+/// Each scripted driver's command for its car's current state.
+pub fn scripted_commands(race: &Race, drivers: &[PurePursuit], cmds: &mut [Command]) {
+    let cl = &race.track().centerline;
+    let params = VehicleParams::default();
+    for (i, cmd) in cmds.iter_mut().enumerate() {
+        let st = race.state(i);
+        let s = cl.project_near(st.x, st.y, race.segment(i), 8, 3.0).s;
+        *cmd = drivers[i].command(cl, &params, &st, s);
+    }
+}
+
 /// Scripted drivers of the demo: different lines and speeds so they race.
 pub fn demo_driver(i: usize) -> PurePursuit {
     PurePursuit {
@@ -206,14 +217,7 @@ pub fn demo(a: DemoArgs) -> Result<()> {
     let started = std::time::Instant::now();
     let mut cmds = vec![Command::default(); a.cars];
     while !race.is_over() {
-        for (i, cmd) in cmds.iter_mut().enumerate() {
-            let st = race.state(i);
-            let s = track
-                .centerline
-                .project_near(st.x, st.y, race.segment(i), 8, 3.0)
-                .s;
-            *cmd = drivers[i].command(&track.centerline, &VehicleParams::default(), &st, s);
-        }
+        scripted_commands(&race, &drivers, &mut cmds);
         for ev in race.step(&cmds) {
             if let arena::Event::Lap {
                 car, lap, lap_time, ..

@@ -443,3 +443,39 @@ fn bench_loop_prints_its_figures() {
     }
     assert!(v["round_trip_us_p99"].as_f64() >= v["round_trip_us_p50"].as_f64());
 }
+
+#[test]
+fn ctrl_c_ends_the_race_cleanly_and_keeps_the_log() {
+    let out = tmpdir("ctrlc");
+    let child = race(&["--agents", "ftg", "--laps", "5"], &out);
+    // Wait until the race has started writing its log.
+    let start = Instant::now();
+    while out
+        .join("race.mcap")
+        .metadata()
+        .map(|m| m.len())
+        .unwrap_or(0)
+        < 100_000
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "the race never started"
+        );
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    let pid = child.id().to_string();
+    assert!(Command::new("kill")
+        .args(["-INT", &pid])
+        .status()
+        .unwrap()
+        .success());
+    let o = wait(child, Duration::from_secs(30));
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = results(&out);
+    let c = car(&r, "car1");
+    assert_eq!(c["finished"], false);
+    assert!(r["sim_time"].as_f64().unwrap() > 0.0);
+    // The log was finished properly: its footer magic is in place.
+    let log = std::fs::read(out.join("race.mcap")).unwrap();
+    assert_eq!(&log[log.len() - 8..], b"\x89MCAP0\r\n");
+}
