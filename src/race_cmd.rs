@@ -33,6 +33,9 @@ pub struct RaceArgs {
     mode: Option<Mode>,
     #[arg(long)]
     seed: Option<u64>,
+    /// Sim seconds after which the race ends.
+    #[arg(long)]
+    time_limit: Option<f64>,
     /// Also join a wider Zenoh network (e.g. a router).
     #[arg(long)]
     connect: Vec<String>,
@@ -84,6 +87,12 @@ pub fn build_config(a: &RaceArgs) -> Result<RaceConfig> {
     }
     if let Some(s) = a.seed {
         cfg.seed = s;
+    }
+    if let Some(t) = a.time_limit {
+        if !(t.is_finite() && t > 0.0) {
+            bail!("--time-limit must be > 0");
+        }
+        cfg.time_limit = t;
     }
     cfg.validate()?;
     Ok(cfg)

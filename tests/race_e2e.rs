@@ -479,3 +479,29 @@ fn ctrl_c_ends_the_race_cleanly_and_keeps_the_log() {
     let log = std::fs::read(out.join("race.mcap")).unwrap();
     assert_eq!(&log[log.len() - 8..], b"\x89MCAP0\r\n");
 }
+
+#[test]
+fn a_realtime_race_ticks_on_the_wall_clock() {
+    let out = tmpdir("realtime");
+    let started = Instant::now();
+    let o = wait(
+        race(
+            &["--agents", "ftg", "--mode", "realtime", "--time-limit", "2"],
+            &out,
+        ),
+        Duration::from_secs(60),
+    );
+    let wall = started.elapsed().as_secs_f64();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let r = results(&out);
+    assert_eq!(r["mode"], "realtime");
+    assert!((r["sim_time"].as_f64().unwrap() - 2.0).abs() < 0.02, "{r}");
+    // Two sim seconds take at least two wall seconds (plus start-up).
+    assert!(wall >= 2.0, "{wall} s");
+    let c = car(&r, "car1");
+    assert!(
+        c["progress_m"].as_f64().unwrap() > 3.0,
+        "the car did not drive: {c}"
+    );
+    assert_eq!(c["missed_deadlines"], 0);
+}
