@@ -8,6 +8,13 @@ use std::process::{Child, Command, Output, Stdio};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
 
+/// The races of this file run one at a time: on a 2-core machine, several
+/// arenas and their agents at once could miss lockstep deadlines.
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 fn exe() -> &'static str {
     env!("CARGO_BIN_EXE_paddock")
 }
@@ -84,6 +91,7 @@ fn python(modules: &[&str]) -> Option<&'static str> {
 
 #[test]
 fn the_default_race_finishes_with_every_lap_counted() {
+    let _serial = serial();
     let out = tmpdir("default");
     let o = wait(race(&[], &out), Duration::from_secs(240));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
@@ -118,6 +126,7 @@ fn the_default_race_finishes_with_every_lap_counted() {
 
 #[test]
 fn a_python_agent_completes_a_lockstep_race() {
+    let _serial = serial();
     let Some(py) = python(&["zenoh", "numpy"]) else {
         return;
     };
@@ -167,6 +176,7 @@ fn a_python_agent_completes_a_lockstep_race() {
 
 #[test]
 fn killing_an_agent_retires_its_car_and_the_race_still_ends() {
+    let _serial = serial();
     let out = tmpdir("kill");
     let port = free_port();
     let arena = race(
@@ -241,6 +251,7 @@ fn client(port: u16) -> zenoh::Config {
 
 #[test]
 fn garbage_and_nan_drive_commands_are_counted_and_ignored_and_the_log_decodes() {
+    let _serial = serial();
     let out = tmpdir("garbage");
     let port = free_port();
     let arena = race(
@@ -386,6 +397,7 @@ fn garbage_and_nan_drive_commands_are_counted_and_ignored_and_the_log_decodes() 
 
 #[test]
 fn ftg_drives_spielberg_like_the_paper() {
+    let _serial = serial();
     let shared =
         Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/tracks/Spielberg/Spielberg_map.yaml");
     if !shared.exists() {
@@ -425,6 +437,7 @@ fn ftg_drives_spielberg_like_the_paper() {
 
 #[test]
 fn bench_loop_prints_its_figures() {
+    let _serial = serial();
     let o = Command::new(exe())
         .args(["bench", "loop", "--agents", "2", "--ticks", "300"])
         .output()
@@ -446,6 +459,7 @@ fn bench_loop_prints_its_figures() {
 
 #[test]
 fn ctrl_c_ends_the_race_cleanly_and_keeps_the_log() {
+    let _serial = serial();
     let out = tmpdir("ctrlc");
     let child = race(&["--agents", "ftg", "--laps", "5"], &out);
     // Wait until the race has started writing its log.
@@ -482,6 +496,7 @@ fn ctrl_c_ends_the_race_cleanly_and_keeps_the_log() {
 
 #[test]
 fn a_realtime_race_ticks_on_the_wall_clock() {
+    let _serial = serial();
     let out = tmpdir("realtime");
     let started = Instant::now();
     let o = wait(
