@@ -135,20 +135,13 @@ fn run() -> Result<()> {
         Command::Race(a) => race_cmd::run(a),
         Command::Arena(a) => {
             let cfg = race_config::RaceConfig::load(&a.config)?;
-            let stop = race_cmd::ctrl_c_flag()?;
             let out = a.out.unwrap_or_else(sim::default_run_dir);
-            let opts = arena_server::ArenaOptions {
-                endpoints: agents::session::Endpoints {
-                    listen: a.listen,
-                    connect: a.connect,
-                    mode: None,
-                },
-                out: out.clone(),
-                progress: !a.quiet,
-                stop,
-                log: true,
+            let endpoints = agents::session::Endpoints {
+                listen: a.listen,
+                connect: a.connect,
+                mode: None,
             };
-            let results = arena_server::run(&cfg, &opts)?;
+            let results = race_cmd::run_arena(&cfg, endpoints, &out, a.quiet)?;
             race_cmd::print_table(&results);
             println!("results: {}", out.join("results.json").display());
             Ok(())

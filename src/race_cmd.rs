@@ -149,21 +149,14 @@ pub fn run(a: RaceArgs) -> Result<()> {
             .with_context(|| format!("starting the agent of {}", car.name))?;
         children.0.push(child);
     }
-    let stop = ctrl_c_flag()?;
-    let opts = ArenaOptions {
-        endpoints: Endpoints {
-            listen: vec![endpoint.clone()],
-            connect: a.connect.clone(),
-            mode: None,
-        },
-        out: out.clone(),
-        progress: !a.quiet,
-        stop,
-        log: true,
+    let endpoints = Endpoints {
+        listen: vec![endpoint.clone()],
+        connect: a.connect.clone(),
+        mode: None,
     };
-    let results = arena_server::run(&cfg, &opts)?;
+    let results = run_arena(&cfg, endpoints, &out, a.quiet);
     drop(children);
-    print_table(&results);
+    print_table(&results?);
     println!(
         "results: {}\nlog:     {}",
         out.join("results.json").display(),
@@ -172,8 +165,26 @@ pub fn run(a: RaceArgs) -> Result<()> {
     Ok(())
 }
 
+/// Runs the arena of `cfg` in this process until the race ends or Ctrl-C,
+/// writing results.json and race.mcap to `out`.
+pub fn run_arena(
+    cfg: &RaceConfig,
+    endpoints: Endpoints,
+    out: &std::path::Path,
+    quiet: bool,
+) -> Result<serde_json::Value> {
+    let opts = ArenaOptions {
+        endpoints,
+        out: out.to_path_buf(),
+        progress: !quiet,
+        stop: ctrl_c_flag()?,
+        log: true,
+    };
+    arena_server::run(cfg, &opts)
+}
+
 /// A flag that Ctrl-C sets (the race then ends cleanly and keeps its log).
-pub fn ctrl_c_flag() -> Result<Arc<AtomicBool>> {
+fn ctrl_c_flag() -> Result<Arc<AtomicBool>> {
     let stop = Arc::new(AtomicBool::new(false));
     let s = stop.clone();
     ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))

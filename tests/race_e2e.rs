@@ -61,6 +61,23 @@ fn wait(mut child: Child, limit: Duration) -> Output {
     child.wait_with_output().unwrap()
 }
 
+/// One lap of paddock_esses with these agents, arena listening on `port`.
+fn one_lap_race(agents: &str, port: u16, out: &Path) -> Child {
+    race(
+        &[
+            "--agents",
+            agents,
+            "--laps",
+            "1",
+            "--track",
+            "paddock_esses",
+            "--port",
+            &port.to_string(),
+        ],
+        out,
+    )
+}
+
 fn race(args: &[&str], out: &Path) -> Child {
     Command::new(exe())
         .arg("race")
@@ -132,19 +149,7 @@ fn a_python_agent_completes_a_lockstep_race() {
     };
     let out = tmpdir("python");
     let port = free_port();
-    let arena = race(
-        &[
-            "--agents",
-            "external",
-            "--laps",
-            "1",
-            "--track",
-            "paddock_esses",
-            "--port",
-            &port.to_string(),
-        ],
-        &out,
-    );
+    let arena = one_lap_race("external", port, &out);
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/python/ftg_agent.py");
     let agent = Command::new(py)
         .arg(script)
@@ -179,19 +184,7 @@ fn killing_an_agent_retires_its_car_and_the_race_still_ends() {
     let _serial = serial();
     let out = tmpdir("kill");
     let port = free_port();
-    let arena = race(
-        &[
-            "--agents",
-            "ftg,external",
-            "--laps",
-            "1",
-            "--track",
-            "paddock_esses",
-            "--port",
-            &port.to_string(),
-        ],
-        &out,
-    );
+    let arena = one_lap_race("ftg,external", port, &out);
     let mut victim = Command::new(exe())
         .args([
             "agent",
