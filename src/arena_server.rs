@@ -211,37 +211,11 @@ pub fn run(cfg: &RaceConfig, opts: &ArenaOptions) -> Result<serde_json::Value> {
             if race.status(i) != arena::race::CarStatus::Racing {
                 continue;
             }
-            let od = race.odometry(i);
-            let odom = Odometry {
-                header: Header {
-                    stamp,
-                    frame_id: "map".into(),
-                },
-                child_frame_id: names[i].clone(),
-                position: [od.x, od.y, 0.0],
-                orientation: Odometry::quaternion_from_yaw(od.yaw),
-                linear: [od.vx, od.vy, 0.0],
-                angular: [0.0, 0.0, od.yaw_rate],
-                ..Default::default()
-            };
+            let odom = odom_message(&race, i, stamp);
             let bytes = odom.encode();
             odom_pubs[i].put(bytes.clone()).wait().map_err(zerr)?;
             log.write(&format!("/{}/odom", names[i]), msgs::ODOMETRY, t_ns, &bytes)?;
-            let scan = LaserScan {
-                header: Header {
-                    stamp,
-                    frame_id: format!("{}/laser", names[i]),
-                },
-                angle_min: lidar.angle_min() as f32,
-                angle_max: (lidar.angle_min() + lidar.fov) as f32,
-                angle_increment: lidar.angle_increment() as f32,
-                time_increment: 0.0,
-                scan_time: (dt_ns as f64 * 1e-9) as f32,
-                range_min: 0.0,
-                range_max: lidar.max_range as f32,
-                ranges: race.scan(i).to_vec(),
-                intensities: Vec::new(),
-            };
+            let scan = scan_message(&race, &lidar, i, stamp, dt_ns);
             let bytes = scan.encode();
             sent[i] = Some(Instant::now());
             scan_pubs[i].put(bytes.clone()).wait().map_err(zerr)?;
@@ -473,4 +447,46 @@ fn results_json(
             "missed_deadlines": l.missed, "rejected_commands": r.rejected_commands, "progress_m": r.progress,
         })).collect::<Vec<_>>(),
     })
+}
+
+/// Car `i`'s odometry message at `stamp` (frame `map`, child the car's name).
+pub fn odom_message(race: &arena::Race, i: usize, stamp: Time) -> Odometry {
+    let od = race.odometry(i);
+    Odometry {
+        header: Header {
+            stamp,
+            frame_id: "map".into(),
+        },
+        child_frame_id: race.car_name(i).to_string(),
+        position: [od.x, od.y, 0.0],
+        orientation: Odometry::quaternion_from_yaw(od.yaw),
+        linear: [od.vx, od.vy, 0.0],
+        angular: [0.0, 0.0, od.yaw_rate],
+        ..Default::default()
+    }
+}
+
+/// Car `i`'s latest scan as a LaserScan at `stamp`.
+pub fn scan_message(
+    race: &arena::Race,
+    lidar: &arena::LidarConfig,
+    i: usize,
+    stamp: Time,
+    dt_ns: u64,
+) -> LaserScan {
+    LaserScan {
+        header: Header {
+            stamp,
+            frame_id: format!("{}/laser", race.car_name(i)),
+        },
+        angle_min: lidar.angle_min() as f32,
+        angle_max: (lidar.angle_min() + lidar.fov) as f32,
+        angle_increment: lidar.angle_increment() as f32,
+        time_increment: 0.0,
+        scan_time: (dt_ns as f64 * 1e-9) as f32,
+        range_min: 0.0,
+        range_max: lidar.max_range as f32,
+        ranges: race.scan(i).to_vec(),
+        intensities: Vec::new(),
+    }
 }

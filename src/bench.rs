@@ -216,3 +216,149 @@ pub fn lockstep_loop(a: LoopBenchArgs) -> Result<()> {
     );
     Ok(())
 }
+
+#[derive(Args)]
+pub struct PolicyBenchArgs {
+    /// ftg, pinp, attnp or resmlp.
+    #[arg(long)]
+    kind: String,
+    /// Time the policy with the CBF filter.
+    #[arg(long)]
+    cbf: bool,
+    /// Weights (default: a freshly initialised model of the published size).
+    #[arg(long)]
+    weights: Option<std::path::PathBuf>,
+    #[arg(long)]
+    prior_weights: Option<std::path::PathBuf>,
+    #[arg(long, default_value_t = 2000)]
+    ticks: usize,
+    /// Track the simulated scans come from (FTG drives it).
+    #[arg(long, default_value = builtin::DEFAULT_TRACK)]
+    track: String,
+    /// CBF parameters as JSON (e.g. {"solver": "clarabel"}).
+    #[arg(long)]
+    cbf_params: Option<String>,
+}
+
+/// Scans and odometry of one FTG car driving `track` for `ticks` ticks.
+fn simulated_observations(
+    track: &str,
+    ticks: usize,
+) -> Result<Vec<(wire::LaserScan, wire::Odometry)>> {
+    let track = Arc::new(builtin::resolve_track(track)?);
+    let settings = RaceSettings {
+        laps: 1000,
+        time_limit: 1e9,
+        ..RaceSettings::default()
+    };
+    let lidar = settings.lidar;
+    let mut race = Race::new(track, settings, vec![CarSpec::new("car1")])?;
+    let mut ftg = agents::ftg::Ftg::new(Default::default());
+    let dt_ns = 10_000_000;
+    let mut obs = Vec::with_capacity(ticks);
+    for t in 0..ticks as u64 {
+        let stamp = wire::Time::from_tick(t, dt_ns);
+        let scan = crate::arena_server::scan_message(&race, &lidar, 0, stamp, dt_ns);
+        let odom = crate::arena_server::odom_message(&race, 0, stamp);
+        let out = ftg.compute(&scan.ranges);
+        obs.push((scan, odom));
+        race.step(&[Command {
+            steer: out.steer,
+            speed: out.speed,
+        }]);
+    }
+    Ok(obs)
+}
+
+/// Per-tick compute of a policy (preprocess + prior + network + CBF) on
+/// simulated scans, one thread, batch 1; and the CBF alone, closed form and
+/// clarabel, on the same scans.
+pub fn policy(a: PolicyBenchArgs) -> Result<()> {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+    if a.ticks == 0 {
+        bail!("--ticks must be at least 1");
+    }
+    let obs = simulated_observations(&a.track, a.ticks)?;
+    let mut tmp = None;
+    let weights = match (&a.weights, a.kind.as_str()) {
+        (Some(w), _) => Some(w.clone()),
+        (None, "ftg") => None,
+        (None, k) => {
+            let kind: agents::models::ModelKind = k.parse().map_err(anyhow::Error::msg)?;
+            let m = agents::models::Model::new(agents::models::ModelConfig::new(kind))?;
+            let p = std::env::temp_dir()
+                .join(format!("paddock-bench-{}.safetensors", std::process::id()));
+            m.save(&p)?;
+            tmp = Some(p.clone());
+            Some(p)
+        }
+    };
+    let args = crate::agent_cmd::PolicyArgs {
+        weights: weights.clone(),
+        prior_weights: a.prior_weights.clone(),
+        cbf: a.cbf,
+        cbf_params: a.cbf_params.clone(),
+        ..Default::default()
+    };
+    let mut policy = crate::agent_cmd::build_policy(&a.kind, &args);
+    if let Some(p) = tmp {
+        std::fs::remove_file(p).ok();
+    }
+    let policy = policy.as_mut().map_err(|e| anyhow::anyhow!("{e:#}"))?;
+    let mut times = Vec::with_capacity(obs.len());
+    for (scan, odom) in &obs {
+        let o = agents::Observation {
+            scan,
+            odom: Some(odom),
+        };
+        let t0 = Instant::now();
+        let d = agents::runtime::decide(policy.as_mut(), &o);
+        times.push(t0.elapsed().as_secs_f64() * 1e6);
+        std::hint::black_box(d);
+    }
+    // The CBF alone, on FTG's steering for the same scans.
+    let cbf_times = |solver: agents::cbf::CbfSolver| {
+        let mut cbf = agents::cbf::Cbf::new(agents::cbf::CbfConfig {
+            solver,
+            ..Default::default()
+        });
+        let mut ftg = agents::ftg::Ftg::new(Default::default());
+        let mut t = Vec::with_capacity(obs.len());
+        for (scan, odom) in &obs {
+            let raw = ftg.compute(&scan.ranges).steer;
+            let t0 = Instant::now();
+            let f = cbf.filter(
+                &scan.ranges,
+                scan.angle_min,
+                scan.angle_increment,
+                odom.linear[0],
+                raw,
+            );
+            t.push(t0.elapsed().as_secs_f64() * 1e6);
+            std::hint::black_box(f);
+        }
+        (percentile(&mut t, 0.5), cbf.changed)
+    };
+    let (cf_us, cf_changed) = cbf_times(agents::cbf::CbfSolver::ClosedForm);
+    let (cl_us, cl_changed) = cbf_times(agents::cbf::CbfSolver::Clarabel);
+    let report = policy.report();
+    println!(
+        "{}",
+        serde_json::json!({
+            "kind": a.kind,
+            "cbf": a.cbf,
+            "us_p50": percentile(&mut times, 0.5),
+            "us_p99": percentile(&mut times, 0.99),
+            "ticks": obs.len(),
+            "threads": 1,
+            "weights": weights.map(|w| w.display().to_string()).unwrap_or_else(|| if a.kind == "ftg" { "none".into() } else { "fresh init".into() }),
+            "cbf_closed_form_us_p50": cf_us,
+            "cbf_clarabel_us_p50": cl_us,
+            "cbf_changed": {"closed_form": cf_changed, "clarabel": cl_changed},
+            "policy": report,
+        })
+    );
+    Ok(())
+}

@@ -1,8 +1,10 @@
 //! `paddock`: the one command-line interface of Paddock.
 
+mod agent_cmd;
 mod arena_server;
 mod bench;
 mod builtin;
+mod model_cmd;
 mod progress;
 mod race_cmd;
 mod race_config;
@@ -31,7 +33,10 @@ enum Command {
     /// Runs the arena process of a race config.
     Arena(ArenaArgs),
     /// Runs an agent process that drives one car.
-    Agent(AgentArgs),
+    Agent(agent_cmd::AgentArgs),
+    /// Model tools.
+    #[command(subcommand)]
+    Model(ModelCommand),
     /// Simulator conformance tools and the in-process demo race.
     #[command(subcommand)]
     Sim(SimCommand),
@@ -54,11 +59,19 @@ enum SimCommand {
 }
 
 #[derive(Subcommand)]
+enum ModelCommand {
+    /// Runs a checkpoint on cases in the layout of reference_model_parity.json.
+    Predict(model_cmd::PredictArgs),
+}
+
+#[derive(Subcommand)]
 enum BenchCommand {
     /// Simulator speed: steps per second, scan and step latency.
     Sim(bench::SimBenchArgs),
     /// The lockstep loop over Zenoh with N FTG agent processes.
     Loop(bench::LoopBenchArgs),
+    /// Per-tick compute of a policy on simulated scans, and of the CBF alone.
+    Policy(bench::PolicyBenchArgs),
 }
 
 #[derive(Subcommand)]
@@ -84,23 +97,6 @@ struct ArenaArgs {
     out: Option<PathBuf>,
     #[arg(long)]
     quiet: bool,
-}
-
-#[derive(Args)]
-struct AgentArgs {
-    /// The policy: ftg.
-    kind: String,
-    #[arg(long)]
-    race: String,
-    #[arg(long)]
-    car: String,
-    #[arg(long)]
-    connect: Vec<String>,
-    #[arg(long)]
-    listen: Vec<String>,
-    /// Policy parameters as JSON (for ftg: the FtgConfig fields).
-    #[arg(long)]
-    params: Option<String>,
 }
 
 #[derive(Args)]
@@ -146,35 +142,14 @@ fn run() -> Result<()> {
             println!("results: {}", out.join("results.json").display());
             Ok(())
         }
-        Command::Agent(a) => {
-            let endpoints = agents::session::Endpoints {
-                listen: a.listen,
-                connect: a.connect,
-                mode: None,
-            };
-            match a.kind.as_str() {
-                "ftg" => {
-                    let config: agents::ftg::FtgConfig = match &a.params {
-                        Some(p) => {
-                            serde_json::from_str(p).map_err(|e| anyhow::anyhow!("--params: {e}"))?
-                        }
-                        None => Default::default(),
-                    };
-                    agents::runtime::run_cli(
-                        &endpoints,
-                        &a.race,
-                        &a.car,
-                        Box::new(agents::ftg::Ftg::new(config)),
-                    )
-                }
-                other => anyhow::bail!("unknown agent kind {other:?} (available: ftg)"),
-            }
-        }
+        Command::Agent(a) => agent_cmd::run(a),
+        Command::Model(ModelCommand::Predict(a)) => model_cmd::predict_cmd(a),
         Command::Sim(SimCommand::Scan(a)) => sim::scan(a),
         Command::Sim(SimCommand::Rollout(a)) => sim::rollout(a),
         Command::Sim(SimCommand::Race(a)) => sim::demo(a),
         Command::Bench(BenchCommand::Sim(a)) => bench::sim(a),
         Command::Bench(BenchCommand::Loop(a)) => bench::lockstep_loop(a),
+        Command::Bench(BenchCommand::Policy(a)) => bench::policy(a),
         Command::Track(TrackCommand::Generate(a)) => {
             let name = a
                 .out

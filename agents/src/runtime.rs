@@ -30,6 +30,24 @@ pub struct Observation<'a> {
 
 pub trait Policy: Send + 'static {
     fn act(&mut self, obs: &Observation) -> Drive;
+    /// The command that was sent for the last `act` (after any filter).
+    fn sent(&mut self, _drive: Drive) {}
+    /// Policy-specific counters for the agent's stats (JSON object or null).
+    fn report(&self) -> serde_json::Value {
+        serde_json::Value::Null
+    }
+}
+
+/// Runs `act` and tells the policy what was sent.
+pub fn decide(policy: &mut dyn Policy, obs: &Observation) -> Drive {
+    let d = policy.act(obs);
+    let d = if d.steer.is_finite() && d.speed.is_finite() {
+        d
+    } else {
+        Drive::default()
+    };
+    policy.sent(d);
+    d
 }
 
 /// Counters an agent reports when it stops.
@@ -39,6 +57,8 @@ pub struct AgentStats {
     pub undecodable: u64,
     pub policy_us_p50: f64,
     pub policy_us_p99: f64,
+    /// What the policy reports (CBF changes, model errors, ...).
+    pub policy: serde_json::Value,
 }
 
 struct AgentState {
@@ -102,10 +122,13 @@ pub fn run(
                 };
                 let t0 = Instant::now();
                 let s = &mut *s;
-                let drive = s.policy.act(&Observation {
-                    scan: &scan,
-                    odom: s.odom.as_ref(),
-                });
+                let drive = decide(
+                    s.policy.as_mut(),
+                    &Observation {
+                        scan: &scan,
+                        odom: s.odom.as_ref(),
+                    },
+                );
                 s.times.push(t0.elapsed().as_secs_f64() * 1e6);
                 let msg = AckermannDriveStamped {
                     header: Header {
@@ -163,6 +186,7 @@ pub fn run(
         }
     };
     let mut stats = s.stats.clone();
+    stats.policy = s.policy.report();
     stats.policy_us_p50 = pct(0.5);
     stats.policy_us_p99 = pct(0.99);
     Ok(stats)

@@ -1,0 +1,274 @@
+//! The learned controllers as policies, and the CBF filter as a wrapper
+//! around any policy.
+//!
+//! Each tick (the paper's Context/Target Formulation, N_C = N_T = 1):
+//! context = step k-1 `[bins, v, omega]` with the steering sent at k-1;
+//! targets = steps k-1 and k; the command is the predictive mean at target
+//! k (z = the latent prior's mean, or a sample with `sample_z`). The
+//! PI-AttNP's control prior at the targets is `[steer at k-1, g(k)]`. On the
+//! first tick the context is the current step with steering 0. Res-MLP maps
+//! step k alone. The steering is clipped to max_steer; speed follows the
+//! paper's rule on the (filtered) steering.
+
+use crate::cbf::{Cbf, CbfConfig};
+use crate::ftg::SpeedConfig;
+use crate::models::fast::{FastNp, FastPrior, FastResMlp};
+use crate::models::{ControlPrior, Model, ModelKind, Net};
+use crate::preprocess::{self, Features, Preprocessor};
+use crate::runtime::{Drive, Observation, Policy};
+use anyhow::{bail, Result};
+use rand::SeedableRng;
+use rand_distr::{Distribution, StandardNormal};
+
+/// v and omega from the odometry (0 before the first one).
+pub fn velocities(obs: &Observation) -> (f32, f32) {
+    obs.odom
+        .map(|o| (o.linear[0] as f32, o.angular[2] as f32))
+        .unwrap_or((0.0, 0.0))
+}
+
+/// A model's batch-1 plan (see [`crate::models::fast`]).
+enum Plan {
+    Np(FastNp),
+    ResMlp(FastResMlp),
+}
+
+fn plan(model: &Model) -> Result<Plan> {
+    Ok(match &model.net {
+        Net::Np(np) => Plan::Np(FastNp::from(np)?),
+        Net::ResMlp(m) => Plan::ResMlp(FastResMlp::from(m)?),
+        Net::Prior(_) => {
+            bail!("the prior MLP alone is not a controller: give pinp, attnp or resmlp weights")
+        }
+    })
+}
+
+pub struct LearnedPolicy {
+    config: crate::models::ModelConfig,
+    plan: Plan,
+    prior: Option<FastPrior>,
+    rng: rand_chacha::ChaCha8Rng,
+    z: Vec<f32>,
+    pre: Preprocessor,
+    features: Features,
+    prev: Option<(Vec<f32>, f32)>,
+    x: Vec<f32>,
+    pub sample_z: bool,
+    pub speed: SpeedConfig,
+    pub max_steer: f64,
+    errors: u64,
+    last_error: Option<String>,
+}
+
+impl LearnedPolicy {
+    /// `prior` is required for a PI-AttNP whose control prior is `learned`.
+    pub fn new(model: Model, prior: Option<Model>) -> Result<Self> {
+        let c = model.config;
+        if c.kind == ModelKind::Prior {
+            bail!("the prior MLP alone is not a controller: give pinp, attnp or resmlp weights");
+        }
+        if c.kind == ModelKind::Pinp && c.control_prior == ControlPrior::Learned {
+            match &prior {
+                Some(p) if p.config.kind == ModelKind::Prior => {}
+                Some(p) => bail!("--prior-weights hold a {} model, not the prior MLP", p.config.kind),
+                None => bail!(
+                    "this PI-AttNP uses the learned control prior: give --prior-weights (the published np_prior_weights.pth, or a `paddock train --model prior` output)"
+                ),
+            }
+        }
+        let prior = match &prior {
+            Some(Model {
+                net: Net::Prior(p), ..
+            }) => Some(FastPrior::from(p)?),
+            _ => None,
+        };
+        Ok(Self {
+            pre: Preprocessor::new(c.preprocess),
+            config: c,
+            plan: plan(&model)?,
+            prior,
+            rng: rand_chacha::ChaCha8Rng::seed_from_u64(0),
+            z: Vec::new(),
+            features: Features::default(),
+            prev: None,
+            x: Vec::new(),
+            sample_z: false,
+            speed: SpeedConfig::default(),
+            max_steer: 0.6981,
+            errors: 0,
+            last_error: None,
+        })
+    }
+
+    pub fn kind(&self) -> ModelKind {
+        self.config.kind
+    }
+
+    /// Seeds the latent sampling of `sample_z`.
+    pub fn seed(&mut self, seed: u64) {
+        self.rng = rand_chacha::ChaCha8Rng::seed_from_u64(seed);
+    }
+
+    /// Swaps in new weights of the same kind and inputs (between two ticks).
+    pub fn set_model(&mut self, model: &Model) -> Result<()> {
+        anyhow::ensure!(
+            model.config.kind == self.config.kind
+                && model.config.preprocess == self.config.preprocess
+                && model.config.control_prior == self.config.control_prior,
+            "new weights are a {} model with other inputs",
+            model.config.kind
+        );
+        self.plan = plan(model)?;
+        self.config = model.config;
+        Ok(())
+    }
+
+    fn control_prior(&mut self, v: f32, omega: f32) -> f32 {
+        match self.config.control_prior {
+            ControlPrior::MaxGapAngle => self.features.phi_star,
+            ControlPrior::Learned => self
+                .prior
+                .as_mut()
+                .expect("checked in new")
+                .predict(&preprocess::prior_input(&self.features, v, omega)),
+        }
+    }
+
+    /// The raw (unfiltered, unclipped) steering for this tick.
+    fn steer(&mut self, obs: &Observation) -> Result<f32> {
+        let scan = obs.scan;
+        self.pre
+            .features(
+                &scan.ranges,
+                scan.angle_min,
+                scan.angle_increment,
+                &mut self.features,
+            )
+            .map_err(anyhow::Error::msg)?;
+        let (v, omega) = velocities(obs);
+        preprocess::model_input(&self.features, v, omega, &mut self.x);
+        let with_prior = self.config.kind == ModelKind::Pinp;
+        let g = if with_prior {
+            self.control_prior(v, omega)
+        } else {
+            0.0
+        };
+        match &mut self.plan {
+            Plan::Np(np) => {
+                let (px, py) = match &self.prev {
+                    Some((x, y)) => (x.as_slice(), *y),
+                    None => (self.x.as_slice(), 0.0),
+                };
+                let lat = np.prior(px, py, self.sample_z);
+                let z = if self.sample_z {
+                    self.z.clear();
+                    for (m, s) in lat.mu.iter().zip(&lat.sigma) {
+                        let e: f32 = StandardNormal.sample(&mut self.rng);
+                        self.z.push(m + s * e);
+                    }
+                    Some(self.z.as_slice())
+                } else {
+                    None
+                };
+                Ok(np.decode(py, &self.x, g, z).0)
+            }
+            Plan::ResMlp(m) => Ok(m.predict(&self.x).0),
+        }
+    }
+}
+
+impl Policy for LearnedPolicy {
+    fn act(&mut self, obs: &Observation) -> Drive {
+        let steer = match self.steer(obs) {
+            Ok(s) if s.is_finite() => (s as f64).clamp(-self.max_steer, self.max_steer),
+            Ok(_) => {
+                self.errors += 1;
+                self.last_error = Some("the network returned a non-finite steering".into());
+                0.0
+            }
+            Err(e) => {
+                self.errors += 1;
+                self.last_error = Some(format!("{e:#}"));
+                0.0
+            }
+        };
+        Drive {
+            steer,
+            speed: self.speed.speed(steer),
+        }
+    }
+
+    /// The command actually sent (after any filter) becomes the next context.
+    fn sent(&mut self, drive: Drive) {
+        if self.features.bins.is_empty() {
+            return;
+        }
+        let prev = self.prev.get_or_insert_with(|| (Vec::new(), 0.0));
+        prev.0.clone_from(&self.x);
+        prev.1 = drive.steer as f32;
+    }
+
+    fn report(&self) -> serde_json::Value {
+        serde_json::json!({
+            "model": self.config.kind.name(),
+            "errors": self.errors,
+            "last_error": self.last_error,
+        })
+    }
+}
+
+/// Any policy with the CBF filter on its steering; the speed rule is applied
+/// again to the filtered steering.
+pub struct CbfFiltered {
+    pub inner: Box<dyn Policy>,
+    pub cbf: Cbf,
+    pub speed: SpeedConfig,
+}
+
+impl CbfFiltered {
+    pub fn new(inner: Box<dyn Policy>, config: CbfConfig, speed: SpeedConfig) -> Self {
+        Self {
+            inner,
+            cbf: Cbf::new(config),
+            speed,
+        }
+    }
+}
+
+impl Policy for CbfFiltered {
+    fn act(&mut self, obs: &Observation) -> Drive {
+        let raw = self.inner.act(obs);
+        let (v, _) = velocities(obs);
+        let s = obs.scan;
+        let f = self.cbf.filter(
+            &s.ranges,
+            s.angle_min,
+            s.angle_increment,
+            v as f64,
+            raw.steer,
+        );
+        if f.changed {
+            Drive {
+                steer: f.steer,
+                speed: self.speed.speed(f.steer),
+            }
+        } else {
+            raw
+        }
+    }
+
+    fn sent(&mut self, drive: Drive) {
+        self.inner.sent(drive);
+    }
+
+    fn report(&self) -> serde_json::Value {
+        let mut r = self.inner.report();
+        if !r.is_object() {
+            r = serde_json::json!({});
+        }
+        r["cbf_changed"] = self.cbf.changed.into();
+        r["cbf_ticks"] = self.cbf.ticks.into();
+        r["cbf_infeasible"] = self.cbf.infeasible.into();
+        r
+    }
+}

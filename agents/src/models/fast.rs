@@ -1,0 +1,455 @@
+//! Batch-1 inference plans compiled from the candle models, for the agents'
+//! per-tick compute.
+//!
+//! candle pays an allocation and a dispatch per tensor op, about 1.5 us each
+//! at batch 1: some 127 us a PI-AttNP tick, against a 50 us budget. These
+//! plans copy the same weights into plain row-major buffers and evaluate the
+//! same equations with fused loops (AVX2+FMA when the CPU has it). They
+//! are specialised to what the agents run, which makes parts of the network
+//! drop out exactly:
+//! - one context point (N_C = 1): a softmax over one score is exactly 1, so
+//!   self-attention is `out_proj(v_proj(r))` and the cross-attention's
+//!   output is the self-attended context itself (`query_proj` and the q, k
+//!   projections do not change the result);
+//! - only the target at step k is decoded (each target decodes on its own).
+//!
+//! The parity tests check every plan against the candle forward and the
+//! published outputs to 1e-5.
+
+use super::attnp::AttNp;
+use super::layers::Mlp;
+use super::prior::PriorMlp;
+use super::resmlp::ResMlp;
+use anyhow::Result;
+use candle_core::Tensor;
+use candle_nn::Linear;
+
+/// A dense layer `y = W x + b`, W row-major `[out][in]`.
+#[derive(Clone)]
+struct Dense {
+    w: Vec<f32>,
+    b: Vec<f32>,
+    inputs: usize,
+}
+
+fn tensor_vec(t: &Tensor) -> Result<Vec<f32>> {
+    Ok(t.flatten_all()?.to_vec1()?)
+}
+
+impl Dense {
+    fn from(l: &Linear) -> Result<Self> {
+        let (out, inputs) = l.weight().dims2()?;
+        let b = match l.bias() {
+            Some(b) => tensor_vec(b)?,
+            None => vec![0.0; out],
+        };
+        Ok(Self {
+            w: tensor_vec(l.weight())?,
+            b,
+            inputs,
+        })
+    }
+    /// Rows `r0..r1` of a stacked weight (e.g. v of torch's in_proj).
+    fn rows(w: &Tensor, b: &Tensor, r0: usize, r1: usize) -> Result<Self> {
+        let inputs = w.dims2()?.1;
+        Ok(Self {
+            w: tensor_vec(&w.narrow(0, r0, r1 - r0)?)?,
+            b: tensor_vec(&b.narrow(0, r0, r1 - r0)?)?,
+            inputs,
+        })
+    }
+    fn outputs(&self) -> usize {
+        self.b.len()
+    }
+    fn apply(&self, x: &[f32], y: &mut Vec<f32>) {
+        debug_assert_eq!(x.len(), self.inputs);
+        y.clear();
+        y.resize(self.outputs(), 0.0);
+        matvec(&self.w, &self.b, x, y);
+    }
+}
+
+fn matvec(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32]) {
+    #[cfg(target_arch = "x86_64")]
+    {
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            unsafe { matvec_fma(w, b, x, y) };
+            return;
+        }
+    }
+    matvec_portable(w, b, x, y)
+}
+
+#[inline(always)]
+fn dot<const FMA: bool>(a: &[f32], x: &[f32]) -> f32 {
+    let mut acc = [0f32; 16];
+    let ca = a.chunks_exact(16);
+    let cx = x.chunks_exact(16);
+    let (ra, rx) = (ca.remainder(), cx.remainder());
+    for (p, q) in ca.zip(cx) {
+        for j in 0..16 {
+            acc[j] = if FMA {
+                p[j].mul_add(q[j], acc[j])
+            } else {
+                acc[j] + p[j] * q[j]
+            };
+        }
+    }
+    let mut s: f32 = acc.iter().sum();
+    for (p, q) in ra.iter().zip(rx) {
+        s += p * q;
+    }
+    s
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+unsafe fn matvec_fma(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32]) {
+    let n = x.len();
+    for (o, yo) in y.iter_mut().enumerate() {
+        *yo = b[o] + dot::<true>(&w[o * n..(o + 1) * n], x);
+    }
+}
+
+fn matvec_portable(w: &[f32], b: &[f32], x: &[f32], y: &mut [f32]) {
+    let n = x.len();
+    for (o, yo) in y.iter_mut().enumerate() {
+        *yo = b[o] + dot::<false>(&w[o * n..(o + 1) * n], x);
+    }
+}
+
+#[derive(Clone)]
+struct Norm {
+    w: Vec<f32>,
+    b: Vec<f32>,
+}
+
+impl Norm {
+    fn from((w, b): &(Tensor, Tensor)) -> Result<Self> {
+        Ok(Self {
+            w: tensor_vec(w)?,
+            b: tensor_vec(b)?,
+        })
+    }
+    /// In place, eps 1e-5, as torch (biased variance).
+    fn apply(&self, x: &mut [f32]) {
+        let n = x.len() as f32;
+        let mean = x.iter().sum::<f32>() / n;
+        let var = x.iter().map(|v| (v - mean) * (v - mean)).sum::<f32>() / n;
+        let inv = 1.0 / (var + 1e-5).sqrt();
+        for ((v, w), b) in x.iter_mut().zip(&self.w).zip(&self.b) {
+            *v = (*v - mean) * inv * w + b;
+        }
+    }
+}
+
+fn relu(x: &mut [f32]) {
+    x.iter_mut().for_each(|v| *v = v.max(0.0));
+}
+
+fn softplus(x: f32) -> f32 {
+    x.max(0.0) + (-x.abs()).exp().ln_1p()
+}
+
+fn sigmoid(x: f32) -> f32 {
+    1.0 / (1.0 + (-x).exp())
+}
+
+#[derive(Clone)]
+struct FastMlp(Dense, Dense);
+
+impl FastMlp {
+    fn from(m: &Mlp) -> Result<Self> {
+        Ok(Self(Dense::from(&m.to_hidden)?, Dense::from(&m.out)?))
+    }
+    fn apply(&self, x: &[f32], hidden: &mut Vec<f32>, y: &mut Vec<f32>) {
+        self.0.apply(x, hidden);
+        relu(hidden);
+        self.1.apply(hidden, y);
+    }
+}
+
+/// Scratch buffers of the plans.
+#[derive(Default, Clone)]
+struct Scratch {
+    a: Vec<f32>,
+    b: Vec<f32>,
+    c: Vec<f32>,
+    h: Vec<f32>,
+}
+
+/// `[bins, v, omega]` -> `[bins, vel_emb]` into `out`.
+fn embed(vel: &FastMlp, bins: usize, vel_max: f32, x: &[f32], s: &mut Scratch, out: &mut Vec<f32>) {
+    let v = [x[bins] / vel_max, x[bins + 1] / vel_max];
+    vel.apply(&v, &mut s.h, &mut s.c);
+    out.clear();
+    out.extend_from_slice(&x[..bins]);
+    out.extend_from_slice(&s.c);
+}
+
+/// The AttNP / PI-AttNP for one context point and one target.
+#[derive(Clone)]
+pub struct FastNp {
+    bins: usize,
+    vel_max: f32,
+    with_prior: bool,
+    vel: FastMlp,
+    combined: FastMlp,
+    v_proj: Dense,
+    out_proj: Dense,
+    ln: Norm,
+    latent: FastMlp,
+    penultimate: Dense,
+    mu: Dense,
+    log_sigma: Dense,
+    decoder: FastMlp,
+    s: Scratch,
+    cx: Vec<f32>,
+    tx: Vec<f32>,
+    rep: Vec<f32>,
+    z: Vec<f32>,
+}
+
+/// The latent prior's mean and std, for sampling.
+pub struct LatentOut<'a> {
+    pub mu: &'a [f32],
+    pub sigma: Vec<f32>,
+}
+
+impl FastNp {
+    pub fn from(np: &AttNp) -> Result<Self> {
+        let e = np.config.hidden;
+        let sa = &np.self_attn;
+        Ok(Self {
+            bins: np.config.bins,
+            vel_max: np.config.vel_max as f32,
+            with_prior: np.with_prior,
+            vel: FastMlp::from(&np.vel)?,
+            combined: FastMlp::from(&np.combined)?,
+            v_proj: Dense::rows(&sa.in_w, &sa.in_b, 2 * e, 3 * e)?,
+            out_proj: Dense::from(&sa.out)?,
+            ln: Norm::from(&(sa.ln_w.clone(), sa.ln_b.clone()))?,
+            latent: FastMlp::from(&np.latent.mlp)?,
+            penultimate: Dense::from(&np.latent.penultimate)?,
+            mu: Dense::from(&np.latent.mu)?,
+            log_sigma: Dense::from(&np.latent.log_sigma)?,
+            decoder: FastMlp::from(&np.decoder)?,
+            s: Scratch::default(),
+            cx: Vec::new(),
+            tx: Vec::new(),
+            rep: Vec::new(),
+            z: Vec::new(),
+        })
+    }
+
+    /// The latent prior from the context point `(x, y)`; its mean stays in
+    /// the plan for [`FastNp::decode`].
+    pub fn prior(&mut self, context_x: &[f32], context_y: f32, with_sigma: bool) -> LatentOut<'_> {
+        let s = &mut self.s;
+        embed(
+            &self.vel,
+            self.bins,
+            self.vel_max,
+            context_x,
+            s,
+            &mut self.cx,
+        );
+        // [y, x_emb]
+        s.a.clear();
+        s.a.push(context_y);
+        s.a.extend_from_slice(&self.cx);
+        self.latent.apply(&s.a, &mut s.h, &mut s.b); // mean over one point: itself
+        self.penultimate.apply(&s.b, &mut s.c);
+        self.mu.apply(&s.c, &mut self.z);
+        let sigma = if with_sigma {
+            self.log_sigma.apply(&s.c, &mut s.b);
+            s.b.iter().map(|&v| 0.1 + 0.9 * sigmoid(v)).collect()
+        } else {
+            Vec::new()
+        };
+        LatentOut { mu: &self.z, sigma }
+    }
+
+    /// The predictive (mean, std) at `target_x` after [`FastNp::prior`] on
+    /// the same context; `z` overrides the prior mean.
+    pub fn decode(
+        &mut self,
+        context_y: f32,
+        target_x: &[f32],
+        control_prior: f32,
+        z: Option<&[f32]>,
+    ) -> (f32, f32) {
+        let s = &mut self.s;
+        // Deterministic path: combined encoder, self-attention over one point.
+        s.a.clear();
+        s.a.push(context_y);
+        s.a.extend_from_slice(&self.cx);
+        self.combined.apply(&s.a, &mut s.h, &mut s.b); // r
+        self.v_proj.apply(&s.b, &mut s.c);
+        self.out_proj.apply(&s.c, &mut self.rep);
+        for (o, r) in self.rep.iter_mut().zip(&s.b) {
+            *o += r;
+        }
+        self.ln.apply(&mut self.rep);
+        // Decoder on [det, z, x_emb_t, (prior)].
+        embed(
+            &self.vel,
+            self.bins,
+            self.vel_max,
+            target_x,
+            s,
+            &mut self.tx,
+        );
+        s.a.clear();
+        s.a.extend_from_slice(&self.rep);
+        s.a.extend_from_slice(z.unwrap_or(&self.z));
+        s.a.extend_from_slice(&self.tx);
+        if self.with_prior {
+            s.a.push(control_prior);
+        }
+        self.decoder.apply(&s.a, &mut s.h, &mut s.b);
+        (s.b[0], 0.1 + 0.9 * softplus(s.b[1]))
+    }
+}
+
+/// The Res-MLP for one input.
+#[derive(Clone)]
+pub struct FastResMlp {
+    bins: usize,
+    vel_max: f32,
+    max_steer: f32,
+    hidden: usize,
+    vel: FastMlp,
+    input_proj: Dense,
+    input_norm: Norm,
+    blocks: Vec<(Norm, Dense, Dense)>,
+    final_norm: Norm,
+    mean: Dense,
+    log_std: Dense,
+    s: Scratch,
+    x: Vec<f32>,
+    g: Vec<f32>,
+}
+
+fn gelu_erf(x: f32) -> f32 {
+    0.5 * x * (1.0 + erf(x / std::f32::consts::SQRT_2))
+}
+
+/// erf from the Chebyshev fit of erfc in Numerical Recipes (fractional
+/// error < 1.2e-7), evaluated in f64.
+fn erf(x: f32) -> f32 {
+    let x = x as f64;
+    let z = x.abs();
+    let t = 1.0 / (1.0 + 0.5 * z);
+    let r = t
+        * (-z * z - 1.26551223
+            + t * (1.00002368
+                + t * (0.37409196
+                    + t * (0.09678418
+                        + t * (-0.18628806
+                            + t * (0.27886807
+                                + t * (-1.13520398
+                                    + t * (1.48851587 + t * (-0.82215223 + t * 0.17087277)))))))))
+            .exp();
+    (if x >= 0.0 { 1.0 - r } else { r - 1.0 }) as f32
+}
+
+impl FastResMlp {
+    pub fn from(m: &ResMlp) -> Result<Self> {
+        let c = m.config;
+        Ok(Self {
+            bins: c.bins,
+            vel_max: c.vel_max as f32,
+            max_steer: c.max_steer as f32,
+            hidden: c.hidden,
+            vel: FastMlp::from(&m.vel)?,
+            input_proj: Dense::from(&m.input_proj)?,
+            input_norm: Norm::from(&m.input_norm)?,
+            blocks: m
+                .blocks
+                .iter()
+                .map(|b| {
+                    Ok((
+                        Norm::from(&b.norm)?,
+                        Dense::from(&b.fc1)?,
+                        Dense::from(&b.fc2)?,
+                    ))
+                })
+                .collect::<Result<_>>()?,
+            final_norm: Norm::from(&m.final_norm)?,
+            mean: Dense::from(&m.mean_head)?,
+            log_std: Dense::from(&m.log_std_head)?,
+            s: Scratch::default(),
+            x: Vec::new(),
+            g: Vec::new(),
+        })
+    }
+
+    /// (mean, std) for `[bins, v, omega]`.
+    pub fn predict(&mut self, x: &[f32]) -> (f32, f32) {
+        let s = &mut self.s;
+        let mut emb = std::mem::take(&mut s.a);
+        embed(&self.vel, self.bins, self.vel_max, x, s, &mut emb);
+        self.input_proj.apply(&emb, &mut self.x);
+        s.a = emb;
+        self.input_norm.apply(&mut self.x);
+        let h = self.hidden;
+        for (norm, fc1, fc2) in &self.blocks {
+            s.b.clone_from(&self.x);
+            norm.apply(&mut s.b);
+            fc1.apply(&s.b, &mut s.c);
+            self.g.clear();
+            self.g.extend((0..h).map(|i| s.c[i] * gelu_erf(s.c[h + i])));
+            fc2.apply(&self.g, &mut s.b);
+            for (o, d) in self.x.iter_mut().zip(&s.b) {
+                *o += 0.1 * d;
+            }
+        }
+        self.final_norm.apply(&mut self.x);
+        self.mean.apply(&self.x, &mut s.b);
+        let mu = s.b[0].tanh() * self.max_steer;
+        self.log_std.apply(&self.x, &mut s.b);
+        let std = (softplus(s.b[0]) + 0.001).clamp(0.001, 0.5);
+        (mu, std)
+    }
+}
+
+/// The learned prior MLP.
+#[derive(Clone)]
+pub struct FastPrior {
+    layers: Vec<(Dense, Norm)>,
+    head: Dense,
+    max_steer: f32,
+    s: Scratch,
+}
+
+impl FastPrior {
+    pub fn from(p: &PriorMlp) -> Result<Self> {
+        Ok(Self {
+            layers: p
+                .layers
+                .iter()
+                .map(|(fc, n)| Ok((Dense::from(fc)?, Norm::from(n)?)))
+                .collect::<Result<_>>()?,
+            head: Dense::from(&p.head)?,
+            max_steer: p.config.max_steer as f32,
+            s: Scratch::default(),
+        })
+    }
+
+    pub fn predict(&mut self, input: &[f32; 4]) -> f32 {
+        let s = &mut self.s;
+        s.a.clear();
+        s.a.extend_from_slice(input);
+        for (fc, norm) in &self.layers {
+            fc.apply(&s.a, &mut s.b);
+            norm.apply(&mut s.b);
+            relu(&mut s.b);
+            std::mem::swap(&mut s.a, &mut s.b);
+        }
+        self.head.apply(&s.a, &mut s.b);
+        s.b[0].tanh() * self.max_steer
+    }
+}
