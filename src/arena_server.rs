@@ -370,7 +370,7 @@ pub fn run(cfg: &RaceConfig, opts: &ArenaOptions) -> Result<serde_json::Value> {
     Ok(results)
 }
 
-fn event_json(ev: &Event, names: &[String]) -> (serde_json::Value, usize) {
+pub fn event_json(ev: &Event, names: &[String]) -> (serde_json::Value, usize) {
     match ev {
         Event::Lap {
             car,

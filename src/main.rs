@@ -4,12 +4,14 @@ mod agent_cmd;
 mod arena_server;
 mod bench;
 mod builtin;
+mod collect;
 mod model_cmd;
 mod progress;
 mod race_cmd;
 mod race_config;
 mod racelog;
 mod sim;
+mod train_cmd;
 
 use anyhow::Result;
 use clap::{Args, Parser, Subcommand};
@@ -37,6 +39,10 @@ enum Command {
     /// Model tools.
     #[command(subcommand)]
     Model(ModelCommand),
+    /// FTG drives each track in-process; writes one race-log MCAP per track.
+    Collect(collect::CollectArgs),
+    /// Trains a learned controller on MCAP driving data.
+    Train(train_cmd::TrainArgs),
     /// Simulator conformance tools and the in-process demo race.
     #[command(subcommand)]
     Sim(SimCommand),
@@ -144,6 +150,13 @@ fn run() -> Result<()> {
         }
         Command::Agent(a) => agent_cmd::run(a),
         Command::Model(ModelCommand::Predict(a)) => model_cmd::predict_cmd(a),
+        Command::Collect(a) => collect::run(a).map(|_| ()),
+        Command::Train(a) => {
+            let s = train_cmd::run(&a)?;
+            train_cmd::print_summary(&[s]);
+            println!("weights: {}", a.out.join("weights.safetensors").display());
+            Ok(())
+        }
         Command::Sim(SimCommand::Scan(a)) => sim::scan(a),
         Command::Sim(SimCommand::Rollout(a)) => sim::rollout(a),
         Command::Sim(SimCommand::Race(a)) => sim::demo(a),

@@ -82,3 +82,17 @@ impl RaceProgress {
         }
     }
 }
+
+/// A plain counting bar on stderr (hidden when `quiet`).
+pub fn bar(len: u64, quiet: bool, prefix: &str) -> ProgressBar {
+    if quiet {
+        return ProgressBar::hidden();
+    }
+    let b = ProgressBar::with_draw_target(Some(len), ProgressDrawTarget::stderr());
+    b.set_style(
+        ProgressStyle::with_template("{prefix} {bar:30} {pos}/{len} {elapsed} {msg}")
+            .expect("valid template"),
+    );
+    b.set_prefix(prefix.to_string());
+    b
+}

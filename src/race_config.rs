@@ -40,9 +40,10 @@ impl Mode {
 #[serde(deny_unknown_fields)]
 pub struct CarConfig {
     pub name: String,
-    /// `ftg`, or `external` (an agent the user starts).
+    /// `ftg`, `pinp`, `attnp`, `resmlp`, or `external` (an agent the user starts).
     pub agent: String,
-    /// Agent parameters (for `ftg`: the FtgConfig fields).
+    /// Agent parameters: `weights`, `prior_weights`, `cbf`, `cbf_params`,
+    /// `sample_z`, `speed`; for `ftg` also the FtgConfig fields.
     #[serde(default)]
     pub params: toml::Table,
     /// Vehicle parameter overrides for this car.
@@ -143,9 +144,17 @@ impl RaceConfig {
             if !names.insert(&c.name) {
                 bail!("cars: name {:?} is used twice", c.name);
             }
-            if !["ftg", "external"].contains(&c.agent.as_str()) {
+            if c.agent != "external" && !crate::agent_cmd::KINDS.contains(&c.agent.as_str()) {
                 bail!(
-                    "cars: {}: unknown agent {:?} (expected ftg or external)",
+                    "cars: {}: unknown agent {:?} (expected {} or external)",
+                    c.name,
+                    c.agent,
+                    crate::agent_cmd::KINDS.join(", ")
+                );
+            }
+            if c.agent != "ftg" && c.agent != "external" && !c.params.contains_key("weights") {
+                bail!(
+                    "cars: {}: a {} agent needs params.weights (a .safetensors of ours or a published .pth)",
                     c.name,
                     c.agent
                 );

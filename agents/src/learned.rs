@@ -49,6 +49,7 @@ pub struct LearnedPolicy {
     prior: Option<FastPrior>,
     rng: rand_chacha::ChaCha8Rng,
     z: Vec<f32>,
+    ftg: crate::ftg::Ftg,
     pre: Preprocessor,
     features: Features,
     prev: Option<(Vec<f32>, f32)>,
@@ -89,6 +90,7 @@ impl LearnedPolicy {
             prior,
             rng: rand_chacha::ChaCha8Rng::seed_from_u64(0),
             z: Vec::new(),
+            ftg: crate::ftg::Ftg::new(Default::default()),
             features: Features::default(),
             prev: None,
             x: Vec::new(),
@@ -123,8 +125,9 @@ impl LearnedPolicy {
         Ok(())
     }
 
-    fn control_prior(&mut self, v: f32, omega: f32) -> f32 {
+    fn control_prior(&mut self, ranges: &[f32], v: f32, omega: f32) -> f32 {
         match self.config.control_prior {
+            ControlPrior::Ftg => self.ftg.compute(ranges).steer as f32,
             ControlPrior::MaxGapAngle => self.features.phi_star,
             ControlPrior::Learned => self
                 .prior
@@ -149,7 +152,7 @@ impl LearnedPolicy {
         preprocess::model_input(&self.features, v, omega, &mut self.x);
         let with_prior = self.config.kind == ModelKind::Pinp;
         let g = if with_prior {
-            self.control_prior(v, omega)
+            self.control_prior(&scan.ranges, v, omega)
         } else {
             0.0
         };

@@ -14,9 +14,9 @@
 //! - `decoder` on `[det, z, x_emb_t, (prior)]` -> mean, log-sigma;
 //!   sigma = 0.1 + 0.9 softplus.
 
-use super::layers::{layer_norm, softplus, Mlp};
+use super::layers::{dense, layer_norm, linear, softplus, Linear, Mlp};
 use candle_core::{Result, Tensor, D};
-use candle_nn::{linear, Linear, Module, VarBuilder};
+use candle_nn::{Module, VarBuilder};
 
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -63,7 +63,8 @@ impl SelfAttention {
             up: bound,
         };
         Ok(Self {
-            in_w: a.get_with_hints((3 * e, e), "in_proj_weight", init)?,
+            // Kept transposed, [in, 3 out], as every linear weight.
+            in_w: a.get_with_hints((e, 3 * e), "in_proj_weight", init)?,
             in_b: a.get_with_hints(3 * e, "in_proj_bias", candle_nn::Init::Const(0.0))?,
             out: linear(e, e, a.pp("out_proj"))?,
             ln_w: vb
@@ -78,8 +79,27 @@ impl SelfAttention {
 
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let (b, n, e) = x.dims3()?;
+        if n == 1 {
+            // A softmax over one key is exactly 1: the output is the value.
+            // (q and k get zero gradient either way, as in torch.)
+            let v = dense(
+                &Linear {
+                    w: self.in_w.narrow(1, 2 * e, e)?,
+                    b: self.in_b.narrow(0, 2 * e, e)?,
+                },
+                x,
+            )?;
+            let o = dense(&self.out, &v)?;
+            return layer_norm(&(x + o)?, &self.ln_w, &self.ln_b);
+        }
         let (h, d) = (self.heads, e / self.heads);
-        let qkv = Linear::new(self.in_w.clone(), Some(self.in_b.clone())).forward(x)?;
+        let qkv = dense(
+            &Linear {
+                w: self.in_w.clone(),
+                b: self.in_b.clone(),
+            },
+            x,
+        )?;
         let split = |i: usize| -> Result<Tensor> {
             qkv.narrow(2, i * e, e)?
                 .reshape((b, n, h, d))?
@@ -90,7 +110,7 @@ impl SelfAttention {
         let att = (q.matmul(&k.t()?)? / (d as f64).sqrt())?;
         let att = candle_nn::ops::softmax(&att, D::Minus1)?;
         let o = att.matmul(&v)?.transpose(1, 2)?.reshape((b, n, e))?;
-        let o = self.out.forward(&o)?;
+        let o = dense(&self.out, &o)?;
         layer_norm(&(x + o)?, &self.ln_w, &self.ln_b)
     }
 }
@@ -170,9 +190,9 @@ impl AttNp {
             .latent
             .mlp
             .forward(&Tensor::cat(&[y, x_emb], D::Minus1)?)?;
-        let h = self.latent.penultimate.forward(&h.mean(1)?)?;
-        let mu = self.latent.mu.forward(&h)?;
-        let s = candle_nn::ops::sigmoid(&self.latent.log_sigma.forward(&h)?)?;
+        let h = dense(&self.latent.penultimate, &h.mean(1)?)?;
+        let mu = dense(&self.latent.mu, &h)?;
+        let s = candle_nn::ops::sigmoid(&dense(&self.latent.log_sigma, &h)?)?;
         Ok(Latent {
             mu,
             sigma: ((s * 0.9)? + 0.1)?,
@@ -205,10 +225,15 @@ impl AttNp {
             .combined
             .forward(&Tensor::cat(&[context_y, &cx], D::Minus1)?)?;
         let rep = self.self_attn.forward(&rep)?;
-        let q = self.query.forward(&tx)?;
-        let scores = (q.matmul(&rep.t()?)? / (self.config.hidden as f64).sqrt())?;
-        let w = candle_nn::ops::softmax(&scores, D::Minus1)?;
-        let det = w.matmul(&rep)?;
+        let det = if rep.dim(1)? == 1 {
+            // One context point: its attention weight is exactly 1.
+            rep.broadcast_as((b, t, rep.dim(2)?))?
+        } else {
+            let q = dense(&self.query, &tx)?;
+            let scores = (q.matmul(&rep.t()?)? / (self.config.hidden as f64).sqrt())?;
+            let w = candle_nn::ops::softmax(&scores, D::Minus1)?;
+            w.matmul(&rep)?
+        };
         let mut parts = vec![det, z, tx];
         if self.with_prior {
             let p = control_prior.ok_or_else(|| {

@@ -17,12 +17,12 @@
 //! published outputs to 1e-5.
 
 use super::attnp::AttNp;
+use super::layers::Linear;
 use super::layers::Mlp;
 use super::prior::PriorMlp;
 use super::resmlp::ResMlp;
 use anyhow::Result;
 use candle_core::Tensor;
-use candle_nn::Linear;
 
 /// A dense layer `y = W x + b`, W row-major `[out][in]`.
 #[derive(Clone)]
@@ -38,24 +38,18 @@ fn tensor_vec(t: &Tensor) -> Result<Vec<f32>> {
 
 impl Dense {
     fn from(l: &Linear) -> Result<Self> {
-        let (out, inputs) = l.weight().dims2()?;
-        let b = match l.bias() {
-            Some(b) => tensor_vec(b)?,
-            None => vec![0.0; out],
-        };
+        let inputs = l.w.dims2()?.0;
         Ok(Self {
-            w: tensor_vec(l.weight())?,
-            b,
+            w: tensor_vec(&l.w.t()?.contiguous()?)?,
+            b: tensor_vec(&l.b)?,
             inputs,
         })
     }
-    /// Rows `r0..r1` of a stacked weight (e.g. v of torch's in_proj).
+    /// Outputs `r0..r1` of a stacked weight (e.g. v of torch's in_proj).
     fn rows(w: &Tensor, b: &Tensor, r0: usize, r1: usize) -> Result<Self> {
-        let inputs = w.dims2()?.1;
-        Ok(Self {
-            w: tensor_vec(&w.narrow(0, r0, r1 - r0)?)?,
-            b: tensor_vec(&b.narrow(0, r0, r1 - r0)?)?,
-            inputs,
+        Self::from(&Linear {
+            w: w.narrow(1, r0, r1 - r0)?,
+            b: b.narrow(0, r0, r1 - r0)?,
         })
     }
     fn outputs(&self) -> usize {

@@ -2,7 +2,7 @@
 //! candle ops (candle's fused LayerNorm has no backward pass).
 
 use candle_core::{Result, Tensor, D};
-use candle_nn::{linear, Linear, Module, VarBuilder};
+use candle_nn::{Module, VarBuilder};
 
 /// `to_hidden`, ReLU, `out`: the published MLP with one hidden layer.
 pub struct Mlp {
@@ -33,8 +33,56 @@ impl Mlp {
 
 impl Module for Mlp {
     fn forward(&self, x: &Tensor) -> Result<Tensor> {
-        self.out.forward(&self.to_hidden.forward(x)?.relu()?)
+        dense(&self.out, &dense(&self.to_hidden, x)?.relu()?)
     }
+}
+
+/// A linear layer `y = x W^T + b` whose weight variable is kept
+/// transposed, `[in, out]`, so that neither the forward nor the backward
+/// pass transposes it (candle's Linear spends a fifth of a training step
+/// adding transposed, strided weight gradients). Checkpoints keep torch's
+/// `[out, in]` layout: [`crate::models::Model`] transposes on load and save.
+#[derive(Clone, Debug)]
+pub struct Linear {
+    /// `[in, out]`.
+    pub w: Tensor,
+    /// `[out]`.
+    pub b: Tensor,
+}
+
+/// A [`Linear`] under `vb` ("weight", "bias"), initialised as torch does:
+/// uniform in +-1/sqrt(in).
+pub fn linear(input: usize, output: usize, vb: VarBuilder) -> Result<Linear> {
+    let bound = 1.0 / (input as f64).sqrt();
+    let init = candle_nn::Init::Uniform {
+        lo: -bound,
+        up: bound,
+    };
+    Ok(Linear {
+        w: vb.get_with_hints((input, output), "weight", init)?,
+        b: vb.get_with_hints(output, "bias", init)?,
+    })
+}
+
+/// `x W^T + b` over the last dimension of `x` (any rank, made contiguous:
+/// a strided input would make candle broadcast the weight over the batch).
+pub fn dense(l: &Linear, x: &Tensor) -> Result<Tensor> {
+    let dims = x.dims().to_vec();
+    let input = *dims.last().expect("rank >= 1");
+    let rows = x.elem_count() / input.max(1);
+    // The bias as a rank-1 product: its gradient is then a matmul too, not
+    // a strided column sum.
+    let ones = Tensor::ones((rows, 1), x.dtype(), x.device())?;
+    let y = (x.contiguous()?.reshape((rows, input))?.matmul(&l.w)?
+        + ones.matmul(&l.b.unsqueeze(0)?)?)?;
+    let mut out = dims;
+    *out.last_mut().expect("rank >= 1") = l.b.dim(0)?;
+    y.reshape(out)
+}
+
+/// Whether a variable is a linear weight kept transposed in memory.
+pub fn is_transposed(name: &str, rank: usize) -> bool {
+    rank == 2 && name.ends_with("weight")
 }
 
 /// LayerNorm over the last dimension, eps 1e-5 (torch's default).

@@ -91,6 +91,9 @@ pub enum ControlPrior {
     MaxGapAngle,
     /// The published node: the prior MLP on `[phi*/3, d*, v/5, omega/5]`.
     Learned,
+    /// The FTG expert's own steering on the raw scan, as the published
+    /// training code's `compute_control_prior` (without its added noise).
+    Ftg,
 }
 
 impl std::str::FromStr for ControlPrior {
@@ -99,8 +102,9 @@ impl std::str::FromStr for ControlPrior {
         match s {
             "max-gap-angle" => Ok(Self::MaxGapAngle),
             "learned" => Ok(Self::Learned),
+            "ftg" => Ok(Self::Ftg),
             _ => Err(format!(
-                "unknown control prior {s:?} (available: max-gap-angle, learned)"
+                "unknown control prior {s:?} (available: max-gap-angle, learned, ftg)"
             )),
         }
     }
@@ -262,11 +266,14 @@ impl Model {
             bail!("parameters missing: {missing:?}; unexpected: {unexpected:?}");
         }
         for (name, var) in vars.iter() {
-            let t = tensors[name].to_dtype(DType::F32)?;
+            let mut t = tensors[name].to_dtype(DType::F32)?;
+            if layers::is_transposed(name, t.rank()) {
+                t = t.t()?.contiguous()?;
+            }
             anyhow::ensure!(
                 t.dims() == var.dims(),
-                "{name}: shape {:?}, the model wants {:?}",
-                t.dims(),
+                "{name}: shape {:?}, the model wants {:?} (transposed: linear weights are kept [in, out])",
+                tensors[name].dims(),
                 var.dims()
             );
             var.set(&t)?;
@@ -279,8 +286,16 @@ impl Model {
         let vars = self.varmap.data().lock().unwrap_or_else(|e| e.into_inner());
         let mut tensors: Vec<(String, Tensor)> = vars
             .iter()
-            .map(|(k, v)| (k.clone(), v.as_tensor().clone()))
-            .collect();
+            .map(|(k, v)| {
+                let t = v.as_tensor();
+                let t = if layers::is_transposed(k, t.rank()) {
+                    t.t()?.contiguous()?
+                } else {
+                    t.clone()
+                };
+                Ok((k.clone(), t))
+            })
+            .collect::<Result<_>>()?;
         tensors.sort_by(|a, b| a.0.cmp(&b.0));
         let meta = HashMap::from([(META_KEY.to_string(), serde_json::to_string(&self.config)?)]);
         Ok(safetensors::serialize(tensors, Some(meta))?)

@@ -3,9 +3,9 @@
 //! twice more Linear(64,64), LayerNorm, ReLU, then Linear(64,1), tanh, times
 //! max_steer. Parameter names `fc1..fc4`, `ln1..ln3` as published.
 
-use super::layers::{layer_norm, norm_params};
+use super::layers::{dense, layer_norm, linear, norm_params, Linear};
 use candle_core::{Result, Tensor};
-use candle_nn::{linear, Linear, Module, VarBuilder};
+use candle_nn::VarBuilder;
 
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -52,8 +52,8 @@ impl PriorMlp {
     pub fn forward(&self, x: &Tensor) -> Result<Tensor> {
         let mut h = x.clone();
         for (fc, (w, b)) in &self.layers {
-            h = layer_norm(&fc.forward(&h)?, w, b)?.relu()?;
+            h = layer_norm(&dense(fc, &h)?, w, b)?.relu()?;
         }
-        self.head.forward(&h)?.tanh()? * self.config.max_steer
+        dense(&self.head, &h)?.tanh()? * self.config.max_steer
     }
 }

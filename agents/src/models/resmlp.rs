@@ -5,9 +5,9 @@
 //! halves; `final_norm`; `mean_head` -> tanh * max_steer; `log_std_head` ->
 //! softplus + 0.001 clamped to [0.001, 0.5]. GELU is the exact (erf) form.
 
-use super::layers::{layer_norm, norm_params, softplus, Mlp};
+use super::layers::{dense, layer_norm, linear, norm_params, softplus, Linear, Mlp};
 use candle_core::{Result, Tensor, D};
-use candle_nn::{linear, Linear, Module, VarBuilder};
+use candle_nn::{Module, VarBuilder};
 
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize, serde::Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -74,28 +74,53 @@ impl ResMlp {
             blocks,
             final_norm: norm_params(vb.pp("final_norm"), h)?,
             mean_head: linear(h, 1, vb.pp("mean_head"))?,
-            log_std_head: linear(h, 1, vb.pp("log_std_head"))?,
+            // Starts with std ~0.13, inside the [0.001, 0.5] clamp: from
+            // torch's default init the std starts at softplus(~0) = 0.69,
+            // clamped to 0.5, where the clamp passes no gradient.
+            log_std_head: {
+                let lh = vb.pp("log_std_head");
+                let bound = 1.0 / (h as f64).sqrt();
+                Linear {
+                    w: lh.get_with_hints(
+                        (h, 1),
+                        "weight",
+                        candle_nn::Init::Uniform {
+                            lo: -bound,
+                            up: bound,
+                        },
+                    )?,
+                    b: lh.get_with_hints(1, "bias", candle_nn::Init::Const(-2.0))?,
+                }
+            },
         })
     }
 
     /// `[.., bins + 2]` -> (mean, std), each `[.., 1]`.
     pub fn forward(&self, x: &Tensor) -> Result<(Tensor, Tensor)> {
+        let (mu, std) = self.forward_unclamped(x)?;
+        Ok((mu, std.clamp(0.001, 0.5)?))
+    }
+
+    /// As [`ResMlp::forward`] without the std clamp, for training: a std
+    /// pushed past 0.5 by the first steps' large errors would otherwise sit
+    /// on the clamp, which passes no gradient, for the rest of the run.
+    pub fn forward_unclamped(&self, x: &Tensor) -> Result<(Tensor, Tensor)> {
         let c = self.config;
         let gap = x.narrow(D::Minus1, 0, c.bins)?;
         let vel = (x.narrow(D::Minus1, c.bins, 2)? / c.vel_max)?;
         let emb = Tensor::cat(&[gap, self.vel.forward(&vel)?], D::Minus1)?;
-        let mut h = self.input_proj.forward(&emb)?;
+        let mut h = dense(&self.input_proj, &emb)?;
         h = layer_norm(&h, &self.input_norm.0, &self.input_norm.1)?;
         for b in &self.blocks {
-            let u = b.fc1.forward(&layer_norm(&h, &b.norm.0, &b.norm.1)?)?;
+            let u = dense(&b.fc1, &layer_norm(&h, &b.norm.0, &b.norm.1)?)?;
             let a = u.narrow(D::Minus1, 0, c.hidden)?;
             let g = u.narrow(D::Minus1, c.hidden, c.hidden)?;
             let gated = (a * g.gelu_erf()?)?;
-            h = (h + (b.fc2.forward(&gated)? * 0.1)?)?;
+            h = (h + (dense(&b.fc2, &gated)? * 0.1)?)?;
         }
         h = layer_norm(&h, &self.final_norm.0, &self.final_norm.1)?;
-        let mu = (self.mean_head.forward(&h)?.tanh()? * c.max_steer)?;
-        let std = (softplus(&self.log_std_head.forward(&h)?)? + 0.001)?.clamp(0.001, 0.5)?;
+        let mu = (dense(&self.mean_head, &h)?.tanh()? * c.max_steer)?;
+        let std = (softplus(&dense(&self.log_std_head, &h)?)? + 0.001)?;
         Ok((mu, std))
     }
 }

@@ -1,0 +1,28 @@
+//! Paddock's trainer: datasets from MCAP logs ([`dataset`]), imitation
+//! training of the learned controllers ([`train`]) and training curves
+//! ([`plot`]).
+
+pub mod dataset;
+pub mod plot;
+pub mod train;
+
+/// Flushes denormal floats to zero on this thread (x86 MXCSR FTZ and DAZ).
+///
+/// Adam's moment estimates of units that stop receiving gradient (dead
+/// ReLUs) decay geometrically into the denormal range after about 800
+/// steps, and arithmetic on denormals is some 100 times slower: without
+/// this, the second thousand steps of a run took 18 s instead of 11 s.
+/// Values below 1.2e-38 do not matter to training.
+pub fn flush_denormals() {
+    #[cfg(target_arch = "x86_64")]
+    {
+        let mut csr: u32 = 0;
+        // SAFETY: reads and writes this thread's MXCSR register only; FTZ
+        // (bit 15) and DAZ (bit 6) change only how denormals round.
+        unsafe {
+            std::arch::asm!("stmxcsr [{}]", in(reg) &mut csr, options(nostack));
+            csr |= 0x8040;
+            std::arch::asm!("ldmxcsr [{}]", in(reg) &csr, options(nostack));
+        }
+    }
+}
