@@ -120,11 +120,11 @@ fn collect_train_predict_on_our_own_checkpoint() {
     ]);
     assert!(ok, "{err}");
     assert!(data.join("paddock_esses.mcap").exists());
-    let out = dir.join("resmlp");
+    let out = dir.join("attnp");
     let (ok, stdout, err) = run(&[
         "train",
         "--model",
-        "resmlp",
+        "attnp",
         "--data",
         data.to_str().unwrap(),
         "--steps",
@@ -135,7 +135,7 @@ fn collect_train_predict_on_our_own_checkpoint() {
     ]);
     assert!(ok, "{err}");
     assert!(
-        stdout.contains("resmlp") && stdout.contains("lowest MAE"),
+        stdout.contains("attnp") && stdout.contains("lowest MAE"),
         "{stdout}"
     );
     // metrics.csv: a header, 60 training rows, held-out rows at 50 and 60.
@@ -163,7 +163,10 @@ fn collect_train_predict_on_our_own_checkpoint() {
     let x: Vec<f64> = (0..258).map(|i| if i < 256 { 0.5 } else { 1.0 }).collect();
     std::fs::write(
         &case,
-        serde_json::to_string(&serde_json::json!([{ "x": x }])).unwrap(),
+        serde_json::to_string(&serde_json::json!([{
+            "context_x": x, "context_y": [0.05], "target_x": [x, x]
+        }]))
+        .unwrap(),
     )
     .unwrap();
     let (ok, out_json, err) = run(&[
@@ -176,9 +179,13 @@ fn collect_train_predict_on_our_own_checkpoint() {
     ]);
     assert!(ok, "{err}");
     let v: Value = serde_json::from_str(&out_json).unwrap();
-    let mu = v["cases"][0]["mu"][0].as_f64().unwrap();
-    let std = v["cases"][0]["std"][0].as_f64().unwrap();
-    assert!(mu.abs() <= 0.6981 && (0.001..=0.5).contains(&std), "{v}");
+    let mu: Vec<f64> = serde_json::from_value(v["cases"][0]["y_mu"].clone()).unwrap();
+    let sigma: Vec<f64> = serde_json::from_value(v["cases"][0]["y_sigma"].clone()).unwrap();
+    assert_eq!((mu.len(), sigma.len()), (2, 2), "{v}");
+    assert!(
+        mu.iter().all(|m| m.is_finite()) && sigma.iter().all(|s| *s >= 0.1),
+        "{v}"
+    );
 }
 
 #[test]

@@ -29,14 +29,14 @@ pub fn velocities(obs: &Observation) -> (f32, f32) {
 
 /// A model's batch-1 plan (see [`crate::models::fast`]).
 enum Plan {
-    Np(FastNp),
-    ResMlp(FastResMlp),
+    Np(Box<FastNp>),
+    ResMlp(Box<FastResMlp>),
 }
 
 fn plan(model: &Model) -> Result<Plan> {
     Ok(match &model.net {
-        Net::Np(np) => Plan::Np(FastNp::from(np)?),
-        Net::ResMlp(m) => Plan::ResMlp(FastResMlp::from(m)?),
+        Net::Np(np) => Plan::Np(Box::new(FastNp::from(np)?)),
+        Net::ResMlp(m) => Plan::ResMlp(Box::new(FastResMlp::from(m)?)),
         Net::Prior(_) => {
             bail!("the prior MLP alone is not a controller: give pinp, attnp or resmlp weights")
         }

@@ -121,6 +121,10 @@ impl Samples {
     }
 }
 
+/// One message of interest: log time, order in the file, kind (0 scan,
+/// 1 odom, 2 drive), payload.
+type Logged = (u64, usize, u8, Vec<u8>);
+
 struct Pending {
     scan: LaserScan,
     odom: Option<(f32, f32)>,
@@ -150,11 +154,16 @@ pub fn read_mcap(
         file: path.display().to_string(),
         ..Default::default()
     };
+    anyhow::ensure!(
+        bytes.starts_with(mcap::MAGIC),
+        "{}: not an MCAP file (no MCAP magic at the start)",
+        path.display()
+    );
     let opts = enumset::enum_set!(mcap::read::Options::IgnoreEndMagic);
     let stream = mcap::MessageStream::new_with_options(&bytes, opts)
         .with_context(|| format!("{}: not an MCAP file", path.display()))?;
     // Messages of interest, grouped by stream name: (log time, order, kind, data).
-    let mut by_stream: BTreeMap<String, Vec<(u64, usize, u8, Vec<u8>)>> = BTreeMap::new();
+    let mut by_stream: BTreeMap<String, Vec<Logged>> = BTreeMap::new();
     for (order, m) in stream.enumerate() {
         let m = match m {
             Ok(m) => m,
@@ -337,7 +346,8 @@ pub fn load(
     }
     anyhow::ensure!(
         !all.is_empty(),
-        "no labelled scans found (need LaserScan, Odometry and AckermannDriveStamped topics: {:?}, {:?}, {:?} or /<car>/scan, /<car>/odom, /<car>/drive)",
+        "{}: no labelled scans found (need LaserScan, Odometry and AckermannDriveStamped topics: {:?}, {:?}, {:?} or /<car>/scan, /<car>/odom, /<car>/drive)",
+        reports.iter().map(|r| r.file.as_str()).collect::<Vec<_>>().join(", "),
         topics.scan,
         topics.odom,
         topics.drive
