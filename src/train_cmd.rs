@@ -100,7 +100,7 @@ pub fn run(a: &TrainArgs) -> Result<Summary> {
             let mut c = ModelConfig::new(a.model);
             c.preprocess.kind = a.preprocess;
             c.control_prior = a.control_prior;
-            Model::new(c)?
+            Model::new_seeded(c, a.seed)?
         }
     };
     let prior = a

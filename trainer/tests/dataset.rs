@@ -102,3 +102,25 @@ fn a_recording_cut_short_keeps_what_it_holds() {
     let (s, _) = read_mcap(&bag, &Topics::default(), PreprocessConfig::default()).unwrap();
     assert_eq!(s.len(), 30);
 }
+
+#[test]
+fn the_same_seed_trains_the_same_model() {
+    use agents::models::{Model, ModelConfig, ModelKind};
+    use trainer::train::Trainer;
+    let dir = std::env::temp_dir().join(format!("paddock-ds-seed-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).unwrap();
+    let bag = dir.join("seed.mcap");
+    write_bag(&bag, 20, true);
+    let (s, _) = read_mcap(&bag, &Topics::default(), PreprocessConfig::default()).unwrap();
+    let run = |seed: u64| {
+        let m = Model::new_seeded(ModelConfig::new(ModelKind::Attnp), seed).unwrap();
+        let mut t = Trainer::new(m, None, 1e-3, seed).unwrap();
+        let rows: Vec<usize> = (0..s.len()).collect();
+        let c = t.candidates(&s, &rows);
+        (0..3)
+            .map(|_| t.step(&s, &c, 8).unwrap().loss)
+            .collect::<Vec<f64>>()
+    };
+    assert_eq!(run(1), run(1));
+    assert_ne!(run(1), run(2));
+}

@@ -171,12 +171,74 @@ pub struct Model {
     pub net: Net,
 }
 
+/// Creates the variables in a VarMap, with initial values drawn from a
+/// seeded generator in creation order.
+struct SeededInit {
+    varmap: VarMap,
+    rng: std::sync::Mutex<rand_chacha::ChaCha8Rng>,
+}
+
+impl candle_nn::var_builder::SimpleBackend for SeededInit {
+    fn get(
+        &self,
+        s: candle_core::Shape,
+        name: &str,
+        h: candle_nn::Init,
+        dtype: DType,
+        dev: &Device,
+    ) -> candle_core::Result<Tensor> {
+        use rand::Rng;
+        use rand_distr::Distribution;
+        if self.contains_tensor(name) {
+            return self.varmap.get(s, name, h, dtype, dev);
+        }
+        let n = s.elem_count();
+        let mut rng = self.rng.lock().unwrap_or_else(|e| e.into_inner());
+        let values: Vec<f32> = match h {
+            candle_nn::Init::Const(v) => vec![v as f32; n],
+            candle_nn::Init::Uniform { lo, up } => {
+                (0..n).map(|_| rng.random_range(lo..up) as f32).collect()
+            }
+            candle_nn::Init::Randn { mean, stdev } => {
+                let d = rand_distr::Normal::new(mean, stdev)
+                    .map_err(|e| candle_core::Error::Msg(format!("{name}: {e}")))?;
+                (0..n).map(|_| d.sample(&mut *rng) as f32).collect()
+            }
+            other => return self.varmap.get(s, name, other, dtype, dev), // unused by our models
+        };
+        let t = self
+            .varmap
+            .get(s.clone(), name, candle_nn::Init::Const(0.0), dtype, dev)?;
+        let data = self.varmap.data().lock().unwrap_or_else(|e| e.into_inner());
+        data[name].set(&Tensor::from_vec(values, s, dev)?.to_dtype(dtype)?)?;
+        Ok(t)
+    }
+
+    fn get_unchecked(&self, name: &str, _: DType, _: &Device) -> candle_core::Result<Tensor> {
+        candle_core::bail!("{name}: variables are created with a shape")
+    }
+
+    fn contains_tensor(&self, name: &str) -> bool {
+        self.varmap
+            .data()
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .contains_key(name)
+    }
+}
+
 /// The metadata key of our safetensors checkpoints.
 const META_KEY: &str = "paddock";
 
 impl Model {
-    /// A freshly initialised model.
+    /// A freshly initialised model (seed 0).
     pub fn new(config: ModelConfig) -> Result<Self> {
+        Self::new_seeded(config, 0)
+    }
+
+    /// A freshly initialised model whose initial weights follow `seed`
+    /// (candle's own initialisers draw from an unseeded generator).
+    pub fn new_seeded(config: ModelConfig, seed: u64) -> Result<Self> {
         anyhow::ensure!(
             config.bins() == config.preprocess.bins,
             "the model reads {} bins but the preprocessing makes {}",
@@ -184,7 +246,11 @@ impl Model {
             config.preprocess.bins
         );
         let varmap = VarMap::new();
-        let vb = VarBuilder::from_varmap(&varmap, DType::F32, &Device::Cpu);
+        let backend = SeededInit {
+            varmap: varmap.clone(),
+            rng: std::sync::Mutex::new(rand::SeedableRng::seed_from_u64(seed)),
+        };
+        let vb = VarBuilder::from_backend(Box::new(backend), DType::F32, Device::Cpu);
         let net = match config.kind {
             ModelKind::Pinp | ModelKind::Attnp => Net::Np(attnp::AttNp::new(
                 vb,
