@@ -186,6 +186,7 @@ pub fn run(cfg: &RaceConfig, opts: &ArenaOptions) -> Result<serde_json::Value> {
     let tick_period = Duration::from_nanos(dt_ns);
     let lidar = cfg.lidar;
     let mut events: Vec<Event> = Vec::new();
+    let mut duel = Duel::new(n);
     let mut round_trips: Vec<f64> = Vec::new();
     let loop_start = Instant::now();
     while !race.is_over() {
@@ -312,6 +313,7 @@ pub fn run(cfg: &RaceConfig, opts: &ArenaOptions) -> Result<serde_json::Value> {
         }
         let commands: Vec<Command> = links.iter().map(|l| l.command).collect();
         events.extend(race.step(&commands));
+        duel.tick(&race, &events);
         for ev in events.drain(..) {
             let (v, _) = event_json(&ev, &names);
             progress.event(&ev, &names);
@@ -348,6 +350,15 @@ pub fn run(cfg: &RaceConfig, opts: &ArenaOptions) -> Result<serde_json::Value> {
     progress.finish();
     let loop_seconds = loop_start.elapsed().as_secs_f64();
     let mut results = results_json(cfg, &track.name, &race, &links);
+    for (i, c) in results["cars"]
+        .as_array_mut()
+        .into_iter()
+        .flatten()
+        .enumerate()
+    {
+        c["overtakes"] = json!(duel.overtakes[i]);
+        c["car_contacts"] = json!(duel.contacts[i]);
+    }
     round_trips.sort_by(f64::total_cmp);
     let pct = |q: f64| {
         round_trips
@@ -447,6 +458,57 @@ fn results_json(
             "missed_deadlines": l.missed, "rejected_commands": r.rejected_commands, "progress_m": r.progress,
         })).collect::<Vec<_>>(),
     })
+}
+
+/// Head-to-head counters: overtakes (a racing car passing another racing
+/// car on track, from their centerline progress, checked every 10 ticks)
+/// and car-to-car contacts (collision events with another car).
+pub struct Duel {
+    pub overtakes: Vec<u32>,
+    pub contacts: Vec<u32>,
+    prev: Vec<Option<f64>>,
+}
+
+impl Duel {
+    pub fn new(n: usize) -> Self {
+        Self {
+            overtakes: vec![0; n],
+            contacts: vec![0; n],
+            prev: vec![None; n],
+        }
+    }
+
+    pub fn tick(&mut self, race: &Race, events: &[Event]) {
+        for ev in events {
+            if let Event::Collision {
+                car,
+                with: arena::race::Obstacle::Car(_),
+                ..
+            } = ev
+            {
+                self.contacts[*car] += 1;
+            }
+        }
+        if !race.ticks().is_multiple_of(10) {
+            return;
+        }
+        let n = self.prev.len();
+        let cur: Vec<Option<f64>> = (0..n)
+            .map(|i| (race.status(i) == arena::race::CarStatus::Racing).then(|| race.progress(i)))
+            .collect();
+        for i in 0..n {
+            for j in 0..n {
+                if let (Some(pi), Some(pj), Some(ci), Some(cj)) =
+                    (self.prev[i], self.prev[j], cur[i], cur[j])
+                {
+                    if i != j && pi < pj && ci > cj {
+                        self.overtakes[i] += 1;
+                    }
+                }
+            }
+        }
+        self.prev = cur;
+    }
 }
 
 /// Car `i`'s odometry message at `stamp` (frame `map`, child the car's name).

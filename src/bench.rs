@@ -241,7 +241,7 @@ pub struct PolicyBenchArgs {
 }
 
 /// Scans and odometry of one FTG car driving `track` for `ticks` ticks.
-fn simulated_observations(
+pub fn simulated_observations(
     track: &str,
     ticks: usize,
 ) -> Result<Vec<(wire::LaserScan, wire::Odometry)>> {

@@ -10,7 +10,10 @@ mod progress;
 mod race_cmd;
 mod race_config;
 mod racelog;
+mod report;
+mod reproduce;
 mod sim;
+mod tournament;
 mod train_cmd;
 
 use anyhow::Result;
@@ -43,6 +46,10 @@ enum Command {
     Collect(collect::CollectArgs),
     /// Trains a learned controller on MCAP driving data.
     Train(train_cmd::TrainArgs),
+    /// Time trials and head-to-head races of several entrants; writes a report.
+    Tournament(tournament::TournamentArgs),
+    /// The paper end to end: collect, train, race on an unseen track, report.
+    Reproduce(reproduce::ReproduceArgs),
     /// Simulator conformance tools and the in-process demo race.
     #[command(subcommand)]
     Sim(SimCommand),
@@ -150,6 +157,8 @@ fn run() -> Result<()> {
         }
         Command::Agent(a) => agent_cmd::run(a),
         Command::Model(ModelCommand::Predict(a)) => model_cmd::predict_cmd(a),
+        Command::Tournament(a) => tournament::run(a),
+        Command::Reproduce(a) => reproduce::run(a),
         Command::Collect(a) => collect::run(a).map(|_| ()),
         Command::Train(a) => {
             let s = train_cmd::run(&a)?;

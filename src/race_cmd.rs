@@ -11,6 +11,7 @@ use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::Arc;
+use std::time::Duration;
 
 #[derive(Args)]
 pub struct RaceArgs {
@@ -98,11 +99,39 @@ pub fn build_config(a: &RaceArgs) -> Result<RaceConfig> {
     Ok(cfg)
 }
 
-struct Agents(Vec<Child>);
+/// The agent processes of a race, with their cars' names.
+struct Agents(Vec<(String, Child)>);
+
+impl Agents {
+    /// Waits (up to `limit`) for every agent to end and returns what each
+    /// printed last on stdout: its stats JSON (ticks, policy compute p50 and
+    /// p99, CBF counters, ...).
+    fn collect_stats(&mut self, limit: Duration) -> Vec<(String, serde_json::Value)> {
+        let start = std::time::Instant::now();
+        let mut out = Vec::new();
+        for (car, child) in &mut self.0 {
+            while child.try_wait().ok().flatten().is_none() && start.elapsed() < limit {
+                std::thread::sleep(Duration::from_millis(20));
+            }
+            let _ = child.kill();
+            let mut text = String::new();
+            if let Some(mut so) = child.stdout.take() {
+                let _ = std::io::Read::read_to_string(&mut so, &mut text);
+            }
+            let stats = text
+                .lines()
+                .rev()
+                .find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+                .unwrap_or(serde_json::Value::Null);
+            out.push((car.clone(), stats));
+        }
+        out
+    }
+}
 
 impl Drop for Agents {
     fn drop(&mut self) {
-        for c in &mut self.0 {
+        for (_, c) in &mut self.0 {
             let _ = c.kill();
             let _ = c.wait();
         }
@@ -143,20 +172,34 @@ pub fn run(a: RaceArgs) -> Result<()> {
             cmd.args(["--params", &serde_json::to_string(&car.params)?]);
         }
         let child = cmd
-            .stdout(Stdio::null())
+            .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
             .spawn()
             .with_context(|| format!("starting the agent of {}", car.name))?;
-        children.0.push(child);
+        children.0.push((car.name.clone(), child));
     }
     let endpoints = Endpoints {
         listen: vec![endpoint.clone()],
         connect: a.connect.clone(),
         mode: None,
     };
-    let results = run_arena(&cfg, endpoints, &out, a.quiet);
+    let mut results = run_arena(&cfg, endpoints, &out, a.quiet)?;
+    // Each agent's own report (compute per tick, CBF changes) joins its car.
+    let stats = children.collect_stats(Duration::from_secs(5));
     drop(children);
-    print_table(&results?);
+    for (car, st) in stats {
+        if let Some(c) = results["cars"]
+            .as_array_mut()
+            .and_then(|cs| cs.iter_mut().find(|c| c["car"] == car.as_str()))
+        {
+            c["agent_stats"] = st;
+        }
+    }
+    std::fs::write(
+        out.join("results.json"),
+        serde_json::to_string_pretty(&results)?,
+    )?;
+    print_table(&results);
     println!(
         "results: {}\nlog:     {}",
         out.join("results.json").display(),

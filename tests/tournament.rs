@@ -1,0 +1,261 @@
+//! Tournaments with real processes: an external Python agent among the
+//! entrants (ranked like the others), an entrant that never joins (DNF rows,
+//! the tournament goes on), and `paddock reproduce --quick` whose report
+//! renders in headless Chromium with no error.
+
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+
+fn exe() -> &'static str {
+    env!("CARGO_BIN_EXE_paddock")
+}
+
+fn tmpdir(name: &str) -> PathBuf {
+    let d = std::env::temp_dir().join(format!("paddock-tour-{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&d);
+    std::fs::create_dir_all(&d).unwrap();
+    d
+}
+
+/// The two tournaments of this file run one at a time (2-core machines).
+fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+fn have_python_zenoh() -> bool {
+    let ok = Command::new("python3")
+        .args(["-c", "import zenoh, numpy"])
+        .output()
+        .map(|o| o.status.success())
+        .unwrap_or(false);
+    if !ok {
+        assert!(
+            std::env::var_os("CI").is_none(),
+            "CI must have eclipse-zenoh and numpy (.ci/run installs them)"
+        );
+        eprintln!("SKIP: python3 with zenoh and numpy is not installed");
+    }
+    ok
+}
+
+#[test]
+fn a_python_entrant_is_ranked_and_a_ghost_gets_dnf_rows() {
+    let _s = serial();
+    if !have_python_zenoh() {
+        return;
+    }
+    let dir = tmpdir("python");
+    let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/python/ftg_agent.py");
+    let cfg = dir.join("t.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            r#"name = "pytest"
+tracks = ["paddock_esses"]
+start_timeout_s = 5
+[time_trial]
+laps = 1
+[head_to_head]
+laps = 1
+format = "round-robin"
+[[entrants]]
+name = "FTG"
+agent = "ftg"
+[[entrants]]
+name = "Python FTG"
+agent = "command"
+command = ["python3", "{}", "--race", "{{race}}", "--car", "{{car}}", "--connect", "{{endpoint}}"]
+[[entrants]]
+name = "Ghost"
+agent = "command"
+command = ["false"]
+"#,
+            script.display()
+        ),
+    )
+    .unwrap();
+    let out = Command::new(exe())
+        .args([
+            "tournament",
+            cfg.to_str().unwrap(),
+            "--quiet",
+            "--jobs",
+            "2",
+            "--out",
+            dir.join("report").to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("report/results.json")).unwrap())
+            .unwrap();
+    // 3 time trials + 3 pairs x 2 grid orders.
+    assert_eq!(r["races"].as_array().unwrap().len(), 9);
+    let standings: Vec<&str> = r["standings"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|s| s["name"].as_str().unwrap())
+        .collect();
+    assert_eq!(standings.len(), 3);
+    assert_eq!(standings[2], "Ghost", "{standings:?}");
+    let e = |n: &str| {
+        r["entrants"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|e| e["name"] == n)
+            .unwrap()
+            .clone()
+    };
+    let py = e("Python FTG");
+    assert_eq!(py["time_trial"]["completion_rate"], 1.0, "{py}");
+    assert!(py["time_trial"]["lap_time_mean_s"].as_f64().unwrap() > 10.0);
+    let ghost = e("Ghost");
+    assert_eq!(ghost["overall"]["dnf"].as_u64().unwrap(), 5, "{ghost}");
+    assert_eq!(ghost["overall"]["completion_rate"], 0.0);
+    // FTG's agent reports its compute per tick.
+    assert!(e("FTG")["overall"]["compute_us_p50"].as_f64().unwrap() > 0.0);
+    // Both head-to-head orders of FTG vs Python put each in front once.
+    let grids: Vec<Vec<usize>> = r["races"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|x| x["event"] == "head_to_head")
+        .map(|x| serde_json::from_value(x["grid"].clone()).unwrap())
+        .collect();
+    assert!(
+        grids.contains(&vec![0, 1]) && grids.contains(&vec![1, 0]),
+        "{grids:?}"
+    );
+    let md = std::fs::read_to_string(dir.join("report/results.md")).unwrap();
+    assert!(md.contains("| Python FTG |"), "{md}");
+}
+
+fn chromium() -> Option<&'static str> {
+    for c in ["/usr/bin/chromium", "/usr/bin/chromium-browser"] {
+        if Path::new(c).exists() {
+            return Some(c);
+        }
+    }
+    assert!(
+        std::env::var_os("CI").is_none(),
+        "CI must have chromium (.ci/run installs it)"
+    );
+    eprintln!("SKIP: chromium is not installed (apt-get install chromium)");
+    None
+}
+
+#[test]
+fn reproduce_quick_writes_a_report_that_renders_in_chromium() {
+    let _s = serial();
+    let dir = tmpdir("reproduce");
+    let out = Command::new(exe())
+        .args([
+            "reproduce",
+            "--quick",
+            "--quiet",
+            "--out",
+            dir.to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let r: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap()).unwrap();
+    let names: Vec<&str> = r["entrants"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|e| e["name"].as_str().unwrap())
+        .collect();
+    for want in ["FTG", "PI-AttNP", "PI-AttNP+CBF", "AttNP", "Res-MLP"] {
+        assert!(names.contains(&want), "{names:?}");
+        let e = r["entrants"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|e| e["name"] == want)
+            .unwrap();
+        for k in [
+            "lap_time_mean_s",
+            "collisions_per_run",
+            "steer_rate_abs_of_mean_rad_s",
+            "steer_rate_mean_of_abs_rad_s",
+            "completion_rate",
+            "missed_deadlines",
+            "compute_us_p50",
+            "compute_us_p99",
+        ] {
+            assert!(
+                e["time_trial"][k].is_number(),
+                "{want}: {k} = {}",
+                e["time_trial"][k]
+            );
+        }
+        for k in ["wins", "mean_position", "overtakes", "car_contacts", "elo"] {
+            assert!(e["head_to_head"][k].is_number(), "{want}: {k}");
+        }
+    }
+    let cbf = r["entrants"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|e| e["name"] == "PI-AttNP+CBF")
+        .unwrap();
+    assert!(cbf["time_trial"]["cbf_changed"].is_number(), "{cbf}");
+    assert_eq!(r["paper"]["racing"].as_array().unwrap().len(), 5);
+    assert_eq!(r["paper"]["training"].as_array().unwrap().len(), 3);
+    let html = std::fs::read_to_string(dir.join("index.html")).unwrap();
+    assert!(html.contains("<table>") && html.matches("<svg").count() >= 4);
+    assert!(
+        !html.contains("<script src") && !html.contains("<link"),
+        "self-contained: no external resources"
+    );
+    let Some(chrome) = chromium() else { return };
+    let shot = dir.join("shot.png");
+    let o = Command::new(chrome)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--disable-quic",
+            "--no-first-run",
+            "--disable-background-networking",
+            "--disable-component-update",
+            "--disable-sync",
+            "--enable-logging=stderr",
+            "--v=0",
+            "--window-size=1280,2000",
+        ])
+        .arg(format!("--user-data-dir={}", dir.join("chrome").display()))
+        .arg(format!("--screenshot={}", shot.display()))
+        .arg(format!("file://{}", dir.join("index.html").display()))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let png = std::fs::read(&shot).unwrap();
+    assert!(
+        png.starts_with(b"\x89PNG") && png.len() > 20_000,
+        "a rendered page, {} bytes",
+        png.len()
+    );
+    // Page errors show as console messages; the machine's missing D-Bus is not the page's.
+    let log = String::from_utf8_lossy(&o.stderr);
+    let page_errors: Vec<&str> = log
+        .lines()
+        .filter(|l| l.contains("CONSOLE") || l.contains("Uncaught") || l.contains("SyntaxError"))
+        .collect();
+    assert!(page_errors.is_empty(), "{page_errors:?}");
+}
