@@ -9,16 +9,7 @@ use serde_json::{json, Value};
 use std::fmt::Write as _;
 use std::path::Path;
 
-const COLORS: [RGBColor; 8] = [
-    RGBColor(31, 119, 180),
-    RGBColor(255, 127, 14),
-    RGBColor(44, 160, 44),
-    RGBColor(214, 39, 40),
-    RGBColor(148, 103, 189),
-    RGBColor(140, 86, 75),
-    RGBColor(227, 119, 194),
-    RGBColor(127, 127, 127),
-];
+use trainer::plot::COLORS;
 
 /// A bar series: name, one value per group, optional error bars.
 type Bars<'a> = (&'a str, Vec<f64>, Option<Vec<f64>>);
@@ -426,83 +417,69 @@ fn html_table(header: &[&str], rows: &[Vec<String>]) -> String {
     s
 }
 
+/// A table from JSON rows: (header, key, digits) per column; digits None
+/// for text.
+fn json_table(title: &str, rows: &[Value], cols: &[(&'static str, &str, Option<usize>)]) -> Table {
+    (
+        title.to_string(),
+        cols.iter().map(|c| c.0).collect(),
+        rows.iter()
+            .map(|r| {
+                cols.iter()
+                    .map(|&(_, k, d)| match d {
+                        Some(d) => fmt(&r[k], d),
+                        None => r[k].as_str().unwrap_or("").to_string(),
+                    })
+                    .collect()
+            })
+            .collect(),
+    )
+}
+
 /// The paper's tables beside ours, when the summary carries them.
 fn paper_tables(summary: &Value) -> Vec<Table> {
     let Some(p) = summary.get("paper") else {
         return Vec::new();
     };
-    let mut out = Vec::new();
-    if let Some(rows) = p["compute"].as_array() {
-        out.push((
-            "Control-loop compute time".to_string(),
-            vec!["controller", "paper (ms)", "ours p50 (µs)", "ours p99 (µs)"],
-            rows.iter()
-                .map(|r| {
-                    vec![
-                        r["name"].as_str().unwrap_or("").into(),
-                        fmt(&r["paper_ms"], 3),
-                        fmt(&r["ours_us_p50"], 1),
-                        fmt(&r["ours_us_p99"], 1),
-                    ]
-                })
-                .collect(),
-        ));
-    }
-    if let Some(rows) = p["training"].as_array() {
-        out.push((
-            "Lowest training MAE and NLL".to_string(),
-            vec![
-                "model",
-                "paper MAE",
-                "ours MAE",
-                "paper NLL",
-                "ours NLL",
-                "ours held-out MAE",
+    let rows = |k: &str| p[k].as_array().cloned().unwrap_or_default();
+    vec![
+        json_table(
+            "Control-loop compute time",
+            &rows("compute"),
+            &[
+                ("controller", "name", None),
+                ("paper (ms)", "paper_ms", Some(3)),
+                ("ours p50 (µs)", "ours_us_p50", Some(1)),
+                ("ours p99 (µs)", "ours_us_p99", Some(1)),
             ],
-            rows.iter()
-                .map(|r| {
-                    vec![
-                        r["name"].as_str().unwrap_or("").into(),
-                        fmt(&r["paper_mae"], 5),
-                        fmt(&r["ours_mae"], 5),
-                        fmt(&r["paper_nll"], 5),
-                        fmt(&r["ours_nll"], 5),
-                        fmt(&r["ours_val_mae"], 5),
-                    ]
-                })
-                .collect(),
-        ));
-    }
-    if let Some(rows) = p["racing"].as_array() {
-        out.push((
-            "Racing on an unseen track".to_string(),
-            vec![
-                "controller",
-                "paper TTF s",
-                "ours lap s",
-                "paper collisions",
-                "ours collisions/run",
-                "paper abs(mean dδ/dt)",
-                "ours abs(mean dδ/dt)",
-                "ours mean abs(dδ/dt)",
+        ),
+        json_table(
+            "Lowest training MAE and NLL",
+            &rows("training"),
+            &[
+                ("model", "name", None),
+                ("paper MAE", "paper_mae", Some(5)),
+                ("ours MAE", "ours_mae", Some(5)),
+                ("paper NLL", "paper_nll", Some(5)),
+                ("ours NLL", "ours_nll", Some(5)),
+                ("ours held-out MAE", "ours_val_mae", Some(5)),
             ],
-            rows.iter()
-                .map(|r| {
-                    vec![
-                        r["name"].as_str().unwrap_or("").into(),
-                        fmt(&r["paper_ttf"], 1),
-                        fmt(&r["ours_lap"], 2),
-                        fmt(&r["paper_collisions"], 1),
-                        fmt(&r["ours_collisions"], 2),
-                        fmt(&r["paper_steer_rate"], 6),
-                        fmt(&r["ours_steer_rate"], 6),
-                        fmt(&r["ours_steer_rate_abs"], 4),
-                    ]
-                })
-                .collect(),
-        ));
-    }
-    out
+        ),
+        json_table(
+            "Racing on an unseen track",
+            &rows("racing"),
+            &[
+                ("controller", "name", None),
+                ("paper TTF s", "paper_ttf", Some(1)),
+                ("ours lap s", "ours_lap", Some(2)),
+                ("paper collisions", "paper_collisions", Some(1)),
+                ("ours collisions/run", "ours_collisions", Some(2)),
+                ("paper abs(mean dδ/dt)", "paper_steer_rate", Some(6)),
+                ("ours abs(mean dδ/dt)", "ours_steer_rate", Some(6)),
+                ("ours mean abs(dδ/dt)", "ours_steer_rate_abs", Some(4)),
+            ],
+        ),
+    ]
 }
 
 pub fn print_standings(summary: &Value) {
