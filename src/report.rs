@@ -634,8 +634,9 @@ pub fn write(c: &TournamentConfig, summary: &Value, out: &Path) -> Result<()> {
                 continue;
             }
             let p = out.join("races").join(&race).join("race.mcap");
-            if let Ok((line, hits)) = driven_line(&p, &car_name(&en.name)) {
-                lines.push((en.name.clone(), line, hits));
+            match driven_line(&p, &car_name(&en.name)) {
+                Ok((line, hits)) => lines.push((en.name.clone(), line, hits)),
+                Err(e) => tracing::warn!("driven line of {}: {e:#}", en.name),
             }
         }
         if !lines.is_empty() {

@@ -262,7 +262,7 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
         "time trials: {} entrants, {tt_laps} laps of {TEST_TRACK}",
         cfg.entrants.len()
     ));
-    let tour_dir = out.join("tournament");
+    let tour_dir = out.clone(); // races land in out/races/, where the report reads the logs
     let (mut races, mut rows) = crate::tournament::run_races(&cfg, &tour_dir, jobs, a.quiet)?;
     // The head-to-head field: the paper's five entrants.
     let h2h = TournamentConfig {

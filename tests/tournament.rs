@@ -220,6 +220,10 @@ fn reproduce_quick_writes_a_report_that_renders_in_chromium() {
     let html = std::fs::read_to_string(dir.join("index.html")).unwrap();
     assert!(html.contains("<table>") && html.matches("<svg").count() >= 4);
     assert!(
+        html.contains("Driven lines: paddock_grand"),
+        "the driven-line map is in the report"
+    );
+    assert!(
         !html.contains("<script src") && !html.contains("<link"),
         "self-contained: no external resources"
     );
