@@ -626,14 +626,19 @@ pub fn write(c: &TournamentConfig, summary: &Value, out: &Path) -> Result<()> {
     ));
     // Driven lines: each entrant's first time trial on each track.
     let races = summary["races"].as_array().cloned().unwrap_or_default();
-    for (ti, t) in c.tracks.iter().enumerate() {
+    for t in &c.tracks {
         let mut lines = Vec::new();
         for (ei, en) in c.entrants.iter().enumerate() {
-            let race = format!("tt-t{ti}-e{ei}");
-            if !races.iter().any(|r| r["name"] == race.as_str()) {
+            // The entrant's time trial on this track, as the schedule named it.
+            let Some(race) = races.iter().find(|r| {
+                r["event"] == "time_trial" && r["track"] == t.as_str() && r["grid"][0] == ei
+            }) else {
                 continue;
-            }
-            let p = out.join("races").join(&race).join("race.mcap");
+            };
+            let p = out
+                .join("races")
+                .join(race["name"].as_str().unwrap_or_default())
+                .join("race.mcap");
             match driven_line(&p, &car_name(&en.name)) {
                 Ok((line, hits)) => lines.push((en.name.clone(), line, hits)),
                 Err(e) => tracing::warn!("driven line of {}: {e:#}", en.name),

@@ -172,75 +172,72 @@ pub fn run(a: ReproduceArgs) -> Result<()> {
     }
     // 3. The tournament.
     let w = |m: &str| path_value(&out.join("models").join(m).join("weights.safetensors"));
-    let training = |m: &str| Some(out.join("models").join(m));
+    let entrant = |name: &str, agent: &str, p: toml::Table, trained: Option<&str>| Entrant {
+        name: name.into(),
+        agent: agent.into(),
+        params: p,
+        command: vec![],
+        training: trained.map(|m| out.join("models").join(m)),
+    };
+    let cbf = ("cbf", toml::Value::Boolean(true));
     let mut entrants = vec![
-        Entrant {
-            name: "FTG".into(),
-            agent: "ftg".into(),
-            params: Default::default(),
-            command: vec![],
-            training: None,
-        },
-        Entrant {
-            name: "PI-AttNP".into(),
-            agent: "pinp".into(),
-            params: params(&[("weights", w("pinp"))]),
-            command: vec![],
-            training: training("pinp"),
-        },
-        Entrant {
-            name: "PI-AttNP+CBF".into(),
-            agent: "pinp".into(),
-            params: params(&[("weights", w("pinp")), ("cbf", toml::Value::Boolean(true))]),
-            command: vec![],
-            training: training("pinp"),
-        },
-        Entrant {
-            name: "AttNP".into(),
-            agent: "attnp".into(),
-            params: params(&[("weights", w("attnp"))]),
-            command: vec![],
-            training: training("attnp"),
-        },
-        Entrant {
-            name: "Res-MLP".into(),
-            agent: "resmlp".into(),
-            params: params(&[("weights", w("resmlp"))]),
-            command: vec![],
-            training: training("resmlp"),
-        },
+        entrant("FTG", "ftg", Default::default(), None),
+        entrant(
+            "PI-AttNP",
+            "pinp",
+            params(&[("weights", w("pinp"))]),
+            Some("pinp"),
+        ),
+        entrant(
+            "PI-AttNP+CBF",
+            "pinp",
+            params(&[("weights", w("pinp")), cbf.clone()]),
+            Some("pinp"),
+        ),
+        entrant(
+            "AttNP",
+            "attnp",
+            params(&[("weights", w("attnp"))]),
+            Some("attnp"),
+        ),
+        entrant(
+            "Res-MLP",
+            "resmlp",
+            params(&[("weights", w("resmlp"))]),
+            Some("resmlp"),
+        ),
     ];
     let paper_entrants = entrants.len();
     if let Some(pw) = published_weights() {
         say("the paper's published weights are here: they race too");
-        entrants.push(Entrant {
-            name: "PI-AttNP+CBF (published)".into(),
-            agent: "pinp".into(),
-            params: params(&[
-                ("weights", path_value(&pw.join("pinp_model_weights.pth"))),
-                (
-                    "prior_weights",
-                    path_value(&pw.join("np_prior_weights.pth")),
-                ),
-                ("cbf", toml::Value::Boolean(true)),
-            ]),
-            command: vec![],
-            training: None,
-        });
-        entrants.push(Entrant {
-            name: "AttNP (published)".into(),
-            agent: "attnp".into(),
-            params: params(&[("weights", path_value(&pw.join("attnp_model_weights.pth")))]),
-            command: vec![],
-            training: None,
-        });
-        entrants.push(Entrant {
-            name: "Res-MLP (published)".into(),
-            agent: "resmlp".into(),
-            params: params(&[("weights", path_value(&pw.join("mlp_model_weights.pth")))]),
-            command: vec![],
-            training: None,
-        });
+        let pub_w = |f: &str| ("weights", path_value(&pw.join(f)));
+        entrants.extend([
+            entrant(
+                "PI-AttNP+CBF (published)",
+                "pinp",
+                params(&[
+                    pub_w("pinp_model_weights.pth"),
+                    (
+                        "prior_weights",
+                        path_value(&pw.join("np_prior_weights.pth")),
+                    ),
+                    cbf,
+                ]),
+                None,
+            ),
+            entrant(
+                "AttNP (published)",
+                "attnp",
+                params(&[pub_w("attnp_model_weights.pth")]),
+                None,
+            ),
+            entrant(
+                "Res-MLP (published)",
+                "resmlp",
+                params(&[pub_w("mlp_model_weights.pth")]),
+                None,
+            ),
+        ]);
     }
     let cfg = TournamentConfig {
         name: if a.quick {

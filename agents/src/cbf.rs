@@ -181,6 +181,7 @@ pub struct Cbf {
     pub config: CbfConfig,
     clipped: Vec<f32>,
     smoothed: Vec<f32>,
+    buffer: Vec<Constraint>,
     /// Ticks the filter changed the command, and ticks it ran.
     pub changed: u64,
     pub ticks: u64,
@@ -278,30 +279,45 @@ impl Cbf {
         v: f64,
         raw: f64,
     ) -> Filtered {
+        // The constraint buffer is reused from tick to tick.
+        let mut cs = std::mem::take(&mut self.buffer);
+        let out = self.decide(ranges, angle_min, increment, v, raw, &mut cs);
+        self.buffer = cs;
+        self.count(out)
+    }
+
+    fn decide(
+        &mut self,
+        ranges: &[f32],
+        angle_min: f32,
+        increment: f32,
+        v: f64,
+        raw: f64,
+        cs: &mut Vec<Constraint>,
+    ) -> Filtered {
         let c = self.config;
-        let mut cs = Vec::with_capacity(c.sectors.max(1));
         let clipped = raw.clamp(-c.max_steer, c.max_steer);
-        let out = if ranges.is_empty() || !raw.is_finite() || !v.is_finite() {
+        if ranges.is_empty() || !raw.is_finite() || !v.is_finite() {
             Filtered {
                 steer: if raw.is_finite() { clipped } else { 0.0 },
                 changed: !raw.is_finite(),
                 feasible: false,
             }
         } else if c.sectors <= 1 {
-            self.constraints(ranges, angle_min, increment, v, &mut cs);
+            self.constraints(ranges, angle_min, increment, v, cs);
             let Some(&closest) = cs.first() else {
-                return self.count(Filtered {
+                return Filtered {
                     steer: clipped,
                     changed: false,
                     feasible: true,
-                });
+                };
             };
             let cf = solve_closed_form(raw, closest, c.max_steer, c.eps);
             match c.solver {
                 CbfSolver::ClosedForm => cf,
                 CbfSolver::Clarabel => {
                     let steer = if cf.feasible {
-                        solve_clarabel(raw, &cs, c.max_steer).unwrap_or(cf.steer)
+                        solve_clarabel(raw, cs, c.max_steer).unwrap_or(cf.steer)
                     } else {
                         cf.steer
                     };
@@ -313,7 +329,7 @@ impl Cbf {
                 }
             }
         } else {
-            self.constraints(ranges, angle_min, increment, v, &mut cs);
+            self.constraints(ranges, angle_min, increment, v, cs);
             let all = cs.len();
             let in_box =
                 |k: &Constraint| k.a * c.max_steer + k.b >= 0.0 || -k.a * c.max_steer + k.b >= 0.0;
@@ -330,7 +346,7 @@ impl Cbf {
                     feasible: true,
                 },
                 (true, Some(k)) => solve_closed_form(raw, k, c.max_steer, c.eps),
-                (false, Some(k)) => match solve_clarabel(raw, &cs, c.max_steer) {
+                (false, Some(k)) => match solve_clarabel(raw, cs, c.max_steer) {
                     Some(steer) => Filtered {
                         steer,
                         changed: (steer - clipped).abs() > 1e-9,
@@ -344,8 +360,7 @@ impl Cbf {
                     }
                 },
             }
-        };
-        self.count(out)
+        }
     }
 
     fn count(&mut self, out: Filtered) -> Filtered {
