@@ -117,6 +117,45 @@ pub fn build_policy(kind: &str, a: &PolicyArgs) -> Result<Box<dyn Policy>> {
     Ok(Box::new(CbfFiltered::new(policy, config, speed)))
 }
 
+/// Recording and weight following: the agent's link to a trainer.
+#[derive(Args, Clone, Default)]
+pub struct LearnArgs {
+    /// Publish every tick's sample on paddock/samples/<host>/<race>/<car>
+    /// for a `paddock trainer`.
+    #[arg(long)]
+    pub record: bool,
+    /// Samples per published batch.
+    #[arg(long, default_value_t = 50)]
+    pub record_batch: usize,
+    /// Unacknowledged samples kept for resending after a link drops.
+    #[arg(long, default_value_t = 100_000)]
+    pub record_buffer: usize,
+    /// The preprocessing of the recorded bins (reference or paper; the
+    /// trainer's --preprocess must match).
+    #[arg(long, default_value = "paper")]
+    pub record_preprocess: agents::preprocess::Preprocess,
+    /// Seconds the end of a run waits for the trainer to acknowledge the
+    /// last samples.
+    #[arg(long, default_value_t = 15.0)]
+    pub record_flush_timeout: f64,
+    /// Follow the trainer's weights of this name: fetch the latest at start
+    /// (with --weights, start on those) and swap in each announced update.
+    #[arg(long)]
+    pub follow_weights: Option<String>,
+    /// Seconds to wait at start for the first followed weights.
+    #[arg(long, default_value_t = 120.0)]
+    pub follow_wait: f64,
+    /// Zenoh endpoints of the wider network (a router, a trainer) that
+    /// recording and weight following use, on a session of their own;
+    /// default: the agent's --connect/--listen endpoints.
+    #[arg(long)]
+    pub join: Vec<String>,
+    /// This host's name in the stream keys (default: $PADDOCK_HOST or the
+    /// system host name).
+    #[arg(long)]
+    pub host: Option<String>,
+}
+
 #[derive(Args)]
 pub struct AgentArgs {
     /// The policy: ftg, pinp, attnp or resmlp.
@@ -131,6 +170,8 @@ pub struct AgentArgs {
     pub listen: Vec<String>,
     #[command(flatten)]
     pub policy: PolicyArgs,
+    #[command(flatten)]
+    pub learn: LearnArgs,
 }
 
 pub fn run(a: AgentArgs) -> Result<()> {
@@ -142,7 +183,100 @@ pub fn run(a: AgentArgs) -> Result<()> {
         listen: a.listen,
         connect: a.connect,
         mode: None,
+        bulk: false,
     };
-    let policy = build_policy(&a.kind, &a.policy)?;
+    let l = &a.learn;
+    let wide = if l.record || l.follow_weights.is_some() {
+        let e = if l.join.is_empty() {
+            // Its own session: connect only (the agent's --listen ports are
+            // taken by the driving session).
+            agents::session::Endpoints {
+                listen: Vec::new(),
+                connect: endpoints.connect.clone(),
+                mode: None,
+                bulk: true,
+            }
+        } else {
+            agents::session::Endpoints {
+                listen: Vec::new(),
+                connect: l.join.clone(),
+                mode: None,
+                bulk: true,
+            }
+        };
+        Some(agents::session::open(&e)?)
+    } else {
+        None
+    };
+    let mut policy = match (&l.follow_weights, &wide) {
+        (Some(name), Some(session)) => follow_policy(&a.kind, &a.policy, name, session, l)?,
+        _ => build_policy(&a.kind, &a.policy)?,
+    };
+    if let (true, Some(session)) = (l.record, &wide) {
+        let host = l.host.clone().unwrap_or_else(agents::session::host_name);
+        anyhow::ensure!(
+            wire::keys::valid_name(&host),
+            "--host {host:?}: use [A-Za-z0-9_.-]"
+        );
+        let mut rc = agents::record::RecordConfig::new(format!("{host}/{}/{}", a.race, a.car));
+        rc.batch = l.record_batch;
+        rc.buffer_samples = l.record_buffer.max(l.record_batch);
+        rc.preprocess.kind = l.record_preprocess;
+        rc.flush_timeout = std::time::Duration::from_secs_f64(l.record_flush_timeout.max(0.0));
+        policy = Box::new(agents::record::Recording::new(policy, session.clone(), rc)?);
+    }
     agents::runtime::run_cli(&endpoints, &a.race, &a.car, policy)
+}
+
+/// A learned policy on the trainer's latest weights that follows its updates
+/// (with --cbf, the filter wraps it).
+fn follow_policy(
+    kind: &str,
+    a: &PolicyArgs,
+    name: &str,
+    session: &zenoh::Session,
+    l: &LearnArgs,
+) -> Result<Box<dyn Policy>> {
+    anyhow::ensure!(
+        wire::keys::valid_name(name),
+        "--follow-weights {name:?}: use [A-Za-z0-9_.-]"
+    );
+    let mk: ModelKind = match kind {
+        "pinp" | "attnp" | "resmlp" => kind.parse().map_err(anyhow::Error::msg)?,
+        _ => bail!("--follow-weights needs a learned agent (pinp, attnp or resmlp), not {kind:?}"),
+    };
+    let (model, step) = match &a.weights {
+        Some(w) => (Model::load(w, Some(mk))?, 0),
+        None => {
+            eprintln!("waiting for weights on {}", wire::keys::model(name));
+            let (m, info) = agents::follow::fetch_initial(
+                session,
+                name,
+                mk,
+                std::time::Duration::from_secs_f64(l.follow_wait.max(0.0)),
+            )?;
+            eprintln!("{name}: starting on step {}", info.step);
+            (m, info.step)
+        }
+    };
+    let prior = a
+        .prior_weights
+        .as_ref()
+        .map(|pw| Model::load(pw, Some(ModelKind::Prior)))
+        .transpose()?;
+    let mut lp = LearnedPolicy::new(model, prior)?;
+    lp.sample_z = a.sample_z;
+    let fw = agents::follow::FollowWeights::new(lp, session.clone(), name, step)?;
+    if !(a.cbf || a.cbf_params.is_some()) {
+        return Ok(Box::new(fw));
+    }
+    let config: CbfConfig = match &a.cbf_params {
+        Some(s) => serde_json::from_str(s).context("--cbf-params")?,
+        None => CbfConfig::default(),
+    };
+    Ok(Box::new(CbfFiltered::new(
+        Box::new(fw),
+        config,
+        SpeedConfig::default(),
+    )))
 }

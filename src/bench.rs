@@ -170,6 +170,7 @@ pub fn lockstep_loop(a: LoopBenchArgs) -> Result<()> {
             listen: vec![endpoint],
             connect: vec![],
             mode: None,
+            bulk: false,
         },
         out: out.clone(),
         progress: false,

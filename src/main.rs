@@ -15,6 +15,7 @@ mod reproduce;
 mod sim;
 mod tournament;
 mod train_cmd;
+mod trainer_cmd;
 
 use anyhow::Result;
 use clap::{Args, Parser, Subcommand};
@@ -46,6 +47,8 @@ enum Command {
     Collect(collect::CollectArgs),
     /// Trains a learned controller on MCAP driving data.
     Train(train_cmd::TrainArgs),
+    /// Collects recorded samples from every host over Zenoh, trains online, serves the weights.
+    Trainer(trainer_cmd::TrainerArgs),
     /// Time trials and head-to-head races of several entrants; writes a report.
     Tournament(tournament::TournamentArgs),
     /// The paper end to end: collect, train, race on an unseen track, report.
@@ -149,6 +152,7 @@ fn run() -> Result<()> {
                 listen: a.listen,
                 connect: a.connect,
                 mode: None,
+                bulk: false,
             };
             let results = race_cmd::run_arena(&cfg, endpoints, &out, a.quiet)?;
             race_cmd::print_table(&results);
@@ -158,6 +162,7 @@ fn run() -> Result<()> {
         Command::Agent(a) => agent_cmd::run(a),
         Command::Model(ModelCommand::Predict(a)) => model_cmd::predict_cmd(a),
         Command::Tournament(a) => tournament::run(a),
+        Command::Trainer(a) => trainer_cmd::run(a),
         Command::Reproduce(a) => reproduce::run(a),
         Command::Collect(a) => collect::run(a).map(|_| ()),
         Command::Train(a) => {

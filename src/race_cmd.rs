@@ -37,15 +37,32 @@ pub struct RaceArgs {
     /// Sim seconds after which the race ends.
     #[arg(long)]
     time_limit: Option<f64>,
-    /// Also join a wider Zenoh network (e.g. a router).
+    /// Also join a wider Zenoh network (e.g. a trainer's router). The race
+    /// is then named <config name>-<host> unless --name is given, so races
+    /// on several hosts do not share keys.
     #[arg(long)]
     connect: Vec<String>,
+    /// The race's name (its key prefix paddock/<name>/...).
+    #[arg(long)]
+    name: Option<String>,
+    /// Every agent of the race records its samples for a `paddock trainer`
+    /// (over the --connect network when given).
+    #[arg(long)]
+    record: bool,
+    /// This host's name in recorded stream keys (default: $PADDOCK_HOST or
+    /// the system host name).
+    #[arg(long)]
+    host: Option<String>,
     /// Loopback port the arena listens on (default: a free one).
     #[arg(long)]
     port: Option<u16>,
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+}
+
+fn host(a: &RaceArgs) -> String {
+    a.host.clone().unwrap_or_else(agents::session::host_name)
 }
 
 fn free_port() -> Result<u16> {
@@ -88,6 +105,11 @@ pub fn build_config(a: &RaceArgs) -> Result<RaceConfig> {
     }
     if let Some(s) = a.seed {
         cfg.seed = s;
+    }
+    if let Some(n) = &a.name {
+        cfg.name = n.clone();
+    } else if !a.connect.is_empty() {
+        cfg.name = format!("{}-{}", cfg.name, host(a));
     }
     if let Some(t) = a.time_limit {
         if !(t.is_finite() && t > 0.0) {
@@ -171,6 +193,12 @@ pub fn run(a: RaceArgs) -> Result<()> {
         if !car.params.is_empty() {
             cmd.args(["--params", &serde_json::to_string(&car.params)?]);
         }
+        if a.record {
+            cmd.args(["--record", "--host", &host(&a)]);
+            for e in &a.connect {
+                cmd.args(["--join", e]);
+            }
+        }
         let child = cmd
             .stdout(Stdio::piped())
             .stderr(Stdio::inherit())
@@ -182,10 +210,12 @@ pub fn run(a: RaceArgs) -> Result<()> {
         listen: vec![endpoint.clone()],
         connect: a.connect.clone(),
         mode: None,
+        bulk: false,
     };
     let mut results = run_arena(&cfg, endpoints, &out, a.quiet)?;
     // Each agent's own report (compute per tick, CBF changes) joins its car.
-    let stats = children.collect_stats(Duration::from_secs(5));
+    // Recording agents wait for the trainer's last acknowledgements.
+    let stats = children.collect_stats(Duration::from_secs(if a.record { 25 } else { 5 }));
     drop(children);
     for (car, st) in stats {
         if let Some(c) = results["cars"]

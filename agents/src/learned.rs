@@ -43,6 +43,21 @@ fn plan(model: &Model) -> Result<Plan> {
     })
 }
 
+/// A model's inference plan, built off the tick (see [`LearnedPolicy::swap`]).
+pub struct Weights {
+    config: crate::models::ModelConfig,
+    plan: Plan,
+}
+
+impl Weights {
+    pub fn new(model: &Model) -> Result<Self> {
+        Ok(Self {
+            config: model.config,
+            plan: plan(model)?,
+        })
+    }
+}
+
 pub struct LearnedPolicy {
     config: crate::models::ModelConfig,
     plan: Plan,
@@ -113,16 +128,26 @@ impl LearnedPolicy {
 
     /// Swaps in new weights of the same kind and inputs (between two ticks).
     pub fn set_model(&mut self, model: &Model) -> Result<()> {
+        self.swap(Weights::new(model)?)
+    }
+
+    /// Swaps in weights prepared elsewhere (a pointer swap: no copy, no
+    /// allocation on the tick).
+    pub fn swap(&mut self, w: Weights) -> Result<()> {
         anyhow::ensure!(
-            model.config.kind == self.config.kind
-                && model.config.preprocess == self.config.preprocess
-                && model.config.control_prior == self.config.control_prior,
+            w.config.kind == self.config.kind
+                && w.config.preprocess == self.config.preprocess
+                && w.config.control_prior == self.config.control_prior,
             "new weights are a {} model with other inputs",
-            model.config.kind
+            w.config.kind
         );
-        self.plan = plan(model)?;
-        self.config = model.config;
+        self.plan = w.plan;
+        self.config = w.config;
         Ok(())
+    }
+
+    pub fn config(&self) -> &crate::models::ModelConfig {
+        &self.config
     }
 
     fn control_prior(&mut self, ranges: &[f32], v: f32, omega: f32) -> f32 {
@@ -262,6 +287,10 @@ impl Policy for CbfFiltered {
 
     fn sent(&mut self, drive: Drive) {
         self.inner.sent(drive);
+    }
+
+    fn finish(&mut self) {
+        self.inner.finish();
     }
 
     fn report(&self) -> serde_json::Value {

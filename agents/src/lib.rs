@@ -5,14 +5,18 @@
 //! - [`models`]: AttNP, PI-AttNP, Res-MLP and the prior MLP in candle;
 //! - [`cbf`]: the control-barrier-function steering filter;
 //! - [`learned`]: the learned controllers as policies;
+//! - [`record`]: driving samples to a trainer, batched, resent until acknowledged;
+//! - [`follow`]: new weights from a trainer, swapped in between two ticks;
 //! - [`runtime`]: subscribe scan and odom, call a [`runtime::Policy`], publish the drive;
 //! - [`session`]: Zenoh sessions as Paddock opens them.
 
 pub mod cbf;
+pub mod follow;
 pub mod ftg;
 pub mod learned;
 pub mod models;
 pub mod preprocess;
+pub mod record;
 pub mod runtime;
 pub mod session;
 

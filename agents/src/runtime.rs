@@ -32,6 +32,8 @@ pub trait Policy: Send + 'static {
     fn act(&mut self, obs: &Observation) -> Drive;
     /// The command that was sent for the last `act` (after any filter).
     fn sent(&mut self, _drive: Drive) {}
+    /// The run is over (flush what is buffered); called before `report`.
+    fn finish(&mut self) {}
     /// Policy-specific counters for the agent's stats (JSON object or null).
     fn report(&self) -> serde_json::Value {
         serde_json::Value::Null
@@ -185,6 +187,7 @@ pub fn run(
             times[((times.len() - 1) as f64 * q).round() as usize]
         }
     };
+    s.policy.finish();
     let mut stats = s.stats.clone();
     stats.policy = s.policy.report();
     stats.policy_us_p50 = pct(0.5);

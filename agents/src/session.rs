@@ -12,6 +12,10 @@ pub struct Endpoints {
     pub connect: Vec<String>,
     /// "peer" (default), "client" or "router".
     pub mode: Option<String>,
+    /// A session for large messages (sample batches, weights): Zenoh's
+    /// low-latency transport cannot fragment a message larger than one
+    /// batch (64 KiB), so bulk sessions use the default transport.
+    pub bulk: bool,
 }
 
 pub fn config(e: &Endpoints) -> Result<zenoh::Config> {
@@ -40,9 +44,10 @@ pub fn config(e: &Endpoints) -> Result<zenoh::Config> {
     // the lockstep round trip by about a quarter (bench loop: 200 -> 150 us
     // p50). Peers with the default transport still connect to it.
     // PADDOCK_ZENOH_LOWLATENCY=0 turns it off.
-    if std::env::var("PADDOCK_ZENOH_LOWLATENCY")
-        .map(|v| v != "0")
-        .unwrap_or(true)
+    if !e.bulk
+        && std::env::var("PADDOCK_ZENOH_LOWLATENCY")
+            .map(|v| v != "0")
+            .unwrap_or(true)
     {
         set(&mut c, "transport/unicast/lowlatency", "true".into())?;
         set(&mut c, "transport/unicast/qos/enabled", "false".into())?;
@@ -57,4 +62,32 @@ pub fn open(e: &Endpoints) -> Result<zenoh::Session> {
     zenoh::open(config(e)?)
         .wait()
         .map_err(|err| anyhow::anyhow!("opening the zenoh session ({e:?}): {err}"))
+}
+
+/// This host's name in stream keys: `PADDOCK_HOST` if set, else the system
+/// host name, reduced to the characters a key chunk may hold.
+pub fn host_name() -> String {
+    let raw = std::env::var("PADDOCK_HOST")
+        .ok()
+        .filter(|s| !s.trim().is_empty())
+        .or_else(|| std::fs::read_to_string("/proc/sys/kernel/hostname").ok())
+        .or_else(|| std::env::var("HOSTNAME").ok())
+        .or_else(|| std::env::var("COMPUTERNAME").ok())
+        .unwrap_or_default();
+    let s: String = raw
+        .trim()
+        .chars()
+        .map(|c| {
+            if c.is_ascii_alphanumeric() || c == '_' || c == '-' || c == '.' {
+                c
+            } else {
+                '_'
+            }
+        })
+        .collect();
+    if s.is_empty() {
+        "host".into()
+    } else {
+        s
+    }
 }

@@ -8,6 +8,11 @@
 //! real car (one stream; topics `/scan`, `/ego_racecar/odom`, `/drive` by
 //! default, configurable in [`Topics`]).
 //!
+//! `paddock trainer` datasets (`paddock_msgs/msg/SampleBatch` messages, see
+//! [`crate::ingest`]) are read too: each stream in sequence order, each
+//! sample once; batches of another preprocessing than the model's are
+//! skipped and counted.
+//!
 //! Pairing, in log-time order: each scan takes the latest odometry logged
 //! at or before it, and the first drive command logged after it and before
 //! the next scan is its label (a scan with no command is dropped). A stream
@@ -115,6 +120,82 @@ impl Samples {
         self.starts.extend(s);
         self.streams.extend(other.streams.iter().cloned());
     }
+    /// Appends the rows of a sample batch (`[bins, v, omega]`; a NaN FTG
+    /// steering becomes phi*); `start` begins a new stream at its first row,
+    /// and a stamp jump inside the batch starts one too. Rows with a
+    /// non-finite input or label are skipped (the next row starts a stream);
+    /// returns how many.
+    pub fn push_batch(&mut self, b: &wire::SampleBatch, start: bool) -> usize {
+        let from = self.len();
+        let mut x = Vec::with_capacity(self.width);
+        let mut skipped = 0;
+        let mut next_start = start;
+        for i in 0..b.len() {
+            x.clear();
+            x.extend_from_slice(b.row(i));
+            x.push(b.v[i]);
+            x.push(b.omega[i]);
+            let finite = x.iter().all(|v| v.is_finite())
+                && b.steer[i].is_finite()
+                && b.phi_star[i].is_finite()
+                && b.d_star[i].is_finite();
+            if !finite {
+                skipped += 1;
+                next_start = true;
+                continue;
+            }
+            let g = if b.ftg_steer[i].is_finite() {
+                b.ftg_steer[i]
+            } else {
+                b.phi_star[i]
+            };
+            self.push(&x, b.phi_star[i], b.d_star[i], g, b.steer[i], b.stamp_ns[i], next_start);
+            next_start = false;
+        }
+        self.mark_jumps(from);
+        skipped
+    }
+
+    /// Starts a new stream where the stamps of rows `from..` go back or jump
+    /// by more than [`GAP_FACTOR`] times their median step.
+    pub fn mark_jumps(&mut self, from: usize) {
+        let n = self.len();
+        if n < from + 2 {
+            return;
+        }
+        let mut steps: Vec<u64> = self.stamp_ns[from..]
+            .windows(2)
+            .map(|w| w[1].saturating_sub(w[0]))
+            .collect();
+        steps.sort_unstable();
+        let median = steps[steps.len() / 2].max(1) as f64;
+        for i in from + 1..n {
+            let dt = self.stamp_ns[i].saturating_sub(self.stamp_ns[i - 1]) as f64;
+            if dt > GAP_FACTOR * median || self.stamp_ns[i] <= self.stamp_ns[i - 1] {
+                self.starts[i] = true;
+            }
+        }
+    }
+
+    /// Drops the oldest `n` rows (a full replay buffer's purge).
+    pub fn purge_front(&mut self, n: usize) {
+        let n = n.min(self.len());
+        self.x.drain(..n * self.width);
+        for v in [
+            &mut self.steer,
+            &mut self.phi_star,
+            &mut self.d_star,
+            &mut self.ftg_steer,
+        ] {
+            v.drain(..n);
+        }
+        self.stamp_ns.drain(..n);
+        self.starts.drain(..n);
+        if let Some(f) = self.starts.first_mut() {
+            *f = true;
+        }
+    }
+
     /// Row indices i with a pair (i-1, i) in the same stream.
     pub fn pairs(&self) -> Vec<usize> {
         (1..self.len()).filter(|&i| !self.starts[i]).collect()
@@ -139,6 +220,8 @@ pub struct ReadReport {
     pub samples: usize,
     pub undecodable: usize,
     pub unlabelled_scans: usize,
+    /// Sample batches of another preprocessing or bin count, skipped.
+    pub other_preprocess: usize,
     /// The file ended early (a killed writer); what came before was kept.
     pub truncated: Option<String>,
 }
@@ -164,6 +247,7 @@ pub fn read_mcap(
         .with_context(|| format!("{}: not an MCAP file", path.display()))?;
     // Messages of interest, grouped by stream name: (log time, order, kind, data).
     let mut by_stream: BTreeMap<String, Vec<Logged>> = BTreeMap::new();
+    let mut batches: BTreeMap<String, Vec<wire::SampleBatch>> = BTreeMap::new();
     for (order, m) in stream.enumerate() {
         let m = match m {
             Ok(m) => m,
@@ -172,6 +256,18 @@ pub fn read_mcap(
                 break;
             }
         };
+        if m.channel.schema.as_ref().map(|s| s.name.as_str())
+            == Some(wire::samples::SAMPLE_BATCH)
+        {
+            match wire::SampleBatch::decode(&m.data) {
+                Ok(b) if b.bins as usize == pre.bins && b.preprocess == preprocess_name(pre) => {
+                    batches.entry(b.stream.clone()).or_default().push(b)
+                }
+                Ok(_) => report.other_preprocess += 1,
+                Err(_) => report.undecodable += 1,
+            }
+            continue;
+        }
         let topic = m.channel.topic.as_str();
         let (name, kind) = if topic == topics.scan {
             ("", 0)
@@ -281,8 +377,35 @@ pub fn read_mcap(
         report.streams += 1;
         out.append(&s);
     }
+    // Sample batches (a `paddock trainer` dataset): in sequence order, each
+    // sample once; a missing number breaks the stream.
+    for (name, mut bs) in batches {
+        bs.sort_by_key(|b| b.first_seq);
+        let mut s = Samples::new(pre.bins + 2);
+        let mut end = 0u64;
+        for b in &bs {
+            if b.end_seq() <= end {
+                continue;
+            }
+            let b = if b.first_seq < end {
+                crate::ingest::slice(b, end, b.end_seq())
+            } else {
+                b.clone()
+            };
+            s.push_batch(&b, b.first_seq != end || s.is_empty());
+            end = b.end_seq();
+        }
+        s.mark_jumps(0);
+        s.streams = vec![name];
+        report.streams += 1;
+        out.append(&s);
+    }
     report.samples = out.len();
     Ok((out, report))
+}
+
+fn preprocess_name(pre: PreprocessConfig) -> &'static str {
+    agents::record::preprocess_name(&pre)
 }
 
 /// Starts a new stream where the stamps jump.

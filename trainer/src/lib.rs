@@ -3,7 +3,9 @@
 //! ([`plot`]).
 
 pub mod dataset;
+pub mod ingest;
 pub mod plot;
+pub mod server;
 pub mod train;
 
 /// Flushes denormal floats to zero on this thread (x86 MXCSR FTZ and DAZ).

@@ -68,6 +68,20 @@ impl CdrWriter {
         self.align(8);
         self.buf.extend_from_slice(&v.to_le_bytes());
     }
+    pub fn u64(&mut self, v: u64) {
+        self.align(8);
+        self.buf.extend_from_slice(&v.to_le_bytes());
+    }
+    /// A sequence of u64: the count, then the elements aligned to 8.
+    pub fn u64_seq(&mut self, v: &[u64]) {
+        self.u32(v.len() as u32);
+        if !v.is_empty() {
+            self.align(8);
+        }
+        for &x in v {
+            self.buf.extend_from_slice(&x.to_le_bytes());
+        }
+    }
     pub fn string(&mut self, s: &str) {
         self.u32(s.len() as u32 + 1);
         self.buf.extend_from_slice(s.as_bytes());
@@ -83,12 +97,20 @@ impl CdrWriter {
         self.u32(v.len() as u32);
         self.buf.extend(v.iter().map(|&x| x as u8));
     }
+    /// Appends a u32 CRC-32 (IEEE) of every byte written so far (after
+    /// aligning to 4).
+    pub fn checksum(&mut self) {
+        self.align(4);
+        let c = crc32fast::hash(&self.buf);
+        self.buf.extend_from_slice(&c.to_le_bytes());
+    }
     pub fn finish(self) -> Vec<u8> {
         self.buf
     }
 }
 
 pub struct CdrReader<'a> {
+    header: &'a [u8],
     data: &'a [u8],
     pos: usize,
 }
@@ -106,6 +128,7 @@ impl<'a> CdrReader<'a> {
             return Err(CdrError::Encapsulation([bytes[0], bytes[1]]));
         }
         Ok(Self {
+            header: &bytes[..4],
             data: &bytes[4..],
             pos: 0,
         })
@@ -128,6 +151,17 @@ impl<'a> CdrReader<'a> {
     pub fn u8(&mut self) -> Result<u8, CdrError> {
         Ok(self.take(1)?[0])
     }
+    /// Reads the u32 that [`CdrWriter::checksum`] wrote; whether it matches
+    /// the bytes before it.
+    pub fn checksum(&mut self) -> Result<bool, CdrError> {
+        self.align(4);
+        let end = self.pos;
+        let got = u32::from_le_bytes(self.take(4)?.try_into().unwrap());
+        let mut h = crc32fast::Hasher::new();
+        h.update(self.header);
+        h.update(&self.data[..end]);
+        Ok(h.finalize() == got)
+    }
     pub fn u32(&mut self) -> Result<u32, CdrError> {
         self.align(4);
         Ok(u32::from_le_bytes(self.take(4)?.try_into().unwrap()))
@@ -143,6 +177,25 @@ impl<'a> CdrReader<'a> {
     pub fn f64(&mut self) -> Result<f64, CdrError> {
         self.align(8);
         Ok(f64::from_le_bytes(self.take(8)?.try_into().unwrap()))
+    }
+    pub fn u64(&mut self) -> Result<u64, CdrError> {
+        self.align(8);
+        Ok(u64::from_le_bytes(self.take(8)?.try_into().unwrap()))
+    }
+    pub fn u64_seq(&mut self) -> Result<Vec<u64>, CdrError> {
+        let n = self.u32()?;
+        if n == 0 {
+            return Ok(Vec::new());
+        }
+        self.align(8);
+        if n as usize * 8 > self.data.len().saturating_sub(self.pos) {
+            return Err(CdrError::BadLength(n));
+        }
+        let bytes = self.take(n as usize * 8)?;
+        Ok(bytes
+            .chunks_exact(8)
+            .map(|c| u64::from_le_bytes(c.try_into().unwrap()))
+            .collect())
     }
     pub fn string(&mut self) -> Result<String, CdrError> {
         let n = self.u32()? as usize;

@@ -8,6 +8,11 @@
 //! | `paddock/<race>/<car>/agent` | agent | liveliness token while the agent runs |
 //! | `paddock/<race>/status` | arena | JSON, 10 Hz |
 //! | `paddock/<race>/events` | arena | JSON, one sample an event |
+//! | `paddock/samples/<host>/<race>/<car>` | recording agent | `paddock_msgs/msg/SampleBatch`, CDR |
+//! | `paddock/trainer/acks/<host>/<race>/<car>` | trainer (queryable) | JSON: the sequence ranges it holds |
+//! | `paddock/trainer/status` | trainer | JSON, 1 Hz |
+//! | `paddock/models/<name>` | trainer (queryable) | the latest safetensors; attachment JSON step and metrics |
+//! | `paddock/models/<name>/updated` | trainer | JSON, one sample a checkpoint |
 
 pub const ROOT: &str = "paddock";
 
@@ -35,6 +40,32 @@ pub fn status(race: &str) -> String {
 }
 pub fn events(race: &str) -> String {
     format!("{ROOT}/{race}/events")
+}
+
+pub fn samples(host: &str, race: &str, car: &str) -> String {
+    format!("{ROOT}/samples/{host}/{race}/{car}")
+}
+/// Every stream's samples.
+pub const SAMPLES_ALL: &str = "paddock/samples/**";
+/// The stream name `<host>/<race>/<car>` of a samples key.
+pub fn stream_of_samples(key: &str) -> Option<&str> {
+    key.strip_prefix("paddock/samples/")
+}
+/// The samples key of a stream `<host>/<race>/<car>` (None if it is not one).
+pub fn samples_of_stream(stream: &str) -> Option<String> {
+    let p: Vec<&str> = stream.split('/').collect();
+    (p.len() == 3 && p.iter().all(|c| valid_name(c))).then(|| samples(p[0], p[1], p[2]))
+}
+pub fn acks(stream: &str) -> String {
+    format!("{ROOT}/trainer/acks/{stream}")
+}
+pub const ACKS_ALL: &str = "paddock/trainer/acks/**";
+pub const TRAINER_STATUS: &str = "paddock/trainer/status";
+pub fn model(name: &str) -> String {
+    format!("{ROOT}/models/{name}")
+}
+pub fn model_updated(name: &str) -> String {
+    format!("{ROOT}/models/{name}/updated")
 }
 
 /// The car of a key `paddock/<race>/<car>/<leaf>`.

@@ -4,7 +4,9 @@
 pub mod cdr;
 pub mod keys;
 pub mod msgs;
+pub mod samples;
 
+pub use samples::SampleBatch;
 pub use msgs::{AckermannDriveStamped, Header, LaserScan, OccupancyGrid, Odometry, Time};
 
 /// Zenoh encodings (MIME types) set on each sample.

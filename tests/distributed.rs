@@ -1,0 +1,314 @@
+//! Distributed collection and training across three hosts, built on this one
+//! machine with Linux network namespaces and veth pairs (`ip netns`, root):
+//!
+//! ```text
+//!  host A 10.77.1.2 ──veth── 10.77.1.1 ┐
+//!                                      host C: trainer (Zenoh router), later
+//!  host B 10.77.2.2 ──veth── 10.77.2.1 ┘        a --follow-weights PI-AttNP
+//! ```
+//!
+//! A and B each run `paddock race --record --connect <C>` with two FTG cars
+//! on different tracks; C runs `paddock trainer`. Mid-collection B's link
+//! goes down for a few seconds and comes back. Every address is inside the
+//! namespaces. Skips with a message where `ip netns` is not permitted.
+
+use serde_json::Value;
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+
+fn exe() -> &'static str {
+    env!("CARGO_BIN_EXE_paddock")
+}
+
+fn ip(args: &[&str]) -> bool {
+    Command::new("ip")
+        .args(args)
+        .stdout(Stdio::null())
+        .stderr(Stdio::null())
+        .status()
+        .is_ok_and(|s| s.success())
+}
+
+fn ipx(args: &[&str]) {
+    let out = Command::new("ip").args(args).output().expect("ip");
+    assert!(
+        out.status.success(),
+        "ip {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+}
+
+/// Three namespaces; removed (with every process in them) on drop.
+struct Hosts {
+    names: [String; 3],
+    children: Vec<Child>,
+}
+
+impl Hosts {
+    fn new() -> Option<Self> {
+        let id = std::process::id() % 100_000;
+        let names = [
+            format!("pdkA{id}"),
+            format!("pdkB{id}"),
+            format!("pdkC{id}"),
+        ];
+        if !ip(&["netns", "add", &names[0]]) {
+            return None;
+        }
+        let h = Self {
+            names,
+            children: Vec::new(),
+        };
+        let [a, b, c] = &h.names;
+        ipx(&["netns", "add", b]);
+        ipx(&["netns", "add", c]);
+        for (host, i, peer) in [(a, 1, "a"), (b, 2, "b")] {
+            let (vh, vc) = (format!("v{peer}{id}"), format!("v{peer}c{id}"));
+            ipx(&["link", "add", &vh, "type", "veth", "peer", "name", &vc]);
+            ipx(&["link", "set", &vh, "netns", host]);
+            ipx(&["link", "set", &vc, "netns", c]);
+            let addr_h = format!("10.77.{i}.2/24");
+            let addr_c = format!("10.77.{i}.1/24");
+            ipx(&["-n", host, "addr", "add", &addr_h, "dev", &vh]);
+            ipx(&["-n", c, "addr", "add", &addr_c, "dev", &vc]);
+            ipx(&["-n", host, "link", "set", &vh, "up"]);
+            ipx(&["-n", c, "link", "set", &vc, "up"]);
+        }
+        for n in &h.names {
+            ipx(&["-n", n, "link", "set", "lo", "up"]);
+        }
+        Some(h)
+    }
+
+    /// Starts `paddock ARGS` inside host `i` (0 A, 1 B, 2 C).
+    fn spawn(&mut self, i: usize, args: &[&str], log: &Path) -> usize {
+        let err = std::fs::File::create(log.with_extension("err")).unwrap();
+        let out = std::fs::File::create(log.with_extension("out")).unwrap();
+        let child = Command::new("ip")
+            .args(["netns", "exec", &self.names[i], exe()])
+            .args(args)
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .expect("spawn");
+        self.children.push(child);
+        self.children.len() - 1
+    }
+
+    fn link(&self, host: usize, up: bool) {
+        let id = std::process::id() % 100_000;
+        let dev = format!("v{}{id}", ["a", "b"][host]);
+        ipx(&["-n", &self.names[host], "link", "set", &dev, if up { "up" } else { "down" }]);
+    }
+
+    /// Waits for child `k` to end.
+    fn wait(&mut self, k: usize, limit: Duration) -> bool {
+        let start = Instant::now();
+        while start.elapsed() < limit {
+            if self.children[k].try_wait().unwrap().is_some() {
+                return true;
+            }
+            std::thread::sleep(Duration::from_millis(100));
+        }
+        false
+    }
+}
+
+impl Drop for Hosts {
+    fn drop(&mut self) {
+        for c in &mut self.children {
+            let _ = c.kill();
+            let _ = c.wait();
+        }
+        for n in &self.names {
+            // Processes still inside (the spawned paddock) die with `ip netns pids`.
+            if let Ok(o) = Command::new("ip").args(["netns", "pids", n]).output() {
+                for pid in String::from_utf8_lossy(&o.stdout).split_whitespace() {
+                    let _ = Command::new("kill").args(["-9", pid]).status();
+                }
+            }
+            ip(&["netns", "del", n]);
+        }
+    }
+}
+
+fn read_json(p: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_default()).unwrap_or(Value::Null)
+}
+
+fn wait_for(limit: Duration, mut f: impl FnMut() -> bool) -> bool {
+    let start = Instant::now();
+    while start.elapsed() < limit {
+        if f() {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    false
+}
+
+fn log_tail(p: &Path) -> String {
+    let s = std::fs::read_to_string(p).unwrap_or_default();
+    s.lines().rev().take(15).collect::<Vec<_>>().join("\n")
+}
+
+#[test]
+fn three_hosts_collect_train_and_follow_through_a_link_outage() {
+    let Some(mut hosts) = Hosts::new() else {
+        eprintln!("SKIP three_hosts...: `ip netns add` is not permitted here (needs root and CAP_SYS_ADMIN)");
+        return;
+    };
+    let dir = std::env::temp_dir().join(format!("paddock-netns-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).unwrap();
+    let tdir = dir.join("trainer");
+    let td = tdir.to_str().unwrap();
+
+    // Host C: the trainer, a Zenoh router listening on both links.
+    let trainer = hosts.spawn(
+        2,
+        &[
+            "trainer", "--model", "pinp", "--control-prior", "ftg", "--listen", "tcp/0.0.0.0:7447",
+            "--out", td, "--checkpoint-every", "10", "--quiet",
+        ],
+        &dir.join("trainer.log"),
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    // Hosts A and B: two FTG cars each, recording, on different tracks.
+    let mut races = Vec::new();
+    for (i, track, laps, host) in [(0, "paddock_ring", "6", "hostA"), (1, "paddock_esses", "8", "hostB")] {
+        let out = dir.join(host);
+        let connect = format!("tcp/10.77.{}.1:7447", i + 1);
+        let k = hosts.spawn(
+            i,
+            &[
+                "race", "--track", track, "--laps", laps, "--agents", "ftg,ftg", "--record",
+                "--connect", &connect, "--host", host, "--out", out.to_str().unwrap(), "--quiet",
+            ],
+            &dir.join(format!("{host}.log")),
+        );
+        races.push((k, out, host));
+    }
+    // The first checkpoint, then host C's learner joins a race of its own.
+    assert!(
+        wait_for(Duration::from_secs(90), || tdir.join("checkpoints/latest.json").exists()),
+        "no checkpoint: {}",
+        log_tail(&dir.join("trainer.err"))
+    );
+    let learn_out = dir.join("hostC");
+    let learn_race = hosts.spawn(
+        2,
+        &[
+            "race", "--track", "paddock_hairpins", "--laps", "2", "--agents", "external", "--name",
+            "learn", "--connect", "tcp/127.0.0.1:7447", "--out", learn_out.to_str().unwrap(),
+            "--quiet",
+        ],
+        &dir.join("hostC.log"),
+    );
+    let learner = hosts.spawn(
+        2,
+        &[
+            "agent", "pinp", "--follow-weights", "pinp", "--race", "learn", "--car", "car1",
+            "--connect", "tcp/127.0.0.1:7447",
+        ],
+        &dir.join("learner.log"),
+    );
+    // Host B's link goes down for a while, mid-collection, and comes back.
+    std::thread::sleep(Duration::from_secs(2));
+    hosts.link(1, false);
+    std::thread::sleep(Duration::from_secs(5));
+    hosts.link(1, true);
+
+    for (k, out, host) in &races {
+        assert!(
+            hosts.wait(*k, Duration::from_secs(240)),
+            "{host}'s race did not end: {}",
+            log_tail(&dir.join(format!("{host}.err")))
+        );
+        assert!(out.join("results.json").exists(), "{host}: no results.json");
+    }
+    assert!(hosts.wait(learn_race, Duration::from_secs(120)), "the learner's race did not end");
+    assert!(hosts.wait(learner, Duration::from_secs(30)), "the learner did not end");
+
+    // What each agent says it sent, against what the trainer holds.
+    let mut sent: BTreeMap<String, Value> = BTreeMap::new();
+    for (_, out, host) in &races {
+        let r = read_json(&out.join("results.json"));
+        for c in r["cars"].as_array().unwrap() {
+            let rec = &c["agent_stats"]["policy"]["record"];
+            assert!(rec.is_object(), "{host}/{}: no record stats in {c}", c["car"]);
+            assert_eq!(c["missed_deadlines"], 0, "{host}/{}: missed lockstep deadlines", c["car"]);
+            sent.insert(rec["stream"].as_str().unwrap().to_string(), rec.clone());
+        }
+    }
+    assert_eq!(sent.len(), 4, "{sent:?}");
+    let status_path = tdir.join("status.json");
+    let caught_up = wait_for(Duration::from_secs(30), || {
+        let st = read_json(&status_path);
+        sent.iter()
+            .all(|(s, r)| st["streams"][s]["held"] == r["samples"])
+    });
+    let _ = Command::new("kill")
+        .args(["-INT", &hosts.children[trainer].id().to_string()])
+        .status();
+    assert!(hosts.wait(trainer, Duration::from_secs(60)), "the trainer did not stop on SIGINT");
+    let st = read_json(&status_path);
+    println!("stream                         sent  received(held)  duplicates dropped  gaps  resent batches/samples  unacked");
+    for (s, r) in &sent {
+        let t = &st["streams"][s];
+        println!(
+            "{s:<30} {:>6} {:>8} {:>10} {:>6} {:>8}/{:<8} {:>6}",
+            r["samples"], t["held"], t["duplicates"], t["gaps"], r["resent_batches"], r["resent_samples"], r["unacked_samples"]
+        );
+    }
+    println!(
+        "trainer: {} samples, {} steps, checkpoint {}, MAE {}, batches refused as damaged/undecodable {}",
+        st["samples"], st["training"]["steps"], st["training"]["checkpoint_step"], st["training"]["mae"], st["undecodable"]
+    );
+    assert!(caught_up, "the trainer does not hold every sent sample: {st}");
+    for (s, r) in &sent {
+        let t = &st["streams"][s];
+        assert!(r["samples"].as_u64().unwrap() > 1000, "{s}: too few samples {r}");
+        assert_eq!(t["held"], r["samples"], "{s}");
+        assert_eq!(t["end"], r["samples"], "{s}");
+        assert_eq!(t["gaps"], 0, "{s}");
+        assert_eq!(r["unacked_samples"], 0, "{s}: {r}");
+        assert_eq!(r["dropped_samples"], 0, "{s}: {r}");
+    }
+    // Exactly once on disk: every sequence number of every stream once.
+    let mut seen: BTreeMap<String, Vec<u64>> = BTreeMap::new();
+    for (_, p) in trainer::ingest::shards(&tdir.join("data")).unwrap() {
+        let (batches, _) = trainer::ingest::read_batches(&p).unwrap();
+        for b in batches {
+            seen.entry(b.stream.clone())
+                .or_default()
+                .extend(b.first_seq..b.end_seq());
+        }
+    }
+    for (s, r) in &sent {
+        let mut v = seen.remove(s).unwrap_or_default();
+        v.sort_unstable();
+        let n = r["samples"].as_u64().unwrap();
+        assert_eq!(v.len() as u64, n, "{s}: the dataset has {} rows for {n} sent", v.len());
+        assert!(v.iter().enumerate().all(|(i, &x)| x == i as u64), "{s}: not 0..{n} once each");
+    }
+    assert!(st["training"]["steps"].as_u64().unwrap() >= 10, "the trainer took no steps: {st}");
+    assert_eq!(st["training"]["failed_steps"], 0, "{st}");
+    // The learner swapped in at least one update and kept driving.
+    let out = std::fs::read_to_string(dir.join("learner.out")).unwrap();
+    let stats: Value = out
+        .lines()
+        .rev()
+        .find_map(|l| serde_json::from_str(l).ok())
+        .unwrap_or_else(|| panic!("learner printed no stats: {}", log_tail(&dir.join("learner.err"))));
+    let follow = &stats["policy"]["follow"];
+    println!("learner: {} ticks, {} weight updates, last step {}", stats["ticks"], follow["updates"], follow["step"]);
+    assert!(follow["updates"].as_u64().unwrap() >= 1, "no weight update reached the learner: {stats}");
+    let r = read_json(&learn_out.join("results.json"));
+    let c = &r["cars"][0];
+    assert!(c["laps_completed"].as_u64().unwrap_or(0) >= 1 || c["finished"] == true, "the learner did not keep driving: {c}");
+    assert_eq!(c["missed_deadlines"], 0, "{c}");
+    let _ = std::fs::remove_dir_all(&dir);
+}

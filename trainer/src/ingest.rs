@@ -1,0 +1,478 @@
+//! Ingest: sample batches from many streams into an MCAP dataset, exactly
+//! once.
+//!
+//! Each stream (`<host>/<race>/<car>`) numbers its samples 0, 1, 2, ...
+//! [`Ranges`] keeps the numbers the dataset holds; a batch's rows already
+//! held are dropped as duplicates, the rest are written. A stream's gaps are
+//! the numbers below its highest one that the dataset lacks. Acknowledgements
+//! report only what was flushed to disk, so an agent forgets a batch only
+//! once a killed trainer would still have it.
+//!
+//! The dataset is a folder of shards `shard-00000.mcap`, ... Each holds
+//! `paddock_msgs/msg/SampleBatch` messages on `/samples/<host>/<race>/<car>`,
+//! zstd chunks flushed at least every [`FLUSH_EVERY`]; a shard cut short by a
+//! kill is read up to its last whole chunk. `paddock train --data DIR/data`
+//! reads the same files.
+
+use anyhow::{Context, Result};
+use std::collections::{BTreeMap, HashMap};
+use std::fs::File;
+use std::io::BufWriter;
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+use wire::samples::{SampleBatch, SAMPLE_BATCH, SAMPLE_BATCH_DEF};
+
+pub const FLUSH_EVERY: Duration = Duration::from_millis(100);
+
+/// Sorted, disjoint, non-adjacent half-open ranges of sequence numbers.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Ranges(Vec<[u64; 2]>);
+
+impl Ranges {
+    pub fn as_slice(&self) -> &[[u64; 2]] {
+        &self.0
+    }
+    /// Numbers held.
+    pub fn count(&self) -> u64 {
+        self.0.iter().map(|r| r[1] - r[0]).sum()
+    }
+    /// One past the highest number held (0 when empty).
+    pub fn end(&self) -> u64 {
+        self.0.last().map_or(0, |r| r[1])
+    }
+    /// Numbers below `end()` not held.
+    pub fn gaps(&self) -> u64 {
+        self.end() - self.count()
+    }
+    /// The parts of `[lo, hi)` not held yet, in order.
+    pub fn missing(&self, lo: u64, hi: u64) -> Vec<[u64; 2]> {
+        let mut out = Vec::new();
+        let mut at = lo;
+        for r in &self.0 {
+            if r[1] <= at {
+                continue;
+            }
+            if r[0] >= hi {
+                break;
+            }
+            if r[0] > at {
+                out.push([at, r[0].min(hi)]);
+            }
+            at = at.max(r[1]);
+            if at >= hi {
+                break;
+            }
+        }
+        if at < hi {
+            out.push([at, hi]);
+        }
+        out
+    }
+    /// Adds `[lo, hi)`, merging neighbours.
+    pub fn insert(&mut self, lo: u64, hi: u64) {
+        if lo >= hi {
+            return;
+        }
+        let (mut lo, mut hi) = (lo, hi);
+        let mut out = Vec::with_capacity(self.0.len() + 1);
+        let mut placed = false;
+        for &r in &self.0 {
+            if r[1] < lo {
+                out.push(r);
+            } else if r[0] > hi {
+                if !placed {
+                    out.push([lo, hi]);
+                    placed = true;
+                }
+                out.push(r);
+            } else {
+                lo = lo.min(r[0]);
+                hi = hi.max(r[1]);
+            }
+        }
+        if !placed {
+            out.push([lo, hi]);
+        }
+        self.0 = out;
+    }
+}
+
+/// Rows `[lo, hi)` (sequence numbers) of a batch as a batch of their own.
+pub fn slice(b: &SampleBatch, lo: u64, hi: u64) -> SampleBatch {
+    let (i, j) = ((lo - b.first_seq) as usize, (hi - b.first_seq) as usize);
+    let bins = b.bins as usize;
+    SampleBatch {
+        stream: b.stream.clone(),
+        preprocess: b.preprocess.clone(),
+        bins: b.bins,
+        first_seq: lo,
+        stamp_ns: b.stamp_ns[i..j].to_vec(),
+        v: b.v[i..j].to_vec(),
+        omega: b.omega[i..j].to_vec(),
+        phi_star: b.phi_star[i..j].to_vec(),
+        d_star: b.d_star[i..j].to_vec(),
+        ftg_steer: b.ftg_steer[i..j].to_vec(),
+        steer: b.steer[i..j].to_vec(),
+        speed: b.speed[i..j].to_vec(),
+        distances: b.distances[i * bins..j * bins].to_vec(),
+    }
+}
+
+/// One stream's counters.
+#[derive(Debug, Clone, Default, serde::Serialize)]
+pub struct StreamStats {
+    /// Samples the dataset holds (written, flushed or not).
+    pub held: u64,
+    /// One past the highest sequence number held.
+    pub end: u64,
+    pub gaps: u64,
+    /// Samples that arrived again and were dropped.
+    pub duplicates: u64,
+    pub batches: u64,
+}
+
+#[derive(Default)]
+struct Stream {
+    /// Flushed to disk: what acknowledgements report.
+    flushed: Ranges,
+    /// Written since the last flush.
+    pending: Vec<[u64; 2]>,
+    /// flushed + pending.
+    all: Ranges,
+    duplicates: u64,
+    batches: u64,
+}
+
+/// The dataset folder being written.
+pub struct Dataset {
+    dir: PathBuf,
+    writer: Option<mcap::Writer<BufWriter<File>>>,
+    shard: usize,
+    shard_samples: u64,
+    /// Samples after which a new shard starts.
+    pub max_shard_samples: u64,
+    schema: u16,
+    channels: HashMap<String, u16>,
+    sequence: u32,
+    streams: BTreeMap<String, Stream>,
+    last_flush: Instant,
+    pub undecodable: u64,
+    pub samples: u64,
+    pub shards_written: usize,
+}
+
+/// What one batch did.
+#[derive(Debug, Clone, Default)]
+pub struct Ingested {
+    /// The rows that were new (possibly several pieces), as batches.
+    pub new: Vec<SampleBatch>,
+    pub duplicates: u64,
+}
+
+impl Dataset {
+    /// Opens `dir` (creating it); resumes from the shards already there:
+    /// their batches come back to rebuild the training buffer, and new data
+    /// goes to a new shard.
+    pub fn open(dir: &Path) -> Result<(Self, Vec<SampleBatch>)> {
+        std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+        let mut ds = Self {
+            dir: dir.to_path_buf(),
+            writer: None,
+            shard: 0,
+            shard_samples: 0,
+            max_shard_samples: 200_000,
+            schema: 0,
+            channels: HashMap::new(),
+            sequence: 0,
+            streams: BTreeMap::new(),
+            last_flush: Instant::now(),
+            undecodable: 0,
+            samples: 0,
+            shards_written: 0,
+        };
+        let mut old = Vec::new();
+        for (i, path) in shards(dir)? {
+            ds.shard = ds.shard.max(i + 1);
+            let (batches, _) = read_batches(&path)?;
+            for b in batches {
+                let st = ds.streams.entry(b.stream.clone()).or_default();
+                for [lo, hi] in st.all.missing(b.first_seq, b.end_seq()) {
+                    st.all.insert(lo, hi);
+                    st.flushed.insert(lo, hi);
+                    ds.samples += hi - lo;
+                    old.push(slice(&b, lo, hi));
+                }
+            }
+        }
+        Ok((ds, old))
+    }
+
+    pub fn dir(&self) -> &Path {
+        &self.dir
+    }
+
+    fn writer(&mut self) -> Result<&mut mcap::Writer<BufWriter<File>>> {
+        if self.writer.is_none() {
+            let path = self.dir.join(format!("shard-{:05}.mcap", self.shard));
+            let file = File::create(&path).with_context(|| format!("{}: cannot create", path.display()))?;
+            let opts = mcap::WriteOptions::new()
+                .compression(Some(mcap::Compression::Zstd))
+                .profile("ros2");
+            let mut w = mcap::Writer::with_options(BufWriter::with_capacity(1 << 20, file), opts)?;
+            self.schema = w.add_schema(SAMPLE_BATCH, "ros2msg", SAMPLE_BATCH_DEF.as_bytes())?;
+            self.channels.clear();
+            self.writer = Some(w);
+            self.shard += 1;
+            self.shard_samples = 0;
+            self.shards_written += 1;
+        }
+        Ok(self.writer.as_mut().expect("just opened"))
+    }
+
+    /// Writes the new rows of a batch; drops the rows already held.
+    pub fn ingest(&mut self, b: &SampleBatch) -> Result<Ingested> {
+        let st = self.streams.entry(b.stream.clone()).or_default();
+        st.batches += 1;
+        let missing = st.all.missing(b.first_seq, b.end_seq());
+        let new_count: u64 = missing.iter().map(|r| r[1] - r[0]).sum();
+        let dup = b.len() as u64 - new_count;
+        st.duplicates += dup;
+        let mut out = Ingested {
+            new: Vec::new(),
+            duplicates: dup,
+        };
+        for [lo, hi] in missing {
+            let piece = if lo == b.first_seq && hi == b.end_seq() {
+                b.clone()
+            } else {
+                slice(b, lo, hi)
+            };
+            self.write(&piece)?;
+            let st = self.streams.get_mut(&b.stream).expect("entry above");
+            st.all.insert(lo, hi);
+            st.pending.push([lo, hi]);
+            self.samples += hi - lo;
+            self.shard_samples += hi - lo;
+            out.new.push(piece);
+        }
+        if self.shard_samples >= self.max_shard_samples {
+            self.rotate()?;
+        } else if self.last_flush.elapsed() >= FLUSH_EVERY {
+            self.flush()?;
+        }
+        Ok(out)
+    }
+
+    fn write(&mut self, b: &SampleBatch) -> Result<()> {
+        let topic = format!("/samples/{}", b.stream);
+        self.writer()?;
+        let known = self.channels.get(&topic).copied();
+        let schema = self.schema;
+        let w = self.writer.as_mut().expect("opened above");
+        let ch = match known {
+            Some(c) => c,
+            None => {
+                let c = w.add_channel(schema, &topic, "cdr", &BTreeMap::new())?;
+                self.channels.insert(topic, c);
+                c
+            }
+        };
+        self.sequence = self.sequence.wrapping_add(1);
+        let t = b.stamp_ns.first().copied().unwrap_or(0);
+        let header = mcap::records::MessageHeader {
+            channel_id: ch,
+            sequence: self.sequence,
+            log_time: t,
+            publish_time: t,
+        };
+        let w = self.writer.as_mut().expect("opened above");
+        w.write_to_known_channel(&header, &b.encode())?;
+        Ok(())
+    }
+
+    /// Flushes the current chunk to the file; what was pending becomes
+    /// acknowledgeable.
+    pub fn flush(&mut self) -> Result<()> {
+        if let Some(w) = self.writer.as_mut() {
+            w.flush()?;
+        }
+        for st in self.streams.values_mut() {
+            for [lo, hi] in st.pending.drain(..) {
+                st.flushed.insert(lo, hi);
+            }
+        }
+        self.last_flush = Instant::now();
+        Ok(())
+    }
+
+    /// Flushes if the last flush is older than [`FLUSH_EVERY`].
+    pub fn tick(&mut self) -> Result<()> {
+        if self.last_flush.elapsed() >= FLUSH_EVERY {
+            self.flush()?;
+        }
+        Ok(())
+    }
+
+    fn rotate(&mut self) -> Result<()> {
+        self.flush()?;
+        if let Some(mut w) = self.writer.take() {
+            w.finish()?;
+        }
+        Ok(())
+    }
+
+    /// Finishes the current shard (its summary and indexes).
+    pub fn close(&mut self) -> Result<()> {
+        self.rotate()
+    }
+
+    /// The flushed ranges of a stream (empty for an unknown one).
+    pub fn acks(&self, stream: &str) -> Vec<[u64; 2]> {
+        self.streams
+            .get(stream)
+            .map(|s| s.flushed.as_slice().to_vec())
+            .unwrap_or_default()
+    }
+
+    pub fn stream_stats(&self) -> BTreeMap<String, StreamStats> {
+        self.streams
+            .iter()
+            .map(|(k, s)| {
+                (
+                    k.clone(),
+                    StreamStats {
+                        held: s.all.count(),
+                        end: s.all.end(),
+                        gaps: s.all.gaps(),
+                        duplicates: s.duplicates,
+                        batches: s.batches,
+                    },
+                )
+            })
+            .collect()
+    }
+}
+
+impl Drop for Dataset {
+    fn drop(&mut self) {
+        let _ = self.close();
+    }
+}
+
+/// The shards of a dataset folder with their numbers, in order.
+pub fn shards(dir: &Path) -> Result<Vec<(usize, PathBuf)>> {
+    let mut out = Vec::new();
+    let Ok(rd) = std::fs::read_dir(dir) else {
+        return Ok(out);
+    };
+    for e in rd.flatten() {
+        let p = e.path();
+        let Some(n) = p
+            .file_name()
+            .and_then(|s| s.to_str())
+            .and_then(|s| s.strip_prefix("shard-"))
+            .and_then(|s| s.strip_suffix(".mcap"))
+            .and_then(|s| s.parse::<usize>().ok())
+        else {
+            continue;
+        };
+        out.push((n, p));
+    }
+    out.sort();
+    Ok(out)
+}
+
+/// Every SampleBatch of an MCAP file, and a note if the file ends early.
+pub fn read_batches(path: &Path) -> Result<(Vec<SampleBatch>, Option<String>)> {
+    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    if bytes.is_empty() {
+        return Ok((Vec::new(), Some("empty file".into())));
+    }
+    anyhow::ensure!(
+        bytes.starts_with(mcap::MAGIC),
+        "{}: not an MCAP file (no MCAP magic at the start)",
+        path.display()
+    );
+    let opts = enumset::enum_set!(mcap::read::Options::IgnoreEndMagic);
+    let stream = mcap::MessageStream::new_with_options(&bytes, opts)
+        .with_context(|| format!("{}: not an MCAP file", path.display()))?;
+    let mut out = Vec::new();
+    let mut truncated = None;
+    for m in stream {
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => {
+                truncated = Some(e.to_string());
+                break;
+            }
+        };
+        if m.channel.schema.as_ref().map(|s| s.name.as_str()) != Some(SAMPLE_BATCH) {
+            continue;
+        }
+        if let Ok(b) = SampleBatch::decode(&m.data) {
+            out.push(b);
+        }
+    }
+    Ok((out, truncated))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn ranges_merge_and_name_what_is_missing() {
+        let mut r = Ranges::default();
+        r.insert(10, 20);
+        r.insert(0, 5);
+        assert_eq!(r.missing(0, 25), vec![[5, 10], [20, 25]]);
+        assert_eq!(r.gaps(), 5);
+        r.insert(5, 10);
+        assert_eq!(r.as_slice(), &[[0, 20]]);
+        r.insert(30, 40);
+        r.insert(18, 31);
+        assert_eq!(r.as_slice(), &[[0, 40]]);
+        assert_eq!(r.count(), 40);
+        assert_eq!(r.gaps(), 0);
+        assert!(r.missing(3, 39).is_empty());
+    }
+
+    fn batch(stream: &str, first: u64, n: usize) -> SampleBatch {
+        let mut b = SampleBatch::new(stream, "paper", 4, first);
+        for i in 0..n {
+            let s = first + i as u64;
+            b.push(s * 10_000_000, &[s as f32; 4], 1.0, 0.0, 0.1, 0.5, 0.0, 0.01 * s as f32, 2.0);
+        }
+        b
+    }
+
+    #[test]
+    fn duplicates_are_dropped_and_a_restart_resumes() {
+        let dir = std::env::temp_dir().join(format!("paddock-ingest-{}", std::process::id()));
+        let _ = std::fs::remove_dir_all(&dir);
+        {
+            let (mut ds, old) = Dataset::open(&dir).unwrap();
+            assert!(old.is_empty());
+            assert_eq!(ds.ingest(&batch("h/r/c", 0, 50)).unwrap().duplicates, 0);
+            assert_eq!(ds.ingest(&batch("h/r/c", 100, 50)).unwrap().duplicates, 0);
+            // A resend overlapping both what is held and the gap.
+            let i = ds.ingest(&batch("h/r/c", 25, 50)).unwrap();
+            assert_eq!(i.duplicates, 25);
+            assert_eq!(i.new[0].first_seq, 50);
+            assert_eq!(ds.stream_stats()["h/r/c"].gaps, 25);
+            assert!(ds.acks("h/r/c").is_empty() || ds.acks("h/r/c")[0][0] == 0);
+            ds.flush().unwrap();
+            assert_eq!(ds.acks("h/r/c"), vec![[0, 75], [100, 150]]);
+            // No close: as if killed after the flush.
+            std::mem::forget(ds);
+        }
+        let (mut ds, old) = Dataset::open(&dir).unwrap();
+        assert_eq!(old.iter().map(|b| b.len()).sum::<usize>(), 125);
+        assert_eq!(ds.acks("h/r/c"), vec![[0, 75], [100, 150]]);
+        assert_eq!(ds.ingest(&batch("h/r/c", 0, 150)).unwrap().duplicates, 125);
+        assert_eq!(ds.stream_stats()["h/r/c"].gaps, 0);
+        ds.close().unwrap();
+        assert_eq!(shards(&dir).unwrap().len(), 2);
+        let _ = std::fs::remove_dir_all(&dir);
+    }
+}
