@@ -111,6 +111,11 @@ pub struct LoopBenchArgs {
     /// Also write race.mcap (off: the loop alone is timed).
     #[arg(long)]
     log: bool,
+    /// Also run the loop with every agent recording to a `paddock trainer`
+    /// process that trains online, after a reference run without; prints
+    /// both and their ratios.
+    #[arg(long)]
+    record: bool,
 }
 
 /// The arena's lockstep loop with N real FTG agent processes on loopback:
@@ -119,6 +124,60 @@ pub struct LoopBenchArgs {
 /// their medians), `ticks_per_second` the whole loop (physics, scans,
 /// publish, wait for every car).
 pub fn lockstep_loop(a: LoopBenchArgs) -> Result<()> {
+    if !a.record {
+        println!("{}", loop_once(&a, None)?);
+        return Ok(());
+    }
+    let reference = loop_once(&a, None)?;
+    // A trainer, training online, that the agents record to.
+    let port = std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port();
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let dir =
+        std::env::temp_dir().join(format!("paddock-bench-loop-trainer-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut trainer = std::process::Command::new(std::env::current_exe()?)
+        .args([
+            "trainer", "--model", "pinp", "--listen", &ep, "--quiet", "--out",
+        ])
+        .arg(&dir)
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::null())
+        .spawn()?;
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let recorded = loop_once(&a, Some(&ep));
+    let _ = std::process::Command::new("kill")
+        .args(["-INT", &trainer.id().to_string()])
+        .status();
+    let _ = trainer.wait();
+    let status: serde_json::Value = std::fs::read(dir.join("status.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok())
+        .unwrap_or_default();
+    let _ = std::fs::remove_dir_all(&dir);
+    let recorded = recorded?;
+    let ratio = |k: &str| {
+        recorded[k].as_f64().unwrap_or(f64::NAN) / reference[k].as_f64().unwrap_or(f64::NAN)
+    };
+    println!(
+        "{}",
+        serde_json::json!({
+            "reference": reference,
+            "recording": recorded,
+            "round_trip_p50_ratio": ratio("round_trip_us_p50"),
+            "round_trip_p99_ratio": ratio("round_trip_us_p99"),
+            "ticks_per_second_ratio": ratio("ticks_per_second"),
+            "trainer_samples": status["samples"],
+            "trainer_gaps": status["gaps"],
+            "trainer_steps": status["training"]["steps"],
+        })
+    );
+    Ok(())
+}
+
+/// One lockstep run; with `record`, the agents record to that endpoint.
+fn loop_once(a: &LoopBenchArgs, record: Option<&str>) -> Result<serde_json::Value> {
     use crate::arena_server::{self, ArenaOptions};
     use crate::race_config::{CarConfig, RaceConfig};
     use std::process::{Command as Proc, Stdio};
@@ -147,22 +206,21 @@ pub fn lockstep_loop(a: LoopBenchArgs) -> Result<()> {
     let exe = std::env::current_exe()?;
     let mut children = Vec::new();
     for c in &cfg.cars {
-        children.push(
-            Proc::new(&exe)
-                .args([
-                    "agent",
-                    "ftg",
-                    "--race",
-                    &cfg.name,
-                    "--car",
-                    &c.name,
-                    "--connect",
-                    &endpoint,
-                ])
-                .stdout(Stdio::piped())
-                .stderr(Stdio::null())
-                .spawn()?,
-        );
+        let mut cmd = Proc::new(&exe);
+        cmd.args([
+            "agent",
+            "ftg",
+            "--race",
+            &cfg.name,
+            "--car",
+            &c.name,
+            "--connect",
+            &endpoint,
+        ]);
+        if let Some(ep) = record {
+            cmd.args(["--record", "--host", "bench", "--join", ep]);
+        }
+        children.push(cmd.stdout(Stdio::piped()).stderr(Stdio::null()).spawn()?);
     }
     let out = std::env::temp_dir().join(format!("paddock-bench-loop-{}", std::process::id()));
     let opts = ArenaOptions {
@@ -182,7 +240,7 @@ pub fn lockstep_loop(a: LoopBenchArgs) -> Result<()> {
     for mut c in children {
         // Agents stop at the race's end event and print their stats.
         let start = Instant::now();
-        while c.try_wait()?.is_none() && start.elapsed().as_secs() < 10 {
+        while c.try_wait()?.is_none() && start.elapsed().as_secs() < 25 {
             std::thread::sleep(std::time::Duration::from_millis(20));
         }
         let _ = c.kill();
@@ -202,20 +260,17 @@ pub fn lockstep_loop(a: LoopBenchArgs) -> Result<()> {
                 .sum()
         })
         .unwrap_or(0);
-    println!(
-        "{}",
-        serde_json::json!({
-            "agents": a.agents,
-            "round_trip_us_p50": t["round_trip_us_p50"],
-            "round_trip_us_p99": t["round_trip_us_p99"],
-            "policy_us_p50": percentile(&mut policy, 0.5),
-            "ticks_per_second": t["ticks_per_second"],
-            "ticks": t["ticks"],
-            "missed_deadlines": missed,
-            "log": a.log,
-        })
-    );
-    Ok(())
+    Ok(serde_json::json!({
+        "agents": a.agents,
+        "round_trip_us_p50": t["round_trip_us_p50"],
+        "round_trip_us_p99": t["round_trip_us_p99"],
+        "policy_us_p50": percentile(&mut policy, 0.5),
+        "ticks_per_second": t["ticks_per_second"],
+        "ticks": t["ticks"],
+        "missed_deadlines": missed,
+        "log": a.log,
+        "record": record.is_some(),
+    }))
 }
 
 #[derive(Args)]
@@ -359,6 +414,221 @@ pub fn policy(a: PolicyBenchArgs) -> Result<()> {
             "cbf_clarabel_us_p50": cl_us,
             "cbf_changed": {"closed_form": cf_changed, "clarabel": cl_changed},
             "policy": report,
+        })
+    );
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct IngestBenchArgs {
+    /// Samples to send in all.
+    #[arg(long, default_value_t = 200_000)]
+    samples: u64,
+    /// Distance bins per sample.
+    #[arg(long, default_value_t = 256)]
+    bins: u32,
+    /// Streams sending at once.
+    #[arg(long, default_value_t = 4)]
+    streams: usize,
+    /// Samples per batch.
+    #[arg(long, default_value_t = 50)]
+    batch: usize,
+    /// Train online while ingesting (default: collection only).
+    #[arg(long)]
+    train: bool,
+}
+
+/// Batches of `bins`-bin samples shaped like real ones (bins in [0, 1]).
+fn bench_batches(a: &IngestBenchArgs) -> Vec<wire::SampleBatch> {
+    let per_stream = a.samples / a.streams as u64;
+    let mut out = Vec::new();
+    let mut x: u32 = 12345;
+    let mut row = vec![0f32; a.bins as usize];
+    for s in 0..a.streams {
+        let stream = format!("bench/ingest/car{s}");
+        let mut seq = 0;
+        while seq < per_stream {
+            let n = (a.batch as u64).min(per_stream - seq);
+            let mut b = wire::SampleBatch::new(&stream, "paper", a.bins, seq);
+            for k in 0..n {
+                for v in row.iter_mut() {
+                    x = x.wrapping_mul(1664525).wrapping_add(1013904223);
+                    *v = (x >> 8) as f32 / 16_777_216.0;
+                }
+                let t = (seq + k) * 10_000_000;
+                b.push(t, &row, 3.0, 0.1, 0.2, 0.8, 0.05, 0.05, 4.0);
+            }
+            seq += n;
+            out.push(b);
+        }
+    }
+    out
+}
+
+/// Sends the batches as fast as the link takes them (congestion control
+/// Block: the receiver's pace sets the rate).
+fn send_all(session: &zenoh::Session, batches: &[Vec<u8>], streams: &[String]) -> Result<()> {
+    use zenoh::Wait;
+    let pubs: Vec<_> = streams
+        .iter()
+        .map(|s| {
+            session
+                .declare_publisher(wire::keys::samples_of_stream(s).expect("valid"))
+                .congestion_control(zenoh::qos::CongestionControl::Block)
+                .wait()
+                .map_err(agents::runtime::zerr)
+        })
+        .collect::<Result<_>>()?;
+    let per = batches.len() / streams.len().max(1);
+    for (i, b) in batches.iter().enumerate() {
+        let p = &pubs[(i / per.max(1)).min(pubs.len() - 1)];
+        p.put(b.clone()).wait().map_err(agents::runtime::zerr)?;
+    }
+    Ok(())
+}
+
+/// Trainer ingest over loopback: the reference is a bare Zenoh subscriber in
+/// another session that only counts what it gets; then a `paddock trainer`
+/// process (collection only unless --train) takes the same batches into its
+/// dataset, timed until its acknowledgements (flushed to disk) cover them all.
+pub fn ingest(a: IngestBenchArgs) -> Result<()> {
+    use std::sync::atomic::{AtomicU64, Ordering};
+    use zenoh::Wait;
+    anyhow::ensure!(
+        a.streams > 0 && a.batch > 0 && a.samples >= a.streams as u64,
+        "need --streams, --batch >= 1 and --samples >= --streams"
+    );
+    let batches = bench_batches(&a);
+    let total: u64 = batches.iter().map(|b| b.len() as u64).sum();
+    let streams: Vec<String> = (0..a.streams)
+        .map(|s| format!("bench/ingest/car{s}"))
+        .collect();
+    let encoded: Vec<Vec<u8>> = batches.iter().map(|b| b.encode()).collect();
+    let bytes: usize = encoded.iter().map(|b| b.len()).sum();
+    let free = |_: ()| -> Result<u16> {
+        Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+            .local_addr()?
+            .port())
+    };
+    let bulk = |listen: Vec<String>, connect: Vec<String>| agents::session::Endpoints {
+        listen,
+        connect,
+        mode: None,
+        bulk: true,
+    };
+
+    // Reference: a subscriber that counts.
+    let ep = format!("tcp/127.0.0.1:{}", free(())?);
+    let rx = agents::session::open(&bulk(vec![ep.clone()], vec![]))?;
+    let got = Arc::new(AtomicU64::new(0));
+    let g = got.clone();
+    let _sub = rx
+        .declare_subscriber(wire::keys::SAMPLES_ALL)
+        .callback(move |s| {
+            if let Ok(b) = wire::SampleBatch::decode(&s.payload().to_bytes()) {
+                g.fetch_add(b.len() as u64, Ordering::Relaxed);
+            }
+        })
+        .wait()
+        .map_err(agents::runtime::zerr)?;
+    let tx = agents::session::open(&bulk(vec![], vec![ep]))?;
+    std::thread::sleep(std::time::Duration::from_millis(500));
+    let t0 = Instant::now();
+    send_all(&tx, &encoded, &streams)?;
+    while got.load(Ordering::Relaxed) < total && t0.elapsed().as_secs() < 60 {
+        std::thread::sleep(std::time::Duration::from_millis(1));
+    }
+    let ref_s = t0.elapsed().as_secs_f64();
+    let ref_got = got.load(Ordering::Relaxed);
+    drop(_sub);
+    drop(tx);
+    drop(rx);
+
+    // The trainer.
+    let port = free(())?;
+    let ep = format!("tcp/127.0.0.1:{port}");
+    let dir = std::env::temp_dir().join(format!("paddock-bench-ingest-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    let mut cmd = std::process::Command::new(std::env::current_exe()?);
+    cmd.args(["trainer", "--model", "pinp", "--listen", &ep, "--out"])
+        .arg(&dir)
+        .arg("--quiet")
+        .stdout(std::process::Stdio::null());
+    if !a.train {
+        cmd.arg("--no-train");
+    }
+    let mut child = cmd.spawn()?;
+    let tx = agents::session::open(&bulk(vec![], vec![ep]))?;
+    // Wait for the trainer to answer.
+    let alive = |tx: &zenoh::Session| -> bool {
+        tx.get(wire::keys::acks(&streams[0]))
+            .timeout(std::time::Duration::from_millis(500))
+            .wait()
+            .ok()
+            .and_then(|r| r.recv().ok())
+            .is_some()
+    };
+    let w0 = Instant::now();
+    while !alive(&tx) {
+        anyhow::ensure!(w0.elapsed().as_secs() < 30, "the trainer did not answer");
+    }
+    let t0 = Instant::now();
+    send_all(&tx, &encoded, &streams)?;
+    let held = |tx: &zenoh::Session| -> u64 {
+        let mut n = 0;
+        for s in &streams {
+            if let Some(r) = tx
+                .get(wire::keys::acks(s))
+                .timeout(std::time::Duration::from_millis(500))
+                .wait()
+                .ok()
+                .and_then(|r| r.recv().ok())
+            {
+                if let Ok(s) = r.result() {
+                    if let Ok(acks) =
+                        serde_json::from_slice::<agents::record::Acks>(&s.payload().to_bytes())
+                    {
+                        n += acks.ranges.iter().map(|r| r[1] - r[0]).sum::<u64>();
+                    }
+                }
+            }
+        }
+        n
+    };
+    let mut have = 0;
+    while t0.elapsed().as_secs() < 120 {
+        have = held(&tx);
+        if have >= total {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    let s = t0.elapsed().as_secs_f64();
+    let _ = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status();
+    let _ = child.wait();
+    let status: serde_json::Value = std::fs::read(dir.join("status.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok())
+        .unwrap_or_default();
+    let disk: u64 = trainer::ingest::shards(&dir.join("data"))?
+        .iter()
+        .filter_map(|(_, p)| std::fs::metadata(p).ok().map(|m| m.len()))
+        .sum();
+    let _ = std::fs::remove_dir_all(&dir);
+    println!(
+        "{}",
+        serde_json::json!({
+            "samples": total, "bins": a.bins, "streams": a.streams, "batch": a.batch,
+            "message_bytes": bytes / encoded.len().max(1),
+            "reference_subscriber_samples_per_second": ref_got as f64 / ref_s,
+            "trainer_samples_per_second": have as f64 / s,
+            "trainer_over_reference": (have as f64 / s) / (ref_got as f64 / ref_s),
+            "trainer_mb_per_second": bytes as f64 / s / 1e6 * (have as f64 / total as f64),
+            "held": have, "gaps": status["gaps"], "duplicates": status["duplicates"],
+            "training": a.train, "steps": status["training"]["steps"],
+            "dataset_bytes": disk,
         })
     );
     Ok(())

@@ -88,6 +88,8 @@ enum BenchCommand {
     Loop(bench::LoopBenchArgs),
     /// Per-tick compute of a policy on simulated scans, and of the CBF alone.
     Policy(bench::PolicyBenchArgs),
+    /// Trainer ingest over loopback: recorded samples into the dataset, per second.
+    Ingest(bench::IngestBenchArgs),
 }
 
 #[derive(Subcommand)]
@@ -177,6 +179,7 @@ fn run() -> Result<()> {
         Command::Bench(BenchCommand::Sim(a)) => bench::sim(a),
         Command::Bench(BenchCommand::Loop(a)) => bench::lockstep_loop(a),
         Command::Bench(BenchCommand::Policy(a)) => bench::policy(a),
+        Command::Bench(BenchCommand::Ingest(a)) => bench::ingest(a),
         Command::Track(TrackCommand::Generate(a)) => {
             let name = a
                 .out

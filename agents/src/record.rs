@@ -121,10 +121,21 @@ pub struct Recording {
 
 impl Recording {
     /// Starts the sender on `session` (its own session: see the module doc).
-    pub fn new(inner: Box<dyn Policy>, session: zenoh::Session, config: RecordConfig) -> Result<Self> {
-        anyhow::ensure!(config.batch > 0, "the record batch must be at least 1 sample");
-        let key = keys::samples_of_stream(&config.stream)
-            .ok_or_else(|| anyhow::anyhow!("record stream {:?} is not <host>/<race>/<car> of [A-Za-z0-9_.-]", config.stream))?;
+    pub fn new(
+        inner: Box<dyn Policy>,
+        session: zenoh::Session,
+        config: RecordConfig,
+    ) -> Result<Self> {
+        anyhow::ensure!(
+            config.batch > 0,
+            "the record batch must be at least 1 sample"
+        );
+        let key = keys::samples_of_stream(&config.stream).ok_or_else(|| {
+            anyhow::anyhow!(
+                "record stream {:?} is not <host>/<race>/<car> of [A-Za-z0-9_.-]",
+                config.stream
+            )
+        })?;
         let stats = Arc::new(Mutex::new(RecordStats {
             stream: config.stream.clone(),
             ..Default::default()
@@ -133,7 +144,10 @@ impl Recording {
         let sender = Sender {
             publisher: session
                 .declare_publisher(key)
-                .encoding(zenoh::bytes::Encoding::APPLICATION_CDR.with_schema(wire::samples::SAMPLE_BATCH))
+                .encoding(
+                    zenoh::bytes::Encoding::APPLICATION_CDR
+                        .with_schema(wire::samples::SAMPLE_BATCH),
+                )
                 .congestion_control(CongestionControl::Drop)
                 .wait()
                 .map_err(zerr)?,
@@ -194,10 +208,12 @@ pub fn preprocess_name(p: &PreprocessConfig) -> &'static str {
 impl Policy for Recording {
     fn act(&mut self, obs: &Observation) -> Drive {
         let s = obs.scan;
-        self.tick = match self
-            .pre
-            .features(&s.ranges, s.angle_min, s.angle_increment, &mut self.features)
-        {
+        self.tick = match self.pre.features(
+            &s.ranges,
+            s.angle_min,
+            s.angle_increment,
+            &mut self.features,
+        ) {
             Ok(()) => {
                 let (v, omega) = crate::learned::velocities(obs);
                 self.ftg_steer = self.ftg.compute(&s.ranges).steer as f32;
@@ -208,7 +224,10 @@ impl Policy for Recording {
                 })
             }
             Err(_) => {
-                self.stats.lock().unwrap_or_else(|e| e.into_inner()).skipped_ticks += 1;
+                self.stats
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .skipped_ticks += 1;
                 None
             }
         };
@@ -386,9 +405,7 @@ impl Sender {
             if self.buffer.is_empty() {
                 break;
             }
-            std::thread::sleep(
-                Duration::from_millis(500).saturating_sub(t.elapsed()),
-            );
+            std::thread::sleep(Duration::from_millis(500).saturating_sub(t.elapsed()));
         }
         let unacked = self.buffered as u64;
         self.stats().unacked_samples = unacked;

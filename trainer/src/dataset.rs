@@ -149,7 +149,15 @@ impl Samples {
             } else {
                 b.phi_star[i]
             };
-            self.push(&x, b.phi_star[i], b.d_star[i], g, b.steer[i], b.stamp_ns[i], next_start);
+            self.push(
+                &x,
+                b.phi_star[i],
+                b.d_star[i],
+                g,
+                b.steer[i],
+                b.stamp_ns[i],
+                next_start,
+            );
             next_start = false;
         }
         self.mark_jumps(from);
@@ -256,9 +264,7 @@ pub fn read_mcap(
                 break;
             }
         };
-        if m.channel.schema.as_ref().map(|s| s.name.as_str())
-            == Some(wire::samples::SAMPLE_BATCH)
-        {
+        if m.channel.schema.as_ref().map(|s| s.name.as_str()) == Some(wire::samples::SAMPLE_BATCH) {
             match wire::SampleBatch::decode(&m.data) {
                 Ok(b) if b.bins as usize == pre.bins && b.preprocess == preprocess_name(pre) => {
                     batches.entry(b.stream.clone()).or_default().push(b)

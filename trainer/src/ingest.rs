@@ -174,7 +174,8 @@ impl Dataset {
     /// their batches come back to rebuild the training buffer, and new data
     /// goes to a new shard.
     pub fn open(dir: &Path) -> Result<(Self, Vec<SampleBatch>)> {
-        std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+        std::fs::create_dir_all(dir)
+            .with_context(|| format!("{}: cannot create", dir.display()))?;
         let mut ds = Self {
             dir: dir.to_path_buf(),
             writer: None,
@@ -214,7 +215,8 @@ impl Dataset {
     fn writer(&mut self) -> Result<&mut mcap::Writer<BufWriter<File>>> {
         if self.writer.is_none() {
             let path = self.dir.join(format!("shard-{:05}.mcap", self.shard));
-            let file = File::create(&path).with_context(|| format!("{}: cannot create", path.display()))?;
+            let file = File::create(&path)
+                .with_context(|| format!("{}: cannot create", path.display()))?;
             let opts = mcap::WriteOptions::new()
                 .compression(Some(mcap::Compression::Zstd))
                 .profile("ros2");
@@ -441,7 +443,17 @@ mod tests {
         let mut b = SampleBatch::new(stream, "paper", 4, first);
         for i in 0..n {
             let s = first + i as u64;
-            b.push(s * 10_000_000, &[s as f32; 4], 1.0, 0.0, 0.1, 0.5, 0.0, 0.01 * s as f32, 2.0);
+            b.push(
+                s * 10_000_000,
+                &[s as f32; 4],
+                1.0,
+                0.0,
+                0.1,
+                0.5,
+                0.0,
+                0.01 * s as f32,
+                2.0,
+            );
         }
         b
     }

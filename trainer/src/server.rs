@@ -147,7 +147,11 @@ fn write_atomic(path: &Path, bytes: &[u8]) -> Result<()> {
 
 /// Runs the trainer until `stop` is set (or `idle_exit`); returns the final status.
 pub fn run(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<serde_json::Value> {
-    anyhow::ensure!(keys::valid_name(&cfg.name), "--name {:?}: use [A-Za-z0-9_.-]", cfg.name);
+    anyhow::ensure!(
+        keys::valid_name(&cfg.name),
+        "--name {:?}: use [A-Za-z0-9_.-]",
+        cfg.name
+    );
     anyhow::ensure!(
         cfg.every > 0 && cfg.batch > 0 && cfg.replay > cfg.purge && cfg.purge > 0,
         "need every, batch, purge > 0 and replay > purge"
@@ -174,7 +178,10 @@ pub fn run(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<serde_json::Value
         );
         (m, info)
     } else {
-        (Model::new_seeded(cfg.model, cfg.seed)?, CheckpointInfo::default())
+        (
+            Model::new_seeded(cfg.model, cfg.seed)?,
+            CheckpointInfo::default(),
+        )
     };
     let start_step = info.step;
     let shared = Arc::new(Shared {
@@ -191,7 +198,13 @@ pub fn run(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<serde_json::Value
     });
     if ckpt.exists() {
         let bytes = std::fs::read(&ckpt)?;
-        *shared.latest.lock().unwrap() = Some((bytes, CheckpointInfo { name: cfg.name.clone(), ..info }));
+        *shared.latest.lock().unwrap() = Some((
+            bytes,
+            CheckpointInfo {
+                name: cfg.name.clone(),
+                ..info
+            },
+        ));
     }
 
     let session = agents::session::open(&cfg.endpoints)?;
@@ -269,10 +282,17 @@ pub fn run(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<serde_json::Value
                 .strip_prefix("paddock/trainer/acks/")
                 .unwrap_or("")
                 .to_string();
-            let ranges = sh.dataset.lock().unwrap_or_else(|e| e.into_inner()).acks(&stream);
+            let ranges = sh
+                .dataset
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .acks(&stream);
             let body = serde_json::to_vec(&Acks { stream, ranges }).unwrap_or_default();
             let key = q.key_expr().clone();
-            let _ = q.reply(key, body).encoding(Encoding::APPLICATION_JSON).wait();
+            let _ = q
+                .reply(key, body)
+                .encoding(Encoding::APPLICATION_JSON)
+                .wait();
         })
         .wait()
         .map_err(zerr)?;
@@ -298,13 +318,19 @@ pub fn run(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<serde_json::Value
     // Training thread.
     let train_stop = Arc::new(AtomicBool::new(false));
     let trainer_thread = {
-        let (sh, cfg, session, ts) = (shared.clone(), cfg.clone(), session.clone(), train_stop.clone());
+        let (sh, cfg, session, ts) = (
+            shared.clone(),
+            cfg.clone(),
+            session.clone(),
+            train_stop.clone(),
+        );
         std::thread::Builder::new()
             .name("train".into())
             .spawn(move || {
                 crate::flush_denormals();
                 if let Err(e) = train_loop(&cfg, model, start_step, &sh, &session, rx, &ts) {
-                    sh.train.lock().unwrap_or_else(|e| e.into_inner()).error = Some(format!("{e:#}"));
+                    sh.train.lock().unwrap_or_else(|e| e.into_inner()).error =
+                        Some(format!("{e:#}"));
                 }
             })?
     };
@@ -352,7 +378,12 @@ pub fn run(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<serde_json::Value
     };
     loop {
         std::thread::sleep(Duration::from_millis(50));
-        if let Err(e) = shared.dataset.lock().unwrap_or_else(|e| e.into_inner()).tick() {
+        if let Err(e) = shared
+            .dataset
+            .lock()
+            .unwrap_or_else(|e| e.into_inner())
+            .tick()
+        {
             let mut ing = shared.ingest.lock().unwrap_or_else(|e| e.into_inner());
             ing.write_errors += 1;
             ing.last_error = Some(format!("flushing the dataset: {e:#}"));
@@ -382,18 +413,31 @@ pub fn run(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<serde_json::Value
     drop(_samples);
     train_stop.store(true, Ordering::Relaxed);
     let _ = trainer_thread.join();
-    shared.dataset.lock().unwrap_or_else(|e| e.into_inner()).close()?;
+    shared
+        .dataset
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .close()?;
     bar.finish_and_clear();
     let st = status(&shared);
-    write_atomic(&cfg.out.join("status.json"), &serde_json::to_vec_pretty(&st)?)?;
+    write_atomic(
+        &cfg.out.join("status.json"),
+        &serde_json::to_vec_pretty(&st)?,
+    )?;
     let _ = status_pub.put(serde_json::to_vec(&st)?).wait();
     Ok(st)
 }
 
 /// No sample for `idle_exit` (after at least one) and training caught up.
 fn idle(cfg: &ServeConfig, sh: &Shared) -> bool {
-    let Some(limit) = cfg.idle_exit else { return false };
-    let last = sh.ingest.lock().unwrap_or_else(|e| e.into_inner()).last_sample;
+    let Some(limit) = cfg.idle_exit else {
+        return false;
+    };
+    let last = sh
+        .ingest
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .last_sample;
     let tr = sh.train.lock().unwrap_or_else(|e| e.into_inner());
     last.is_some_and(|t| t.elapsed() >= limit) && (!cfg.train || tr.owed == 0 || tr.done)
 }
@@ -417,7 +461,8 @@ impl Replay {
             .is_some_and(|&(end, row)| end == b.first_seq && row + 1 == self.data.len());
         let from = self.data.len();
         self.nonfinite += self.data.push_batch(b, !follows) as u64;
-        self.last.insert(b.stream.clone(), (b.end_seq(), self.data.len() - 1));
+        self.last
+            .insert(b.stream.clone(), (b.end_seq(), self.data.len() - 1));
         for i in from..self.data.len() {
             if !self.np || !self.data.starts[i] {
                 self.candidates.push(i);
@@ -466,6 +511,20 @@ fn train_loop(
     let mut last_ckpt = start_step;
     let mut train_secs = 0.0;
     let mut failed = 0u64;
+    // Every step's training-batch metrics, as `paddock train` writes them.
+    let csv_path = cfg.out.join("metrics.csv");
+    let fresh = !csv_path.exists();
+    let mut csv = std::io::BufWriter::new(
+        std::fs::OpenOptions::new()
+            .create(true)
+            .append(true)
+            .open(&csv_path)
+            .with_context(|| format!("{}: cannot open", csv_path.display()))?,
+    );
+    if fresh {
+        use std::io::Write;
+        writeln!(csv, "step,split,loss,mae,nll,replay_rows,new_samples")?;
+    }
     let max = cfg.max_steps.unwrap_or(u64::MAX);
     loop {
         // Take in what arrived (never waits while steps are owed).
@@ -497,6 +556,17 @@ fn train_loop(
             // weights are left as they were.
             match t.step(&replay.data, &replay.candidates, cfg.batch) {
                 Ok(m) => {
+                    use std::io::Write;
+                    writeln!(
+                        csv,
+                        "{},train,{},{},{},{},{}",
+                        t.steps,
+                        m.loss,
+                        m.mae,
+                        m.nll,
+                        replay.data.len(),
+                        new
+                    )?;
                     recent.push_back(m);
                     if recent.len() > 50 {
                         recent.pop_front();
@@ -537,6 +607,10 @@ fn train_loop(
                 samples,
                 metrics,
             };
+            {
+                use std::io::Write;
+                csv.flush()?;
+            }
             let bytes = t.model.to_bytes()?;
             let (p, pj) = checkpoint_paths(&cfg.out);
             write_atomic(&p, &bytes)?;
@@ -549,14 +623,22 @@ fn train_loop(
         {
             let mut st = sh.train.lock().unwrap_or_else(|e| e.into_inner());
             st.steps = t.steps;
-            st.owed = if owed > 0 && !stopping { owed - 1 } else { owed };
+            st.owed = if owed > 0 && !stopping {
+                owed - 1
+            } else {
+                owed
+            };
             st.replay_rows = replay.data.len();
             st.purged = replay.purged;
             st.nonfinite_rows = replay.nonfinite;
             st.loss = mean(|m| m.loss);
             st.mae = mean(|m| m.mae);
             st.nll = mean(|m| m.nll);
-            st.steps_per_second = if train_secs > 0.0 { done_here as f64 / train_secs } else { 0.0 };
+            st.steps_per_second = if train_secs > 0.0 {
+                done_here as f64 / train_secs
+            } else {
+                0.0
+            };
             st.checkpoint_step = last_ckpt;
             st.done = t.steps >= max;
         }

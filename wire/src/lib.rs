@@ -6,8 +6,8 @@ pub mod keys;
 pub mod msgs;
 pub mod samples;
 
-pub use samples::SampleBatch;
 pub use msgs::{AckermannDriveStamped, Header, LaserScan, OccupancyGrid, Odometry, Time};
+pub use samples::SampleBatch;
 
 /// Zenoh encodings (MIME types) set on each sample.
 pub mod encoding {

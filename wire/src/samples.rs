@@ -201,7 +201,11 @@ impl SampleBatch {
             ("speed", self.speed.len()),
         ] {
             if got != n {
-                return Err(BatchError::Length { field, got, want: n });
+                return Err(BatchError::Length {
+                    field,
+                    got,
+                    want: n,
+                });
             }
         }
         let want = n * self.bins as usize;
@@ -251,7 +255,10 @@ mod tests {
         let mut bytes = batch().encode();
         let k = bytes.len() - 12;
         bytes[k] ^= 0x40;
-        assert_eq!(SampleBatch::decode(&bytes).unwrap_err(), BatchError::Checksum);
+        assert_eq!(
+            SampleBatch::decode(&bytes).unwrap_err(),
+            BatchError::Checksum
+        );
         // The checksum is zlib's CRC-32 of the bytes before it.
         let good = batch().encode();
         let n = good.len();
