@@ -147,7 +147,8 @@ pub struct LearnArgs {
     pub follow_wait: f64,
     /// Zenoh endpoints of the wider network (a router, a trainer) that
     /// recording and weight following use, on a session of their own;
-    /// default: the agent's --connect/--listen endpoints.
+    /// default: the agent's --connect endpoints, else tcp/127.0.0.1:7447
+    /// (a trainer on this machine).
     #[arg(long)]
     pub join: Vec<String>,
     /// This host's name in the stream keys (default: $PADDOCK_HOST or the
@@ -187,22 +188,21 @@ pub fn run(a: AgentArgs) -> Result<()> {
     };
     let l = &a.learn;
     let wide = if l.record || l.follow_weights.is_some() {
-        let e = if l.join.is_empty() {
-            // Its own session: connect only (the agent's --listen ports are
-            // taken by the driving session).
-            agents::session::Endpoints {
-                listen: Vec::new(),
-                connect: endpoints.connect.clone(),
-                mode: None,
-                bulk: true,
-            }
+        // Its own session, connect only (the agent's --listen ports are
+        // taken by the driving session): --join, else --connect, else a
+        // trainer on this machine.
+        let connect = if !l.join.is_empty() {
+            l.join.clone()
+        } else if !endpoints.connect.is_empty() {
+            endpoints.connect.clone()
         } else {
-            agents::session::Endpoints {
-                listen: Vec::new(),
-                connect: l.join.clone(),
-                mode: None,
-                bulk: true,
-            }
+            vec![agents::session::DEFAULT_TRAINER.to_string()]
+        };
+        let e = agents::session::Endpoints {
+            listen: Vec::new(),
+            connect,
+            mode: None,
+            bulk: true,
         };
         Some(agents::session::open(&e)?)
     } else {

@@ -46,7 +46,8 @@ pub struct RaceArgs {
     #[arg(long)]
     name: Option<String>,
     /// Every agent of the race records its samples for a `paddock trainer`
-    /// (over the --connect network when given).
+    /// (over the --connect network; without it, a trainer on this machine
+    /// at tcp/127.0.0.1:7447).
     #[arg(long)]
     record: bool,
     /// This host's name in recorded stream keys (default: $PADDOCK_HOST or
@@ -195,6 +196,9 @@ pub fn run(a: RaceArgs) -> Result<()> {
         }
         if a.record {
             cmd.args(["--record", "--host", &host(&a)]);
+            if a.connect.is_empty() {
+                cmd.args(["--join", agents::session::DEFAULT_TRAINER]);
+            }
             for e in &a.connect {
                 cmd.args(["--join", e]);
             }

@@ -16,7 +16,8 @@ pub struct TrainerArgs {
     /// pinp, attnp or resmlp.
     #[arg(long)]
     pub model: ModelKind,
-    /// Zenoh endpoints to listen on (e.g. tcp/0.0.0.0:7447).
+    /// Zenoh endpoints to listen on (e.g. tcp/0.0.0.0:7447); with neither
+    /// --listen nor --connect, tcp/127.0.0.1:7447.
     #[arg(long)]
     pub listen: Vec<String>,
     /// Zenoh endpoints to connect to (e.g. a router elsewhere).
@@ -103,8 +104,13 @@ pub fn run(a: TrainerArgs) -> Result<()> {
     if let Some(n) = a.name {
         cfg.name = n;
     }
+    let listen = if a.listen.is_empty() && a.connect.is_empty() {
+        vec![agents::session::DEFAULT_TRAINER.to_string()]
+    } else {
+        a.listen
+    };
     cfg.endpoints = agents::session::Endpoints {
-        listen: a.listen,
+        listen,
         connect: a.connect,
         mode: Some(a.mode),
         bulk: true,

@@ -5,6 +5,10 @@
 use anyhow::Result;
 use zenoh::Wait;
 
+/// Where `paddock trainer` listens when given no endpoint, and where
+/// recording agents look for it when given none: one laptop needs no flags.
+pub const DEFAULT_TRAINER: &str = "tcp/127.0.0.1:7447";
+
 /// Where a process listens and what it connects to.
 #[derive(Debug, Clone, Default)]
 pub struct Endpoints {
