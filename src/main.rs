@@ -12,6 +12,7 @@ mod race_config;
 mod racelog;
 mod report;
 mod reproduce;
+mod router_cmd;
 mod sim;
 mod tournament;
 mod train_cmd;
@@ -49,6 +50,8 @@ enum Command {
     Train(train_cmd::TrainArgs),
     /// Collects recorded samples from every host over Zenoh, trains online, serves the weights.
     Trainer(trainer_cmd::TrainerArgs),
+    /// A Zenoh router (a host's gateway to a wider network; no zenohd needed).
+    Router(router_cmd::RouterArgs),
     /// Time trials and head-to-head races of several entrants; writes a report.
     Tournament(tournament::TournamentArgs),
     /// The paper end to end: collect, train, race on an unseen track, report.
@@ -165,6 +168,7 @@ fn run() -> Result<()> {
         Command::Model(ModelCommand::Predict(a)) => model_cmd::predict_cmd(a),
         Command::Tournament(a) => tournament::run(a),
         Command::Trainer(a) => trainer_cmd::run(a),
+        Command::Router(a) => router_cmd::run(a),
         Command::Reproduce(a) => reproduce::run(a),
         Command::Collect(a) => collect::run(a).map(|_| ()),
         Command::Train(a) => {

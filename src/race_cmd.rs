@@ -171,6 +171,27 @@ pub fn run(a: RaceArgs) -> Result<()> {
     };
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let exe = std::env::current_exe()?;
+    // The wider network through a gateway router on loopback (see
+    // router_cmd): the arena and the recorders connect to it, and only it
+    // holds the links that leave this host.
+    let mut gateway = Agents(Vec::new());
+    let wide: Vec<String> = if a.connect.is_empty() {
+        Vec::new()
+    } else {
+        let gw = format!("tcp/127.0.0.1:{}", free_port()?);
+        let mut cmd = Command::new(&exe);
+        cmd.args(["router", "--listen", &gw]);
+        for e in &a.connect {
+            cmd.args(["--connect", e]);
+        }
+        let child = cmd
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .context("starting the gateway router")?;
+        gateway.0.push(("gateway".into(), child));
+        vec![gw]
+    };
     let mut children = Agents(Vec::new());
     for car in &cfg.cars {
         if car.agent == "external" {
@@ -196,10 +217,10 @@ pub fn run(a: RaceArgs) -> Result<()> {
         }
         if a.record {
             cmd.args(["--record", "--host", &host(&a)]);
-            if a.connect.is_empty() {
+            if wide.is_empty() {
                 cmd.args(["--join", agents::session::DEFAULT_TRAINER]);
             }
-            for e in &a.connect {
+            for e in &wide {
                 cmd.args(["--join", e]);
             }
         }
@@ -212,7 +233,7 @@ pub fn run(a: RaceArgs) -> Result<()> {
     }
     let endpoints = Endpoints {
         listen: vec![endpoint.clone()],
-        connect: a.connect.clone(),
+        connect: wide.clone(),
         mode: None,
         bulk: false,
     };
@@ -221,6 +242,7 @@ pub fn run(a: RaceArgs) -> Result<()> {
     // Recording agents wait for the trainer's last acknowledgements.
     let stats = children.collect_stats(Duration::from_secs(if a.record { 25 } else { 5 }));
     drop(children);
+    drop(gateway);
     for (car, st) in stats {
         if let Some(c) = results["cars"]
             .as_array_mut()

@@ -9,7 +9,8 @@
 //!
 //! A and B each run `paddock race --record --connect <C>` with two FTG cars
 //! on different tracks; C runs `paddock trainer`. Mid-collection B's link
-//! goes down for a few seconds and comes back. Every address is inside the
+//! goes down for 12 s (past Zenoh's lease: the sessions across it close and
+//! reconnect) and comes back. Every address is inside the
 //! namespaces. Skips with a message where `ip netns` is not permitted.
 
 use serde_json::Value;
@@ -224,7 +225,9 @@ fn three_hosts_collect_train_and_follow_through_a_link_outage() {
         );
         races.push((k, out, host));
     }
-    // The first checkpoint, then host C's learner joins a race of its own.
+    // The first checkpoint, then host C's learner joins a race of its own:
+    // it drives over loopback and follows the weights on a session to the
+    // trainer (--join).
     assert!(
         wait_for(Duration::from_secs(90), || tdir
             .join("checkpoints/latest.json")
@@ -245,8 +248,8 @@ fn three_hosts_collect_train_and_follow_through_a_link_outage() {
             "external",
             "--name",
             "learn",
-            "--connect",
-            "tcp/127.0.0.1:7447",
+            "--port",
+            "7450",
             "--out",
             learn_out.to_str().unwrap(),
             "--quiet",
@@ -265,6 +268,8 @@ fn three_hosts_collect_train_and_follow_through_a_link_outage() {
             "--car",
             "car1",
             "--connect",
+            "tcp/127.0.0.1:7450",
+            "--join",
             "tcp/127.0.0.1:7447",
         ],
         &dir.join("learner.log"),
@@ -272,7 +277,13 @@ fn three_hosts_collect_train_and_follow_through_a_link_outage() {
     // Host B's link goes down for a while, mid-collection, and comes back.
     std::thread::sleep(Duration::from_secs(2));
     hosts.link(1, false);
-    std::thread::sleep(Duration::from_secs(5));
+    // 12 s: past Zenoh's 10 s lease, so the sessions across the link are
+    // closed and must reconnect (PADDOCK_TEST_OUTAGE_S sets another length).
+    let outage: f64 = std::env::var("PADDOCK_TEST_OUTAGE_S")
+        .ok()
+        .and_then(|s| s.parse().ok())
+        .unwrap_or(12.0);
+    std::thread::sleep(Duration::from_secs_f64(outage));
     hosts.link(1, true);
 
     for (k, out, host) in &races {

@@ -41,6 +41,9 @@ pub struct RecordConfig {
     pub buffer_samples: usize,
     pub ack_every: Duration,
     pub resend_after: Duration,
+    /// At most this many samples resent per round (once a second), so a
+    /// link that comes back is not flooded.
+    pub resend_per_round: usize,
     /// How long the end of a run waits for the last acknowledgements.
     pub flush_timeout: Duration,
 }
@@ -57,6 +60,7 @@ impl RecordConfig {
             buffer_samples: 100_000,
             ack_every: Duration::from_secs(1),
             resend_after: Duration::from_secs(2),
+            resend_per_round: 10_000,
             flush_timeout: Duration::from_secs(15),
         }
     }
@@ -349,8 +353,13 @@ impl Sender {
         });
         self.buffered -= acked as usize;
         let mut resent = (0, 0);
+        let mut budget = self.config.resend_per_round as u64;
         for e in &mut self.buffer {
+            if budget < e.end - e.first {
+                break;
+            }
             if now.duration_since(e.last_sent) >= self.config.resend_after {
+                budget -= e.end - e.first;
                 if self.publisher.put(e.bytes.clone()).wait().is_err() {
                     continue;
                 }

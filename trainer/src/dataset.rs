@@ -245,14 +245,7 @@ pub fn read_mcap(
         file: path.display().to_string(),
         ..Default::default()
     };
-    anyhow::ensure!(
-        bytes.starts_with(mcap::MAGIC),
-        "{}: not an MCAP file (no MCAP magic at the start)",
-        path.display()
-    );
-    let opts = enumset::enum_set!(mcap::read::Options::IgnoreEndMagic);
-    let stream = mcap::MessageStream::new_with_options(&bytes, opts)
-        .with_context(|| format!("{}: not an MCAP file", path.display()))?;
+    let stream = message_stream(path, &bytes)?;
     // Messages of interest, grouped by stream name: (log time, order, kind, data).
     let mut by_stream: BTreeMap<String, Vec<Logged>> = BTreeMap::new();
     let mut batches: BTreeMap<String, Vec<wire::SampleBatch>> = BTreeMap::new();
@@ -412,6 +405,19 @@ pub fn read_mcap(
 
 fn preprocess_name(pre: PreprocessConfig) -> &'static str {
     agents::record::preprocess_name(&pre)
+}
+
+/// The messages of an MCAP file's bytes, read up to a missing end (a killed
+/// writer); an error naming the file if it is not MCAP.
+pub fn message_stream<'a>(path: &Path, bytes: &'a [u8]) -> Result<mcap::MessageStream<'a>> {
+    anyhow::ensure!(
+        bytes.starts_with(mcap::MAGIC),
+        "{}: not an MCAP file (no MCAP magic at the start)",
+        path.display()
+    );
+    let opts = enumset::enum_set!(mcap::read::Options::IgnoreEndMagic);
+    mcap::MessageStream::new_with_options(bytes, opts)
+        .with_context(|| format!("{}: not an MCAP file", path.display()))
 }
 
 /// Starts a new stream where the stamps jump.

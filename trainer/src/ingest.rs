@@ -390,14 +390,7 @@ pub fn read_batches(path: &Path) -> Result<(Vec<SampleBatch>, Option<String>)> {
     if bytes.is_empty() {
         return Ok((Vec::new(), Some("empty file".into())));
     }
-    anyhow::ensure!(
-        bytes.starts_with(mcap::MAGIC),
-        "{}: not an MCAP file (no MCAP magic at the start)",
-        path.display()
-    );
-    let opts = enumset::enum_set!(mcap::read::Options::IgnoreEndMagic);
-    let stream = mcap::MessageStream::new_with_options(&bytes, opts)
-        .with_context(|| format!("{}: not an MCAP file", path.display()))?;
+    let stream = crate::dataset::message_stream(path, &bytes)?;
     let mut out = Vec::new();
     let mut truncated = None;
     for m in stream {
