@@ -656,3 +656,49 @@ pub fn stream_table(status: &serde_json::Value) -> BTreeMap<String, serde_json::
         .map(|o| o.iter().map(|(k, v)| (k.clone(), v.clone())).collect())
         .unwrap_or_default()
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn batch(stream: &str, first: u64, n: usize) -> SampleBatch {
+        let mut b = SampleBatch::new(stream, "paper", 3, first);
+        for i in 0..n {
+            let s = first + i as u64;
+            b.push(s * 10_000_000, &[0.5; 3], 1.0, 0.0, 0.1, 0.5, 0.0, 0.0, 2.0);
+        }
+        b
+    }
+
+    #[test]
+    fn the_replay_buffer_purges_the_oldest_and_keeps_pairs_valid() {
+        let mut r = Replay {
+            data: Samples::new(5),
+            last: HashMap::new(),
+            candidates: Vec::new(),
+            np: true,
+            purged: 0,
+            nonfinite: 0,
+        };
+        // Stream a's second batch follows its first: one pair across them.
+        r.push(&batch("h/r/a", 0, 50));
+        r.push(&batch("h/r/a", 50, 50));
+        assert_eq!(r.candidates.len(), 99);
+        // Stream b interleaves: its batch starts a new stream segment.
+        r.push(&batch("h/r/b", 0, 50));
+        r.push(&batch("h/r/a", 100, 50));
+        assert_eq!(r.candidates.len(), 99 + 49 + 49);
+        // Full at 150 rows: the oldest 60 go (at least `purge`).
+        r.purge(150, 60);
+        assert_eq!(r.data.len(), 140);
+        assert_eq!(r.purged, 60);
+        assert!(r.data.starts[0]);
+        for &i in &r.candidates {
+            assert!(i > 0 && !r.data.starts[i] && i < r.data.len());
+        }
+        // What was stream a's last row moved with the purge: a continues.
+        r.push(&batch("h/r/a", 150, 10));
+        let n = r.data.len();
+        assert!(!r.data.starts[n - 10], "a's batch continues its stream");
+    }
+}
