@@ -136,7 +136,7 @@ pub struct LearnArgs {
     pub record_preprocess: agents::preprocess::Preprocess,
     /// Seconds the end of a run waits for the trainer to acknowledge the
     /// last samples.
-    #[arg(long, default_value_t = 15.0)]
+    #[arg(long, default_value_t = 30.0)]
     pub record_flush_timeout: f64,
     /// Follow the trainer's weights of this name: fetch the latest at start
     /// (with --weights, start on those) and swap in each announced update.

@@ -240,7 +240,7 @@ pub fn run(a: RaceArgs) -> Result<()> {
     let mut results = run_arena(&cfg, endpoints, &out, a.quiet)?;
     // Each agent's own report (compute per tick, CBF changes) joins its car.
     // Recording agents wait for the trainer's last acknowledgements.
-    let stats = children.collect_stats(Duration::from_secs(if a.record { 25 } else { 5 }));
+    let stats = children.collect_stats(Duration::from_secs(if a.record { 45 } else { 5 }));
     drop(children);
     drop(gateway);
     for (car, st) in stats {

@@ -197,8 +197,8 @@ fn three_hosts_collect_train_and_follow_through_a_link_outage() {
     // Hosts A and B: two FTG cars each, recording, on different tracks.
     let mut races = Vec::new();
     for (i, track, laps, host) in [
-        (0, "paddock_ring", "6", "hostA"),
-        (1, "paddock_esses", "8", "hostB"),
+        (0, "paddock_ring", "8", "hostA"),
+        (1, "paddock_esses", "12", "hostB"),
     ] {
         let out = dir.join(host);
         let connect = format!("tcp/10.77.{}.1:7447", i + 1);
@@ -335,7 +335,7 @@ fn three_hosts_collect_train_and_follow_through_a_link_outage() {
     }
     assert_eq!(sent.len(), 4, "{sent:?}");
     let status_path = tdir.join("status.json");
-    let caught_up = wait_for(Duration::from_secs(30), || {
+    let caught_up = wait_for(Duration::from_secs(60), || {
         let st = read_json(&status_path);
         sent.iter()
             .all(|(s, r)| st["streams"][s]["held"] == r["samples"])

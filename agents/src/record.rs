@@ -61,7 +61,7 @@ impl RecordConfig {
             ack_every: Duration::from_secs(1),
             resend_after: Duration::from_secs(2),
             resend_per_round: 10_000,
-            flush_timeout: Duration::from_secs(15),
+            flush_timeout: Duration::from_secs(30),
         }
     }
 }
