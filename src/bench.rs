@@ -147,14 +147,7 @@ pub fn lockstep_loop(a: LoopBenchArgs) -> Result<()> {
         .spawn()?;
     std::thread::sleep(std::time::Duration::from_millis(500));
     let recorded = loop_once(&a, Some(&ep));
-    let _ = std::process::Command::new("kill")
-        .args(["-INT", &trainer.id().to_string()])
-        .status();
-    let _ = trainer.wait();
-    let status: serde_json::Value = std::fs::read(dir.join("status.json"))
-        .ok()
-        .and_then(|b| serde_json::from_slice(&b).ok())
-        .unwrap_or_default();
+    let status = stop_trainer(&mut trainer, &dir);
     let _ = std::fs::remove_dir_all(&dir);
     let recorded = recorded?;
     let ratio = |k: &str| {
@@ -174,6 +167,19 @@ pub fn lockstep_loop(a: LoopBenchArgs) -> Result<()> {
         })
     );
     Ok(())
+}
+
+/// Stops a `paddock trainer` child with SIGINT (it saves and writes its
+/// final status) and returns that status (null if unreadable).
+fn stop_trainer(child: &mut std::process::Child, dir: &std::path::Path) -> serde_json::Value {
+    let _ = std::process::Command::new("kill")
+        .args(["-INT", &child.id().to_string()])
+        .status();
+    let _ = child.wait();
+    std::fs::read(dir.join("status.json"))
+        .ok()
+        .and_then(|b| serde_json::from_slice(&b).ok())
+        .unwrap_or_default()
 }
 
 /// One lockstep run; with `record`, the agents record to that endpoint.
@@ -604,14 +610,7 @@ pub fn ingest(a: IngestBenchArgs) -> Result<()> {
         std::thread::sleep(std::time::Duration::from_millis(10));
     }
     let s = t0.elapsed().as_secs_f64();
-    let _ = std::process::Command::new("kill")
-        .args(["-INT", &child.id().to_string()])
-        .status();
-    let _ = child.wait();
-    let status: serde_json::Value = std::fs::read(dir.join("status.json"))
-        .ok()
-        .and_then(|b| serde_json::from_slice(&b).ok())
-        .unwrap_or_default();
+    let status = stop_trainer(&mut child, &dir);
     let disk: u64 = trainer::ingest::shards(&dir.join("data"))?
         .iter()
         .filter_map(|(_, p)| std::fs::metadata(p).ok().map(|m| m.len()))
