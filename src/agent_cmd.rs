@@ -51,8 +51,21 @@ struct Params {
     rest: serde_json::Map<String, serde_json::Value>,
 }
 
+/// Where a learned agent's weights come from when it follows a trainer.
+pub struct Follow<'a> {
+    pub session: &'a zenoh::Session,
+    pub name: &'a str,
+    /// How long to wait at start for the first weights (without --weights).
+    pub wait: std::time::Duration,
+}
+
 /// The policy of kind `kind` as the flags and `--params` describe it.
 pub fn build_policy(kind: &str, a: &PolicyArgs) -> Result<Box<dyn Policy>> {
+    build(kind, a, None)
+}
+
+/// `build_policy`, the learned policy optionally following a trainer's weights.
+fn build(kind: &str, a: &PolicyArgs, follow: Option<Follow>) -> Result<Box<dyn Policy>> {
     let p: Params = match &a.params {
         Some(s) => serde_json::from_str(s).with_context(|| format!("--params {s}"))?,
         None => Params::default(),
@@ -69,6 +82,9 @@ pub fn build_policy(kind: &str, a: &PolicyArgs) -> Result<Box<dyn Policy>> {
     let cbf = a.cbf || p.cbf || cbf_json.is_some();
     let mut speed = p.speed.unwrap_or_default();
     let policy: Box<dyn Policy> = match kind {
+        "ftg" if follow.is_some() => {
+            bail!("--follow-weights needs a learned agent (pinp, attnp or resmlp), not ftg")
+        }
         "ftg" => {
             let mut config: FtgConfig = serde_json::from_value(serde_json::Value::Object(p.rest))
                 .context("--params: FTG parameters")?;
@@ -84,19 +100,33 @@ pub fn build_policy(kind: &str, a: &PolicyArgs) -> Result<Box<dyn Policy>> {
                 bail!("--params: unknown keys {keys:?} for a {kind} agent");
             }
             let kind: ModelKind = kind.parse().map_err(anyhow::Error::msg)?;
-            let Some(w) = weights else {
-                bail!(
+            let (model, step) = match (weights, &follow) {
+                (Some(w), _) => (Model::load(&w, Some(kind))?, 0),
+                (None, Some(f)) => {
+                    eprintln!("waiting for weights on {}", wire::keys::model(f.name));
+                    let (m, info) = agents::follow::fetch_initial(f.session, f.name, kind, f.wait)?;
+                    eprintln!("{}: starting on step {}", f.name, info.step);
+                    (m, info.step)
+                }
+                (None, None) => bail!(
                     "a {kind} agent needs --weights (a .safetensors of ours or a published .pth)"
-                );
+                ),
             };
-            let model = Model::load(&w, Some(kind))?;
             let prior = prior_weights
                 .map(|pw| Model::load(&pw, Some(ModelKind::Prior)))
                 .transpose()?;
             let mut lp = LearnedPolicy::new(model, prior)?;
             lp.sample_z = a.sample_z || p.sample_z;
             lp.speed = speed;
-            Box::new(lp)
+            match follow {
+                Some(f) => Box::new(agents::follow::FollowWeights::new(
+                    lp,
+                    f.session.clone(),
+                    f.name,
+                    step,
+                )?),
+                None => Box::new(lp),
+            }
         }
         other => bail!(
             "unknown agent kind {other:?} (available: {})",
@@ -208,10 +238,21 @@ pub fn run(a: AgentArgs) -> Result<()> {
     } else {
         None
     };
-    let mut policy = match (&l.follow_weights, &wide) {
-        (Some(name), Some(session)) => follow_policy(&a.kind, &a.policy, name, session, l)?,
-        _ => build_policy(&a.kind, &a.policy)?,
+    let follow = match (&l.follow_weights, &wide) {
+        (Some(name), Some(session)) => {
+            anyhow::ensure!(
+                wire::keys::valid_name(name),
+                "--follow-weights {name:?}: use [A-Za-z0-9_.-]"
+            );
+            Some(Follow {
+                session,
+                name,
+                wait: std::time::Duration::from_secs_f64(l.follow_wait.max(0.0)),
+            })
+        }
+        _ => None,
     };
+    let mut policy = build(&a.kind, &a.policy, follow)?;
     if let (true, Some(session)) = (l.record, &wide) {
         let host = l.host.clone().unwrap_or_else(agents::session::host_name);
         anyhow::ensure!(
@@ -226,57 +267,4 @@ pub fn run(a: AgentArgs) -> Result<()> {
         policy = Box::new(agents::record::Recording::new(policy, session.clone(), rc)?);
     }
     agents::runtime::run_cli(&endpoints, &a.race, &a.car, policy)
-}
-
-/// A learned policy on the trainer's latest weights that follows its updates
-/// (with --cbf, the filter wraps it).
-fn follow_policy(
-    kind: &str,
-    a: &PolicyArgs,
-    name: &str,
-    session: &zenoh::Session,
-    l: &LearnArgs,
-) -> Result<Box<dyn Policy>> {
-    anyhow::ensure!(
-        wire::keys::valid_name(name),
-        "--follow-weights {name:?}: use [A-Za-z0-9_.-]"
-    );
-    let mk: ModelKind = match kind {
-        "pinp" | "attnp" | "resmlp" => kind.parse().map_err(anyhow::Error::msg)?,
-        _ => bail!("--follow-weights needs a learned agent (pinp, attnp or resmlp), not {kind:?}"),
-    };
-    let (model, step) = match &a.weights {
-        Some(w) => (Model::load(w, Some(mk))?, 0),
-        None => {
-            eprintln!("waiting for weights on {}", wire::keys::model(name));
-            let (m, info) = agents::follow::fetch_initial(
-                session,
-                name,
-                mk,
-                std::time::Duration::from_secs_f64(l.follow_wait.max(0.0)),
-            )?;
-            eprintln!("{name}: starting on step {}", info.step);
-            (m, info.step)
-        }
-    };
-    let prior = a
-        .prior_weights
-        .as_ref()
-        .map(|pw| Model::load(pw, Some(ModelKind::Prior)))
-        .transpose()?;
-    let mut lp = LearnedPolicy::new(model, prior)?;
-    lp.sample_z = a.sample_z;
-    let fw = agents::follow::FollowWeights::new(lp, session.clone(), name, step)?;
-    if !(a.cbf || a.cbf_params.is_some()) {
-        return Ok(Box::new(fw));
-    }
-    let config: CbfConfig = match &a.cbf_params {
-        Some(s) => serde_json::from_str(s).context("--cbf-params")?,
-        None => CbfConfig::default(),
-    };
-    Ok(Box::new(CbfFiltered::new(
-        Box::new(fw),
-        config,
-        SpeedConfig::default(),
-    )))
 }

@@ -130,21 +130,11 @@ pub fn lockstep_loop(a: LoopBenchArgs) -> Result<()> {
     }
     let reference = loop_once(&a, None)?;
     // A trainer, training online, that the agents record to.
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
-    let ep = format!("tcp/127.0.0.1:{port}");
+    let ep = crate::race_cmd::loopback_endpoint()?;
     let dir =
         std::env::temp_dir().join(format!("paddock-bench-loop-trainer-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let mut trainer = std::process::Command::new(std::env::current_exe()?)
-        .args([
-            "trainer", "--model", "pinp", "--listen", &ep, "--quiet", "--out",
-        ])
-        .arg(&dir)
-        .stdout(std::process::Stdio::null())
-        .stderr(std::process::Stdio::null())
-        .spawn()?;
+    let mut trainer = spawn_trainer(&ep, &dir, true)?;
     std::thread::sleep(std::time::Duration::from_millis(500));
     let recorded = loop_once(&a, Some(&ep));
     let status = stop_trainer(&mut trainer, &dir);
@@ -169,6 +159,22 @@ pub fn lockstep_loop(a: LoopBenchArgs) -> Result<()> {
     Ok(())
 }
 
+/// Starts a quiet `paddock trainer --model pinp` child listening on `ep`,
+/// writing to `dir`; `train`: online training on.
+fn spawn_trainer(ep: &str, dir: &std::path::Path, train: bool) -> Result<std::process::Child> {
+    let mut cmd = std::process::Command::new(std::env::current_exe()?);
+    cmd.args([
+        "trainer", "--model", "pinp", "--listen", ep, "--quiet", "--out",
+    ])
+    .arg(dir)
+    .stdout(std::process::Stdio::null())
+    .stderr(std::process::Stdio::null());
+    if !train {
+        cmd.arg("--no-train");
+    }
+    Ok(cmd.spawn()?)
+}
+
 /// Stops a `paddock trainer` child with SIGINT (it saves and writes its
 /// final status) and returns that status (null if unreadable).
 fn stop_trainer(child: &mut std::process::Child, dir: &std::path::Path) -> serde_json::Value {
@@ -190,10 +196,7 @@ fn loop_once(a: &LoopBenchArgs, record: Option<&str>) -> Result<serde_json::Valu
     if a.agents == 0 || a.ticks == 0 {
         bail!("--agents and --ticks must be at least 1");
     }
-    let port = std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let endpoint = crate::race_cmd::loopback_endpoint()?;
     let cfg = RaceConfig {
         name: "benchloop".into(),
         track: a.track.clone(),
@@ -511,11 +514,6 @@ pub fn ingest(a: IngestBenchArgs) -> Result<()> {
         .collect();
     let encoded: Vec<Vec<u8>> = batches.iter().map(|b| b.encode()).collect();
     let bytes: usize = encoded.iter().map(|b| b.len()).sum();
-    let free = |_: ()| -> Result<u16> {
-        Ok(std::net::TcpListener::bind("127.0.0.1:0")?
-            .local_addr()?
-            .port())
-    };
     let bulk = |listen: Vec<String>, connect: Vec<String>| agents::session::Endpoints {
         listen,
         connect,
@@ -524,7 +522,7 @@ pub fn ingest(a: IngestBenchArgs) -> Result<()> {
     };
 
     // Reference: a subscriber that counts.
-    let ep = format!("tcp/127.0.0.1:{}", free(())?);
+    let ep = crate::race_cmd::loopback_endpoint()?;
     let rx = agents::session::open(&bulk(vec![ep.clone()], vec![]))?;
     let got = Arc::new(AtomicU64::new(0));
     let g = got.clone();
@@ -551,19 +549,10 @@ pub fn ingest(a: IngestBenchArgs) -> Result<()> {
     drop(rx);
 
     // The trainer.
-    let port = free(())?;
-    let ep = format!("tcp/127.0.0.1:{port}");
+    let ep = crate::race_cmd::loopback_endpoint()?;
     let dir = std::env::temp_dir().join(format!("paddock-bench-ingest-{}", std::process::id()));
     let _ = std::fs::remove_dir_all(&dir);
-    let mut cmd = std::process::Command::new(std::env::current_exe()?);
-    cmd.args(["trainer", "--model", "pinp", "--listen", &ep, "--out"])
-        .arg(&dir)
-        .arg("--quiet")
-        .stdout(std::process::Stdio::null());
-    if !a.train {
-        cmd.arg("--no-train");
-    }
-    let mut child = cmd.spawn()?;
+    let mut child = spawn_trainer(&ep, &dir, a.train)?;
     let tx = agents::session::open(&bulk(vec![], vec![ep]))?;
     // Wait for the trainer to answer.
     let alive = |tx: &zenoh::Session| -> bool {

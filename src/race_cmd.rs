@@ -66,7 +66,13 @@ fn host(a: &RaceArgs) -> String {
     a.host.clone().unwrap_or_else(agents::session::host_name)
 }
 
-fn free_port() -> Result<u16> {
+/// `tcp/127.0.0.1:<a free port>`.
+pub fn loopback_endpoint() -> Result<String> {
+    Ok(format!("tcp/127.0.0.1:{}", free_port()?))
+}
+
+/// A loopback TCP port nobody listens on now.
+pub fn free_port() -> Result<u16> {
     Ok(std::net::TcpListener::bind("127.0.0.1:0")?
         .local_addr()?
         .port())
@@ -178,7 +184,7 @@ pub fn run(a: RaceArgs) -> Result<()> {
     let wide: Vec<String> = if a.connect.is_empty() {
         Vec::new()
     } else {
-        let gw = format!("tcp/127.0.0.1:{}", free_port()?);
+        let gw = loopback_endpoint()?;
         let mut cmd = Command::new(&exe);
         cmd.args(["router", "--listen", &gw]);
         for e in &a.connect {

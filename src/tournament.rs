@@ -258,12 +258,6 @@ pub fn schedule(c: &TournamentConfig) -> Vec<Scheduled> {
     out
 }
 
-fn free_port() -> Result<u16> {
-    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
-        .local_addr()?
-        .port())
-}
-
 /// Runs one race as `paddock race` (plus any command entrants); returns its
 /// results.json, or why it failed.
 fn run_race(c: &TournamentConfig, s: &Scheduled, dir: &Path) -> Result<Value> {
@@ -300,7 +294,7 @@ fn run_race(c: &TournamentConfig, s: &Scheduled, dir: &Path) -> Result<Value> {
     rc.validate()?;
     let cfg_path = dir.join("race.toml");
     std::fs::write(&cfg_path, toml::to_string(&rc)?)?;
-    let port = free_port()?;
+    let port = crate::race_cmd::free_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let exe = std::env::current_exe()?;
     let log = std::fs::File::create(dir.join("race.log"))?;

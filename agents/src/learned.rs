@@ -146,10 +146,6 @@ impl LearnedPolicy {
         Ok(())
     }
 
-    pub fn config(&self) -> &crate::models::ModelConfig {
-        &self.config
-    }
-
     fn control_prior(&mut self, ranges: &[f32], v: f32, omega: f32) -> f32 {
         match self.config.control_prior {
             ControlPrior::Ftg => self.ftg.compute(ranges).steer as f32,

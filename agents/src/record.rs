@@ -262,7 +262,6 @@ impl Policy for Recording {
     fn finish(&mut self) {
         self.inner.finish();
         self.ship();
-        self.stats.lock().unwrap_or_else(|e| e.into_inner()).samples = self.next_seq;
         drop(self.tx.take());
         if let Some(t) = self.thread.take() {
             let _ = t.join();

@@ -26,6 +26,11 @@ import numpy as np
 import zenoh
 
 
+# Resend a batch the trainer has not acknowledged this long after sending it
+# (as the Rust recorder does).
+RESEND_AFTER = 2.0
+
+
 class Cdr:
     """Little-endian CDR writer: fields aligned to their size after the 4-byte header."""
 
@@ -89,6 +94,14 @@ def synthetic_row(seq, bins):
                 ftg_steer=steer, steer=steer, speed=3.0)
 
 
+def query_acks(session, stream):
+    """The trainer's acknowledgements of a stream, or None if none answered."""
+    for reply in session.get(f"paddock/trainer/acks/{stream}", timeout=2.0):
+        if reply.ok is not None:
+            return json.loads(reply.ok.payload.to_bytes())
+    return None
+
+
 def covered(acks, lo, hi):
     return any(r[0] <= lo and hi <= r[1] for r in acks.get("ranges", []))
 
@@ -108,31 +121,33 @@ def main():
     conf.insert_json5("scouting/multicast/enabled", "false")
     session = zenoh.open(conf)
     pub = session.declare_publisher(f"paddock/samples/{a.stream}")
-    pending = {}  # first_seq -> (end, bytes)
+    # Wait for the trainer to answer (samples published before it subscribes
+    # would only come back as resends).
+    deadline = time.time() + a.timeout
+    while query_acks(session, a.stream) is None and time.time() < deadline:
+        time.sleep(0.2)
+    pending = {}  # first_seq -> (end, bytes, last sent)
     for first in range(0, a.samples, a.batch):
         end = min(first + a.batch, a.samples)
         rows = [synthetic_row(s, a.bins) for s in range(first, end)]
         data = encode_batch(a.stream, first, rows, a.bins)
         pub.put(data)
-        pending[first] = (end, data)
+        pending[first] = (end, data, time.time())
     deadline = time.time() + a.timeout
     acked, resent = 0, 0
     while pending and time.time() < deadline:
         time.sleep(0.5)
-        acks = None
-        for reply in session.get(f"paddock/trainer/acks/{a.stream}", timeout=2.0):
-            if reply.ok is not None:
-                acks = json.loads(reply.ok.payload.to_bytes())
-                break
+        acks = query_acks(session, a.stream)
         if acks is None:
             continue
         for first in list(pending):
-            end, data = pending[first]
+            end, data, sent_at = pending[first]
             if covered(acks, first, end):
                 acked += end - first
                 del pending[first]
-            else:
+            elif time.time() - sent_at >= RESEND_AFTER:
                 pub.put(data)
+                pending[first] = (end, data, time.time())
                 resent += 1
     print(json.dumps({"stream": a.stream, "sent": a.samples, "acked": acked, "resent_batches": resent}))
     session.close()

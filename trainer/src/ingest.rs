@@ -232,7 +232,9 @@ impl Dataset {
     }
 
     /// Writes the new rows of a batch; drops the rows already held.
-    pub fn ingest(&mut self, b: &SampleBatch) -> Result<Ingested> {
+    /// `encoded`: the batch's CDR as received, written as it is when every
+    /// row is new (else the new pieces are encoded anew).
+    pub fn ingest(&mut self, b: SampleBatch, encoded: Option<&[u8]>) -> Result<Ingested> {
         let st = self.streams.entry(b.stream.clone()).or_default();
         st.batches += 1;
         let missing = st.all.missing(b.first_seq, b.end_seq());
@@ -243,14 +245,23 @@ impl Dataset {
             new: Vec::new(),
             duplicates: dup,
         };
-        for [lo, hi] in missing {
-            let piece = if lo == b.first_seq && hi == b.end_seq() {
-                b.clone()
-            } else {
-                slice(b, lo, hi)
-            };
-            self.write(&piece)?;
-            let st = self.streams.get_mut(&b.stream).expect("entry above");
+        let pieces: Vec<SampleBatch> = if dup == 0 {
+            match encoded {
+                Some(bytes) => self.write(&b, bytes)?,
+                None => self.write(&b, &b.encode())?,
+            }
+            vec![b]
+        } else {
+            let mut v = Vec::with_capacity(missing.len());
+            for &[lo, hi] in &missing {
+                let piece = slice(&b, lo, hi);
+                self.write(&piece, &piece.encode())?;
+                v.push(piece);
+            }
+            v
+        };
+        for (&[lo, hi], piece) in missing.iter().zip(pieces) {
+            let st = self.streams.get_mut(&piece.stream).expect("entry above");
             st.all.insert(lo, hi);
             st.pending.push([lo, hi]);
             self.samples += hi - lo;
@@ -265,7 +276,8 @@ impl Dataset {
         Ok(out)
     }
 
-    fn write(&mut self, b: &SampleBatch) -> Result<()> {
+    /// Writes `bytes`, the CDR of `b`, to b's channel.
+    fn write(&mut self, b: &SampleBatch, bytes: &[u8]) -> Result<()> {
         let topic = format!("/samples/{}", b.stream);
         self.writer()?;
         let known = self.channels.get(&topic).copied();
@@ -288,7 +300,7 @@ impl Dataset {
             publish_time: t,
         };
         let w = self.writer.as_mut().expect("opened above");
-        w.write_to_known_channel(&header, &b.encode())?;
+        w.write_to_known_channel(&header, bytes)?;
         Ok(())
     }
 
@@ -458,10 +470,16 @@ mod tests {
         {
             let (mut ds, old) = Dataset::open(&dir).unwrap();
             assert!(old.is_empty());
-            assert_eq!(ds.ingest(&batch("h/r/c", 0, 50)).unwrap().duplicates, 0);
-            assert_eq!(ds.ingest(&batch("h/r/c", 100, 50)).unwrap().duplicates, 0);
+            assert_eq!(
+                ds.ingest(batch("h/r/c", 0, 50), None).unwrap().duplicates,
+                0
+            );
+            assert_eq!(
+                ds.ingest(batch("h/r/c", 100, 50), None).unwrap().duplicates,
+                0
+            );
             // A resend overlapping both what is held and the gap.
-            let i = ds.ingest(&batch("h/r/c", 25, 50)).unwrap();
+            let i = ds.ingest(batch("h/r/c", 25, 50), None).unwrap();
             assert_eq!(i.duplicates, 25);
             assert_eq!(i.new[0].first_seq, 50);
             assert_eq!(ds.stream_stats()["h/r/c"].gaps, 25);
@@ -474,7 +492,10 @@ mod tests {
         let (mut ds, old) = Dataset::open(&dir).unwrap();
         assert_eq!(old.iter().map(|b| b.len()).sum::<usize>(), 125);
         assert_eq!(ds.acks("h/r/c"), vec![[0, 75], [100, 150]]);
-        assert_eq!(ds.ingest(&batch("h/r/c", 0, 150)).unwrap().duplicates, 125);
+        assert_eq!(
+            ds.ingest(batch("h/r/c", 0, 150), None).unwrap().duplicates,
+            125
+        );
         assert_eq!(ds.stream_stats()["h/r/c"].gaps, 0);
         ds.close().unwrap();
         assert_eq!(shards(&dir).unwrap().len(), 2);

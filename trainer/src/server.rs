@@ -30,7 +30,7 @@ use agents::record::{preprocess_name, Acks};
 use agents::runtime::zerr;
 use agents::session::Endpoints;
 use anyhow::{Context, Result};
-use std::collections::{BTreeMap, HashMap};
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{mpsc, Arc, Mutex};
@@ -225,7 +225,8 @@ pub fn run(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<serde_json::Value
             let key_stream = keys::stream_of_samples(sample.key_expr().as_str()).unwrap_or("");
             let mut ing = sh.ingest.lock().unwrap_or_else(|e| e.into_inner());
             ing.batches += 1;
-            let b = match SampleBatch::decode(&sample.payload().to_bytes()) {
+            let bytes = sample.payload().to_bytes();
+            let b = match SampleBatch::decode(&bytes) {
                 Ok(b) => b,
                 Err(e) => {
                     ing.undecodable += 1;
@@ -244,7 +245,7 @@ pub fn run(cfg: &ServeConfig, stop: Arc<AtomicBool>) -> Result<serde_json::Value
             }
             ing.last_sample = Some(Instant::now());
             drop(ing);
-            let r = sh.dataset.lock().unwrap_or_else(|e| e.into_inner()).ingest(&b);
+            let r = sh.dataset.lock().unwrap_or_else(|e| e.into_inner()).ingest(b, Some(&bytes));
             match r {
                 Ok(done) => {
                     for piece in done.new {
@@ -544,13 +545,17 @@ fn train_loop(
         }
         let new = sh.new_samples.load(Ordering::Relaxed);
         let earned = (new / cfg.every as u64) * cfg.steps as u64;
-        let owed = if cfg.train && t.steps < max {
-            earned.saturating_sub(done_here).min(max - t.steps)
-        } else {
-            0
+        // Steps earned by the samples so far and not yet taken.
+        let owed = |done_here: u64, steps: u64| {
+            if cfg.train && steps < max {
+                earned.saturating_sub(done_here).min(max - steps)
+            } else {
+                0
+            }
         };
         let stopping = stop.load(Ordering::Relaxed);
-        if owed > 0 && !stopping && replay.candidates.len() >= cfg.batch.min(2) {
+        if owed(done_here, t.steps) > 0 && !stopping && replay.candidates.len() >= cfg.batch.min(2)
+        {
             let s0 = Instant::now();
             // A failed step (a non-finite loss) is counted and skipped: the
             // weights are left as they were.
@@ -623,11 +628,7 @@ fn train_loop(
         {
             let mut st = sh.train.lock().unwrap_or_else(|e| e.into_inner());
             st.steps = t.steps;
-            st.owed = if owed > 0 && !stopping {
-                owed - 1
-            } else {
-                owed
-            };
+            st.owed = owed(done_here, t.steps);
             st.replay_rows = replay.data.len();
             st.purged = replay.purged;
             st.nonfinite_rows = replay.nonfinite;
@@ -647,14 +648,6 @@ fn train_loop(
         }
     }
     Ok(())
-}
-
-/// The names of a status JSON's streams with their counters (for printing).
-pub fn stream_table(status: &serde_json::Value) -> BTreeMap<String, serde_json::Value> {
-    status["streams"]
-        .as_object()
-        .map(|o| o.iter().map(|(k, v)| (k.clone(), v.clone())).collect())
-        .unwrap_or_default()
 }
 
 #[cfg(test)]
