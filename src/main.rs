@@ -1,26 +1,15 @@
-//! `paddock`: the one command-line interface of Paddock.
+//! `paddock`: the one command-line interface of Paddock. Every command is
+//! a clap struct turned into a library config; the work is in the crates.
 
 mod agent_cmd;
-mod arena_server;
-mod bench;
-mod builtin;
-mod collect;
-mod model_cmd;
-mod progress;
+mod common;
 mod race_cmd;
-mod race_config;
-mod racelog;
-mod report;
-mod reproduce;
-mod router_cmd;
-mod sim;
-mod tournament;
+mod tools_cmd;
+mod tournament_cmd;
 mod train_cmd;
-mod trainer_cmd;
 
 use anyhow::Result;
-use clap::{Args, Parser, Subcommand};
-use std::path::PathBuf;
+use clap::{Parser, Subcommand};
 
 #[derive(Parser)]
 #[command(
@@ -38,24 +27,24 @@ enum Command {
     /// Runs a race: the arena here, one agent process per car, over Zenoh on loopback.
     Race(race_cmd::RaceArgs),
     /// Runs the arena process of a race config.
-    Arena(ArenaArgs),
+    Arena(race_cmd::ArenaArgs),
     /// Runs an agent process that drives one car.
     Agent(agent_cmd::AgentArgs),
     /// Model tools.
     #[command(subcommand)]
     Model(ModelCommand),
     /// FTG drives each track in-process; writes one race-log MCAP per track.
-    Collect(collect::CollectArgs),
+    Collect(train_cmd::CollectArgs),
     /// Trains a learned controller on MCAP driving data.
     Train(train_cmd::TrainArgs),
     /// Collects recorded samples from every host over Zenoh, trains online, serves the weights.
-    Trainer(trainer_cmd::TrainerArgs),
+    Trainer(train_cmd::TrainerArgs),
     /// A Zenoh router (a host's gateway to a wider network; no zenohd needed).
-    Router(router_cmd::RouterArgs),
+    Router(race_cmd::RouterArgs),
     /// Time trials and head-to-head races of several entrants; writes a report.
-    Tournament(tournament::TournamentArgs),
+    Tournament(tournament_cmd::TournamentArgs),
     /// The paper end to end: collect, train, race on an unseen track, report.
-    Reproduce(reproduce::ReproduceArgs),
+    Reproduce(tournament_cmd::ReproduceArgs),
     /// Simulator conformance tools and the in-process demo race.
     #[command(subcommand)]
     Sim(SimCommand),
@@ -70,76 +59,40 @@ enum Command {
 #[derive(Subcommand)]
 enum SimCommand {
     /// Prints one LiDAR scan as {"ranges": [...]}, or several as {"scans": [[...], ...]}.
-    Scan(sim::ScanArgs),
+    Scan(tools_cmd::ScanArgs),
     /// Rolls out steer,speed commands from the all-zero state; prints the states as CSV.
-    Rollout(sim::RolloutArgs),
+    Rollout(tools_cmd::RolloutArgs),
     /// Runs an in-process race with scripted centerline-following cars.
-    Race(sim::DemoArgs),
+    Race(tools_cmd::DemoArgs),
 }
 
 #[derive(Subcommand)]
 enum ModelCommand {
     /// Runs a checkpoint on cases in the layout of reference_model_parity.json.
-    Predict(model_cmd::PredictArgs),
+    Predict(train_cmd::PredictArgs),
 }
 
 #[derive(Subcommand)]
 enum BenchCommand {
     /// Simulator speed: steps per second, scan and step latency.
-    Sim(bench::SimBenchArgs),
+    Sim(tools_cmd::SimBenchArgs),
     /// The lockstep loop over Zenoh with N FTG agent processes.
-    Loop(bench::LoopBenchArgs),
+    Loop(tools_cmd::LoopBenchArgs),
     /// Per-tick compute of a policy on simulated scans, and of the CBF alone.
-    Policy(bench::PolicyBenchArgs),
+    Policy(tools_cmd::PolicyBenchArgs),
     /// Trainer ingest over loopback: recorded samples into the dataset, per second.
-    Ingest(bench::IngestBenchArgs),
+    Ingest(tools_cmd::IngestBenchArgs),
 }
 
 #[derive(Subcommand)]
 enum TrackCommand {
     /// Generates a closed 2.2 m wide track with straights, hairpins and a chicane.
-    Generate(GenerateArgs),
+    Generate(tools_cmd::GenerateArgs),
     /// Lists the built-in tracks.
     List,
 }
 
-#[derive(Args)]
-struct ArenaArgs {
-    #[arg(long)]
-    config: PathBuf,
-    /// Zenoh endpoints to listen on (e.g. tcp/0.0.0.0:7447).
-    #[arg(long)]
-    listen: Vec<String>,
-    /// Zenoh endpoints to connect to.
-    #[arg(long)]
-    connect: Vec<String>,
-    /// Output folder for results.json and race.mcap (default runs/<timestamp>/).
-    #[arg(long)]
-    out: Option<PathBuf>,
-    #[arg(long)]
-    quiet: bool,
-}
-
-#[derive(Args)]
-struct GenerateArgs {
-    #[arg(long)]
-    seed: u64,
-    /// Approximate centerline length in metres.
-    #[arg(long)]
-    length: f64,
-    /// Output folder; the files are named after it (DIR/NAME_map.yaml, ...).
-    #[arg(long)]
-    out: PathBuf,
-}
-
 fn main() {
-    if let Err(e) = run() {
-        eprintln!("error: {e:#}");
-        std::process::exit(1);
-    }
-}
-
-fn run() -> Result<()> {
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()
@@ -147,75 +100,34 @@ fn run() -> Result<()> {
         )
         .with_writer(std::io::stderr)
         .init();
-    let cli = Cli::parse();
-    match cli.command {
-        Command::Race(a) => race_cmd::run(a),
-        Command::Arena(a) => {
-            let cfg = race_config::RaceConfig::load(&a.config)?;
-            let out = a.out.unwrap_or_else(sim::default_run_dir);
-            let endpoints = agents::session::Endpoints {
-                listen: a.listen,
-                connect: a.connect,
-                mode: None,
-                bulk: false,
-            };
-            let results = race_cmd::run_arena(&cfg, endpoints, &out, a.quiet)?;
-            race_cmd::print_table(&results);
-            println!("results: {}", out.join("results.json").display());
-            Ok(())
-        }
-        Command::Agent(a) => agent_cmd::run(a),
-        Command::Model(ModelCommand::Predict(a)) => model_cmd::predict_cmd(a),
-        Command::Tournament(a) => tournament::run(a),
-        Command::Trainer(a) => trainer_cmd::run(a),
-        Command::Router(a) => router_cmd::run(a),
-        Command::Reproduce(a) => reproduce::run(a),
-        Command::Collect(a) => collect::run(a).map(|_| ()),
-        Command::Train(a) => {
-            let s = train_cmd::run(&a)?;
-            train_cmd::print_summary(&[s]);
-            println!("weights: {}", a.out.join("weights.safetensors").display());
-            Ok(())
-        }
-        Command::Sim(SimCommand::Scan(a)) => sim::scan(a),
-        Command::Sim(SimCommand::Rollout(a)) => sim::rollout(a),
-        Command::Sim(SimCommand::Race(a)) => sim::demo(a),
-        Command::Bench(BenchCommand::Sim(a)) => bench::sim(a),
-        Command::Bench(BenchCommand::Loop(a)) => bench::lockstep_loop(a),
-        Command::Bench(BenchCommand::Policy(a)) => bench::policy(a),
-        Command::Bench(BenchCommand::Ingest(a)) => bench::ingest(a),
-        Command::Track(TrackCommand::Generate(a)) => {
-            let name = a
-                .out
-                .file_name()
-                .and_then(|s| s.to_str())
-                .unwrap_or("track")
-                .to_string();
-            let (track, stats) =
-                arena::generate::generate(&name, a.seed, a.length).map_err(anyhow::Error::msg)?;
-            arena::generate::write_track(&track, &a.out)?;
-            println!(
-                "{}",
-                serde_json::json!({
-                    "out": a.out, "name": name, "seed": a.seed, "length_m": stats.length,
-                    "longest_straight_m": stats.longest_straight, "max_turn_in_16m_deg": stats.max_turn_in_16m_deg,
-                    "min_radius_m": stats.min_radius, "attempts": stats.attempts,
-                })
-            );
-            Ok(())
-        }
+    if let Err(e) = run(Cli::parse().command) {
+        eprintln!("error: {e:#}");
+        std::process::exit(1);
+    }
+}
+
+fn run(command: Command) -> Result<()> {
+    match command {
+        Command::Race(a) => race_cmd::race(a),
+        Command::Arena(a) => race_cmd::arena(a),
+        Command::Agent(a) => agent_cmd::agent(a),
+        Command::Model(ModelCommand::Predict(a)) => train_cmd::predict(a),
+        Command::Tournament(a) => tournament_cmd::tournament(a),
+        Command::Trainer(a) => train_cmd::trainer(a),
+        Command::Router(a) => race_cmd::router(a),
+        Command::Reproduce(a) => tournament_cmd::reproduce(a),
+        Command::Collect(a) => train_cmd::collect(a),
+        Command::Train(a) => train_cmd::train(a),
+        Command::Sim(SimCommand::Scan(a)) => tools_cmd::scan(a),
+        Command::Sim(SimCommand::Rollout(a)) => tools_cmd::rollout(a),
+        Command::Sim(SimCommand::Race(a)) => tools_cmd::demo(a),
+        Command::Bench(BenchCommand::Sim(a)) => tools_cmd::bench_sim(a),
+        Command::Bench(BenchCommand::Loop(a)) => tools_cmd::bench_loop(a),
+        Command::Bench(BenchCommand::Policy(a)) => tools_cmd::bench_policy(a),
+        Command::Bench(BenchCommand::Ingest(a)) => tools_cmd::bench_ingest(a),
+        Command::Track(TrackCommand::Generate(a)) => tools_cmd::generate(a),
         Command::Track(TrackCommand::List) => {
-            for t in builtin::TRACKS {
-                println!(
-                    "{}{}",
-                    t.name,
-                    if t.name == builtin::DEFAULT_TRACK {
-                        " (default)"
-                    } else {
-                        ""
-                    }
-                );
-            }
+            tools_cmd::list_tracks();
             Ok(())
         }
     }

@@ -1,19 +1,56 @@
-//! `paddock train`: imitation training on MCAP driving data.
+//! `paddock collect`, `paddock train`, `paddock trainer`, `paddock model predict`.
 
+use crate::common::{choice, stop_flag, ZenohArgs};
 use agents::models::{ControlPrior, Model, ModelConfig, ModelKind};
 use agents::preprocess::Preprocess;
-use anyhow::{Context, Result};
+use anyhow::Result;
 use clap::Args;
-use std::io::Write;
 use std::path::PathBuf;
-use trainer::dataset::{self, Topics};
-use trainer::plot::{curves_svg, Curve};
-use trainer::train::{split, Metrics, Trainer};
+use std::time::Duration;
+use trainer::dataset::Topics;
+use trainer::offline::TrainConfig;
+use trainer::online::OnlineConfig;
+use trainer::server::ServeConfig;
+use wire::session::{Endpoints, Mode as SessionMode, DEFAULT_TRAINER};
+
+#[derive(Args, Clone)]
+pub struct CollectArgs {
+    /// Comma-separated tracks (built-in names, map yamls, centerline csvs or track folders).
+    #[arg(long, value_delimiter = ',', required = true)]
+    pub tracks: Vec<String>,
+    #[arg(long, default_value_t = 2)]
+    pub laps: u32,
+    #[arg(long)]
+    pub out: PathBuf,
+    /// FTG cars per track (they share the grid).
+    #[arg(long, default_value_t = 1)]
+    pub cars: usize,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Sim seconds after which a run stops even if the laps are not done.
+    #[arg(long, default_value_t = 600.0)]
+    pub time_limit: f64,
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+pub fn collect(a: CollectArgs) -> Result<()> {
+    let c = race::collect::CollectConfig {
+        tracks: a.tracks,
+        laps: a.laps,
+        out: a.out,
+        cars: a.cars,
+        seed: a.seed,
+        time_limit: a.time_limit,
+    };
+    race::collect::collect(&c, a.quiet)?;
+    Ok(())
+}
 
 #[derive(Args, Clone)]
 pub struct TrainArgs {
     /// pinp, attnp, resmlp or prior.
-    #[arg(long)]
+    #[arg(long, value_parser = choice::<ModelKind>())]
     pub model: ModelKind,
     /// MCAP files or folders of them (race logs, `paddock collect` output, rosbag2 recordings).
     #[arg(long, num_args = 1.., required = true)]
@@ -35,11 +72,11 @@ pub struct TrainArgs {
     #[arg(long, default_value_t = 50)]
     pub eval_every: usize,
     /// reference (the published node's bins) or paper (equal bins, true angles).
-    #[arg(long, default_value = "paper")]
+    #[arg(long, default_value = "paper", value_parser = choice::<Preprocess>())]
     pub preprocess: Preprocess,
     /// The PI-AttNP's control prior: max-gap-angle (the paper), learned (needs
     /// --prior-weights) or ftg (the expert's steering, as the published training code).
-    #[arg(long, default_value = "max-gap-angle")]
+    #[arg(long, default_value = "max-gap-angle", value_parser = choice::<ControlPrior>())]
     pub control_prior: ControlPrior,
     #[arg(long)]
     pub prior_weights: Option<PathBuf>,
@@ -56,191 +93,190 @@ pub struct TrainArgs {
     pub quiet: bool,
 }
 
-/// The paper-style summary of a run.
-#[derive(Debug, Clone, serde::Serialize)]
-pub struct Summary {
-    pub model: String,
-    pub steps: usize,
-    pub batch: usize,
-    pub lr: f64,
-    pub samples: usize,
-    pub train_rows: usize,
-    pub val_rows: usize,
-    pub lowest_train_mae: f64,
-    pub final_train_mae: f64,
-    pub lowest_train_nll: f64,
-    pub final_train_nll: f64,
-    pub final_val_mae: f64,
-    pub final_val_nll: f64,
-    /// Wall time of the whole run (data, training, held-out metrics, files).
-    pub seconds: f64,
-    /// Wall time of the training steps alone.
-    pub train_seconds: f64,
-    pub steps_per_second: f64,
-    pub weights: PathBuf,
+impl From<&TrainArgs> for TrainConfig {
+    fn from(a: &TrainArgs) -> Self {
+        Self {
+            steps: a.steps,
+            batch: a.batch,
+            lr: a.lr,
+            seed: a.seed,
+            val_split: a.val_split,
+            eval_every: a.eval_every,
+            preprocess: a.preprocess,
+            control_prior: a.control_prior,
+            prior_weights: a.prior_weights.clone(),
+            init: a.init.clone(),
+            topics: Topics {
+                scan: a.scan_topic.clone(),
+                odom: a.odom_topic.clone(),
+                drive: a.drive_topic.clone(),
+            },
+            ..TrainConfig::new(a.model, a.data.clone(), a.out.clone())
+        }
+    }
 }
 
-pub fn run(a: &TrainArgs) -> Result<Summary> {
-    // One compute thread: at batch 100 gemm's thread pool costs more than
-    // it gives (measured: 200 steps in 3.2 s on one thread, 4.8 s on two).
+pub fn train(a: TrainArgs) -> Result<()> {
+    let bar = race::progress::bar(a.steps as u64, a.quiet, &format!("train {}", a.model));
+    let s = trainer::offline::run(&TrainConfig::from(&a), &bar)?;
+    trainer::offline::print_summary(&[s]);
+    println!("weights: {}", a.out.join("weights.safetensors").display());
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct TrainerArgs {
+    /// pinp, attnp or resmlp.
+    #[arg(long, value_parser = choice::<ModelKind>())]
+    pub model: ModelKind,
+    /// With neither --listen nor --connect, it listens on tcp/127.0.0.1:7447.
+    #[command(flatten)]
+    pub zenoh: ZenohArgs,
+    /// Zenoh mode of the trainer's session: router (default: the hub the
+    /// other hosts connect to), peer or client.
+    #[arg(long, default_value = "router", value_parser = choice::<SessionMode>())]
+    pub mode: SessionMode,
+    /// Output folder: data/ shards, checkpoints/, status.json. A folder of an
+    /// earlier run is resumed.
+    #[arg(long)]
+    pub out: PathBuf,
+    /// The weights' name on paddock/models/<name> (default: the model kind).
+    #[arg(long)]
+    pub name: Option<String>,
+    /// Collect only (train offline later with `paddock train --data DIR/data`).
+    #[arg(long)]
+    pub no_train: bool,
+    /// Adam steps per --every new samples.
+    #[arg(long, default_value_t = 1)]
+    pub steps: usize,
+    /// New samples per round of --steps steps (the paper: one step every 50 scans).
+    #[arg(long, default_value_t = 50)]
+    pub every: usize,
+    #[arg(long, default_value_t = 100)]
+    pub batch: usize,
+    /// Replay buffer size in samples.
+    #[arg(long, default_value_t = 500_000)]
+    pub replay: usize,
+    /// Samples purged (the oldest) when the replay buffer is full.
+    #[arg(long, default_value_t = 20_000)]
+    pub purge: usize,
+    #[arg(long, default_value_t = 1e-3)]
+    pub lr: f64,
+    #[arg(long, default_value_t = 0)]
+    pub seed: u64,
+    /// Stop training after this many steps (collection goes on).
+    #[arg(long)]
+    pub max_steps: Option<u64>,
+    /// A checkpoint every this many steps (and at exit).
+    #[arg(long, default_value_t = 100)]
+    pub checkpoint_every: u64,
+    /// Samples per dataset shard.
+    #[arg(long, default_value_t = 200_000)]
+    pub shard_samples: u64,
+    /// reference or paper: must match the recording agents' --record-preprocess.
+    #[arg(long, default_value = "paper", value_parser = choice::<Preprocess>())]
+    pub preprocess: Preprocess,
+    /// The PI-AttNP's control prior: max-gap-angle, ftg (FTG's steering,
+    /// recorded with each sample).
+    #[arg(long, default_value = "max-gap-angle", value_parser = choice::<ControlPrior>())]
+    pub control_prior: ControlPrior,
+    /// Exit when no sample has arrived for this many seconds (after the
+    /// first one) and no training step is owed.
+    #[arg(long)]
+    pub idle_exit: Option<f64>,
+    #[arg(long)]
+    pub quiet: bool,
+}
+
+impl TrainerArgs {
+    fn config(&self) -> Result<ServeConfig> {
+        anyhow::ensure!(
+            self.model != ModelKind::Prior,
+            "the trainer trains pinp, attnp or resmlp (train the prior MLP offline with `paddock train --model prior`)"
+        );
+        anyhow::ensure!(
+            self.control_prior != ControlPrior::Learned,
+            "--control-prior learned needs a prior MLP: use max-gap-angle or ftg online"
+        );
+        anyhow::ensure!(self.lr.is_finite() && self.lr > 0.0, "--lr must be > 0");
+        let mut mc = ModelConfig::new(self.model);
+        mc.preprocess.kind = self.preprocess;
+        mc.control_prior = self.control_prior;
+        let mut e = Endpoints::from(&self.zenoh).with_mode(self.mode).for_bulk();
+        if e.listen.is_empty() && e.connect.is_empty() {
+            e.listen = vec![DEFAULT_TRAINER.to_string()];
+        }
+        Ok(ServeConfig {
+            online: OnlineConfig {
+                name: self
+                    .name
+                    .clone()
+                    .unwrap_or_else(|| self.model.name().into()),
+                train: !self.no_train,
+                steps: self.steps,
+                every: self.every,
+                batch: self.batch,
+                replay: self.replay,
+                purge: self.purge,
+                lr: self.lr,
+                seed: self.seed,
+                max_steps: self.max_steps,
+                checkpoint_every: self.checkpoint_every.max(1),
+                ..OnlineConfig::new(mc, self.out.clone())
+            },
+            endpoints: e,
+            shard_samples: self.shard_samples,
+            idle_exit: self.idle_exit.map(|s| Duration::from_secs_f64(s.max(0.0))),
+            progress: !self.quiet,
+        })
+    }
+}
+
+pub fn trainer(a: TrainerArgs) -> Result<()> {
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         std::env::set_var("RAYON_NUM_THREADS", "1");
     }
-    trainer::flush_denormals();
-    anyhow::ensure!(
-        a.steps > 0 && a.batch > 0,
-        "--steps and --batch must be at least 1"
+    let cfg = a.config()?;
+    let stop = stop_flag()?;
+    let o = &cfg.online;
+    eprintln!(
+        "trainer {}: {} into {} (weights on {})",
+        o.name,
+        o.model.kind.label(),
+        o.out.display(),
+        wire::keys::model(&o.name)
     );
-    anyhow::ensure!(a.lr.is_finite() && a.lr > 0.0, "--lr must be > 0");
-    std::fs::create_dir_all(&a.out)
-        .with_context(|| format!("{}: cannot create", a.out.display()))?;
-    let model = match &a.init {
-        Some(w) => Model::load(w, Some(a.model))?,
-        None => {
-            let mut c = ModelConfig::new(a.model);
-            c.preprocess.kind = a.preprocess;
-            c.control_prior = a.control_prior;
-            Model::new_seeded(c, a.seed)?
-        }
-    };
+    let st = trainer::server::run(&cfg, stop)?;
+    println!("{}", serde_json::to_string(&st)?);
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct PredictArgs {
+    /// pinp, attnp, resmlp or prior (required for a .pth).
+    #[arg(long, value_parser = choice::<ModelKind>())]
+    kind: Option<ModelKind>,
+    #[arg(long)]
+    weights: PathBuf,
+    /// The learned prior, for PI-AttNP cases that give prior_input instead of pred_control.
+    #[arg(long)]
+    prior_weights: Option<PathBuf>,
+    /// JSON: a list of cases, or {"cases": [..]}, or the reference parity
+    /// file (its entry for --kind is used).
+    #[arg(long)]
+    cases: PathBuf,
+}
+
+pub fn predict(a: PredictArgs) -> Result<()> {
+    use agents::models::predict::{load_cases, predict_all};
+    let model = Model::load(&a.weights, a.kind)?;
     let prior = a
         .prior_weights
         .as_ref()
         .map(|p| Model::load(p, Some(ModelKind::Prior)))
         .transpose()?;
-    let topics = Topics {
-        scan: a.scan_topic.clone(),
-        odom: a.odom_topic.clone(),
-        drive: a.drive_topic.clone(),
-    };
-    let (data, reports) = dataset::load(&a.data, &topics, model.config.preprocess)?;
-    for r in &reports {
-        if let Some(t) = &r.truncated {
-            eprintln!(
-                "warning: {}: read up to a damaged end ({t}); kept {} samples",
-                r.file, r.samples
-            );
-        }
-    }
-    let (train_rows, val_rows) = split(&data, a.val_split);
-    let mut t = Trainer::new(model, prior.as_ref(), a.lr, a.seed)?;
-    let cand = t.candidates(&data, &train_rows);
-    let val = t.candidates(&data, &val_rows);
-    anyhow::ensure!(!cand.is_empty(), "no training samples after the split");
-    let mut csv = std::io::BufWriter::new(std::fs::File::create(a.out.join("metrics.csv"))?);
-    writeln!(csv, "step,split,loss,mae,nll")?;
-    let bar = crate::progress::bar(a.steps as u64, a.quiet, &format!("train {}", a.model));
-    let started = std::time::Instant::now();
-    let mut train_curve = Vec::new();
-    let mut val_curve = Vec::new();
-    let mut last = Metrics::default();
-    let mut train_seconds = 0.0;
-    let mut last_val = Metrics {
-        loss: f64::NAN,
-        mae: f64::NAN,
-        nll: f64::NAN,
-    };
-    for step in 1..=a.steps {
-        let t0 = std::time::Instant::now();
-        last = t.step(&data, &cand, a.batch)?;
-        train_seconds += t0.elapsed().as_secs_f64();
-        writeln!(csv, "{step},train,{},{},{}", last.loss, last.mae, last.nll)?;
-        train_curve.push((step as f64, last));
-        if !val.is_empty() && (step % a.eval_every.max(1) == 0 || step == a.steps) {
-            last_val = t.evaluate(&data, &val, 500, 1000)?;
-            writeln!(
-                csv,
-                "{step},val,{},{},{}",
-                last_val.loss, last_val.mae, last_val.nll
-            )?;
-            val_curve.push((step as f64, last_val));
-        }
-        bar.set_position(step as u64);
-        if step % 10 == 0 {
-            bar.set_message(format!("loss {:.4} mae {:.4}", last.loss, last.mae));
-        }
-    }
-    bar.finish_and_clear();
-    let seconds = started.elapsed().as_secs_f64();
-    csv.flush()?;
-    let weights = a.out.join("weights.safetensors");
-    t.model.save(&weights)?;
-    let curve = |c: &[(f64, Metrics)], f: fn(&Metrics) -> f64, label: &str| Curve {
-        label: label.into(),
-        points: c.iter().map(|(s, m)| (*s, f(m))).collect(),
-    };
-    let svg = curves_svg(
-        a.model.label(),
-        &[
-            curve(&train_curve, |m| m.mae, "train"),
-            curve(&val_curve, |m| m.mae, "held out"),
-        ],
-        &[
-            curve(&train_curve, |m| m.nll, "train"),
-            curve(&val_curve, |m| m.nll, "held out"),
-        ],
-    )?;
-    std::fs::write(a.out.join("curves.svg"), svg)?;
-    let min = |f: fn(&Metrics) -> f64| {
-        train_curve
-            .iter()
-            .map(|(_, m)| f(m))
-            .filter(|v| v.is_finite())
-            .fold(f64::NAN, f64::min)
-    };
-    let s = Summary {
-        model: a.model.name().into(),
-        steps: a.steps,
-        batch: a.batch,
-        lr: a.lr,
-        samples: data.len(),
-        train_rows: cand.len(),
-        val_rows: val.len(),
-        lowest_train_mae: min(|m| m.mae),
-        final_train_mae: last.mae,
-        lowest_train_nll: min(|m| m.nll),
-        final_train_nll: last.nll,
-        final_val_mae: last_val.mae,
-        final_val_nll: last_val.nll,
-        seconds,
-        train_seconds,
-        steps_per_second: a.steps as f64 / train_seconds,
-        weights,
-    };
-    std::fs::write(
-        a.out.join("summary.json"),
-        serde_json::to_string_pretty(&s)?,
-    )?;
-    Ok(s)
-}
-
-pub fn print_summary(s: &[Summary]) {
-    println!(
-        "{:<10} {:>6} {:>9} {:>12} {:>12} {:>12} {:>12} {:>10} {:>10} {:>8}",
-        "model",
-        "steps",
-        "samples",
-        "lowest MAE",
-        "final MAE",
-        "lowest NLL",
-        "final NLL",
-        "val MAE",
-        "val NLL",
-        "train s"
-    );
-    for r in s {
-        println!(
-            "{:<10} {:>6} {:>9} {:>12.5} {:>12.5} {:>12.5} {:>12.5} {:>10.5} {:>10.5} {:>8.1}",
-            r.model,
-            r.steps,
-            r.samples,
-            r.lowest_train_mae,
-            r.final_train_mae,
-            r.lowest_train_nll,
-            r.final_train_nll,
-            r.final_val_mae,
-            r.final_val_nll,
-            r.train_seconds
-        );
-    }
+    let cases = load_cases(&a.cases, model.config.kind)?;
+    let out = predict_all(&model, prior.as_ref(), &cases)?;
+    println!("{}", serde_json::to_string(&out)?);
+    Ok(())
 }

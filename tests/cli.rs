@@ -2,40 +2,16 @@
 //! and conformance checks rely on.
 
 use serde_json::Value;
-use std::path::{Path, PathBuf};
-use std::process::Command;
-
-fn paddock(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(env!("CARGO_BIN_EXE_paddock"))
-        .args(args)
-        .output()
-        .expect("run paddock");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+use std::path::Path;
 
 fn ok(args: &[&str]) -> String {
-    let (success, stdout, stderr) = paddock(args);
+    let (success, stdout, stderr) = testkit::run(args);
     assert!(success, "paddock {args:?} failed: {stderr}");
     stdout
 }
 
-fn root() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR"))
-}
-
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("paddock-cli-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
 fn ring_yaml() -> String {
-    root()
+    testkit::root()
         .join("configs/tracks/paddock_ring/paddock_ring_map.yaml")
         .display()
         .to_string()
@@ -60,7 +36,8 @@ fn sim_scan_prints_ranges_for_one_pose_and_scans_for_many() {
     // On the centerline of a 2.2 m wide track: the side beams see walls about 1.1 m away.
     let side = ranges[80].as_f64().unwrap();
     assert!((0.9..1.4).contains(&side), "right beam {side}");
-    let dir = tmpdir("poses");
+    let tmp = testkit::tmpdir("poses");
+    let dir = tmp.path().to_path_buf();
     let poses = dir.join("poses.json");
     std::fs::write(&poses, format!("[[{x},{y},{yaw}],[{x},{y},{}]]", yaw + 1.0)).unwrap();
     let v: Value = serde_json::from_str(&ok(&[
@@ -104,7 +81,8 @@ fn sim_scan_prints_ranges_for_one_pose_and_scans_for_many() {
 
 #[test]
 fn sim_rollout_prints_one_state_row_per_command() {
-    let dir = tmpdir("rollout");
+    let tmp = testkit::tmpdir("rollout");
+    let dir = tmp.path().to_path_buf();
     let cmds = dir.join("cmds.csv");
     let rows: Vec<String> = (0..200)
         .map(|i| format!("{},{}", if i < 100 { 0.2 } else { -0.2 }, 3.0))
@@ -130,13 +108,15 @@ fn sim_rollout_prints_one_state_row_per_command() {
     }
     // A malformed row is an error naming the line.
     std::fs::write(&cmds, "0.1,2\nfast,2\n").unwrap();
-    let (success, _, stderr) = paddock(&["sim", "rollout", "--commands", cmds.to_str().unwrap()]);
+    let (success, _, stderr) =
+        testkit::run(&["sim", "rollout", "--commands", cmds.to_str().unwrap()]);
     assert!(!success && stderr.contains("line 2"), "{stderr}");
 }
 
 #[test]
 fn track_generate_writes_a_loadable_closed_track_of_the_requested_length() {
-    let dir = tmpdir("generate").join("gen_track");
+    let tmp = testkit::tmpdir("generate");
+    let dir = tmp.path().join("gen_track");
     let v: Value = serde_json::from_str(&ok(&[
         "track",
         "generate",
@@ -166,7 +146,8 @@ fn track_generate_writes_a_loadable_closed_track_of_the_requested_length() {
         .points
         .iter()
         .all(|p| p.w_left == 1.1 && p.w_right == 1.1));
-    let again = tmpdir("generate2").join("gen_track");
+    let tmp2 = testkit::tmpdir("generate2");
+    let again = tmp2.path().join("gen_track");
     ok(&[
         "track",
         "generate",
@@ -197,9 +178,10 @@ fn the_shipped_tracks_are_between_100_and_450_m_and_one_is_the_default() {
     assert!(names.len() >= 4, "{names:?}");
     assert_eq!(out.lines().filter(|l| l.contains("(default)")).count(), 1);
     for name in names {
-        let track =
-            arena::Track::load(&root().join(format!("configs/tracks/{name}/{name}_map.yaml")))
-                .unwrap();
+        let track = arena::Track::load(
+            &testkit::root().join(format!("configs/tracks/{name}/{name}_map.yaml")),
+        )
+        .unwrap();
         let l = track.centerline.length();
         assert!((100.0..=450.0).contains(&l), "{name}: {l} m");
     }
@@ -226,7 +208,8 @@ fn bench_sim_prints_its_figures() {
 
 #[test]
 fn the_demo_race_finishes_and_writes_results() {
-    let dir = tmpdir("demo");
+    let tmp = testkit::tmpdir("demo");
+    let dir = tmp.path().to_path_buf();
     let out = ok(&[
         "sim",
         "race",
@@ -259,7 +242,7 @@ fn the_demo_race_finishes_and_writes_results() {
 
 #[test]
 fn bad_input_gives_a_clear_error() {
-    let (success, _, stderr) = paddock(&[
+    let (success, _, stderr) = testkit::run(&[
         "sim",
         "scan",
         "--map",
@@ -268,6 +251,7 @@ fn bad_input_gives_a_clear_error() {
         "0,0,0",
     ]);
     assert!(!success && stderr.contains("no/such_map.yaml"), "{stderr}");
-    let (success, _, stderr) = paddock(&["sim", "scan", "--map", &ring_yaml(), "--pose", "1,2"]);
+    let (success, _, stderr) =
+        testkit::run(&["sim", "scan", "--map", &ring_yaml(), "--pose", "1,2"]);
     assert!(!success && stderr.contains("X,Y,YAW"), "{stderr}");
 }

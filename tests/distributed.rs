@@ -19,10 +19,6 @@ use std::path::Path;
 use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
-fn exe() -> &'static str {
-    env!("CARGO_BIN_EXE_paddock")
-}
-
 fn ip(args: &[&str]) -> bool {
     Command::new("ip")
         .args(args)
@@ -88,7 +84,8 @@ impl Hosts {
         let err = std::fs::File::create(log.with_extension("err")).unwrap();
         let out = std::fs::File::create(log.with_extension("out")).unwrap();
         let child = Command::new("ip")
-            .args(["netns", "exec", &self.names[i], exe()])
+            .args(["netns", "exec", &self.names[i]])
+            .arg(testkit::paddock())
             .args(args)
             .stdout(out)
             .stderr(err)
@@ -164,13 +161,13 @@ fn log_tail(p: &Path) -> String {
 
 #[test]
 fn three_hosts_collect_train_and_follow_through_a_link_outage() {
-    let Some(mut hosts) = Hosts::new() else {
-        eprintln!("SKIP three_hosts...: `ip netns add` is not permitted here (needs root and CAP_SYS_ADMIN)");
+    let Some(mut hosts) = Hosts::new().or_else(|| {
+        testkit::missing("`ip netns add` is not permitted here (needs root and CAP_SYS_ADMIN)")
+    }) else {
         return;
     };
-    let dir = std::env::temp_dir().join(format!("paddock-netns-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = testkit::tmpdir("netns");
+    let dir = tmp.path().to_path_buf();
     let tdir = dir.join("trainer");
     let td = tdir.to_str().unwrap();
 
@@ -440,7 +437,6 @@ fn three_hosts_collect_train_and_follow_through_a_link_outage() {
         "the learner did not keep driving: {c}"
     );
     assert_eq!(c["missed_deadlines"], 0, "{c}");
-    let _ = std::fs::remove_dir_all(&dir);
 }
 
 /// A recorder in Python (examples/python/record_samples.py) reaches a
@@ -450,29 +446,15 @@ fn three_hosts_collect_train_and_follow_through_a_link_outage() {
 /// same batches sent again are duplicates) and its last checkpoint.
 #[test]
 fn a_python_recorder_streams_to_the_trainer() {
-    let probe = Command::new("python3")
-        .args(["-c", "import zenoh, numpy"])
-        .output();
-    if !probe.is_ok_and(|o| o.status.success()) {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "python3 with eclipse-zenoh and numpy is required under CI"
-        );
-        eprintln!(
-            "SKIP: python3 with zenoh and numpy is not installed (pip install eclipse-zenoh numpy)"
-        );
+    if testkit::python(&["zenoh", "numpy"]).is_none() {
         return;
     }
-    let dir = std::env::temp_dir().join(format!("paddock-pyrec-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&dir);
-    let port = std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
+    let tmp = testkit::tmpdir("pyrec");
+    let dir = tmp.path().to_path_buf();
+    let port = testkit::free_port();
     let ep = format!("tcp/127.0.0.1:{port}");
     let run = |expect_steps: u64| -> Value {
-        let mut trainer = Command::new(exe())
+        let mut trainer = Command::new(testkit::paddock())
             .args([
                 "trainer",
                 "--model",
@@ -542,5 +524,4 @@ fn a_python_recorder_streams_to_the_trainer() {
         trainer::ingest::read_batches(&trainer::ingest::shards(&dir.join("data")).unwrap()[0].1)
             .unwrap();
     assert_eq!(batches.iter().map(|b| b.len()).sum::<usize>(), 420);
-    let _ = std::fs::remove_dir_all(&dir);
 }

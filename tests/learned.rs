@@ -5,42 +5,14 @@
 //! racing over Zenoh.
 
 use serde_json::Value;
-use std::path::{Path, PathBuf};
-use std::process::Command;
-
-fn exe() -> &'static str {
-    env!("CARGO_BIN_EXE_paddock")
-}
-
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("paddock-learned-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn reference() -> Option<PathBuf> {
-    let d = Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/reference");
-    if d.join("weights/pinp_model_weights.pth").exists() {
-        Some(d)
-    } else {
-        eprintln!("SKIP: ../shared/reference is absent");
-        None
-    }
-}
-
-fn run(args: &[&str]) -> (bool, String, String) {
-    let o = Command::new(exe()).args(args).output().unwrap();
-    (
-        o.status.success(),
-        String::from_utf8_lossy(&o.stdout).into_owned(),
-        String::from_utf8_lossy(&o.stderr).into_owned(),
-    )
-}
 
 #[test]
 fn model_predict_reproduces_the_published_pinp_through_its_learned_prior() {
-    let Some(r) = reference() else { return };
+    let Some(r) = testkit::shared("reference/weights/pinp_model_weights.pth")
+        .map(|f| f.parent().unwrap().parent().unwrap().to_path_buf())
+    else {
+        return;
+    };
     let cases = r.join("reference_model_parity.json");
     let want: Value = serde_json::from_str(&std::fs::read_to_string(&cases).unwrap()).unwrap();
     // Strip pred_control so the prior MLP has to produce the control prior.
@@ -54,14 +26,15 @@ fn model_predict_reproduces_the_published_pinp_through_its_learned_prior() {
             c
         })
         .collect();
-    let dir = tmpdir("predict");
+    let tmp = testkit::tmpdir("predict");
+    let dir = tmp.path().to_path_buf();
     let f = dir.join("cases.json");
     std::fs::write(
         &f,
         serde_json::to_string(&serde_json::json!({ "cases": stripped })).unwrap(),
     )
     .unwrap();
-    let (ok, out, err) = run(&[
+    let (ok, out, err) = testkit::run(&[
         "model",
         "predict",
         "--kind",
@@ -88,7 +61,7 @@ fn model_predict_reproduces_the_published_pinp_through_its_learned_prior() {
     }
     // A wrong case is an error naming the field, not a crash.
     std::fs::write(&f, r#"[{"context_x": [1.0, 2.0]}]"#).unwrap();
-    let (ok, _, err) = run(&[
+    let (ok, _, err) = testkit::run(&[
         "model",
         "predict",
         "--kind",
@@ -106,9 +79,10 @@ fn model_predict_reproduces_the_published_pinp_through_its_learned_prior() {
 
 #[test]
 fn collect_train_predict_on_our_own_checkpoint() {
-    let dir = tmpdir("pipeline");
+    let tmp = testkit::tmpdir("pipeline");
+    let dir = tmp.path().to_path_buf();
     let data = dir.join("data");
-    let (ok, _, err) = run(&[
+    let (ok, _, err) = testkit::run(&[
         "collect",
         "--tracks",
         "paddock_esses",
@@ -121,7 +95,7 @@ fn collect_train_predict_on_our_own_checkpoint() {
     assert!(ok, "{err}");
     assert!(data.join("paddock_esses.mcap").exists());
     let out = dir.join("attnp");
-    let (ok, stdout, err) = run(&[
+    let (ok, stdout, err) = testkit::run(&[
         "train",
         "--model",
         "attnp",
@@ -169,7 +143,7 @@ fn collect_train_predict_on_our_own_checkpoint() {
         .unwrap(),
     )
     .unwrap();
-    let (ok, out_json, err) = run(&[
+    let (ok, out_json, err) = testkit::run(&[
         "model",
         "predict",
         "--weights",
@@ -190,10 +164,11 @@ fn collect_train_predict_on_our_own_checkpoint() {
 
 #[test]
 fn bad_training_data_gives_a_clear_error() {
-    let dir = tmpdir("bad");
+    let tmp = testkit::tmpdir("bad");
+    let dir = tmp.path().to_path_buf();
     let junk = dir.join("junk.mcap");
     std::fs::write(&junk, b"this is not an mcap file").unwrap();
-    let (ok, _, err) = run(&[
+    let (ok, _, err) = testkit::run(&[
         "train",
         "--model",
         "attnp",
@@ -207,7 +182,7 @@ fn bad_training_data_gives_a_clear_error() {
         "{err}"
     );
     let missing = dir.join("nowhere");
-    let (ok, _, err) = run(&[
+    let (ok, _, err) = testkit::run(&[
         "train",
         "--model",
         "attnp",
@@ -224,8 +199,13 @@ fn bad_training_data_gives_a_clear_error() {
 
 #[test]
 fn the_published_pinp_with_cbf_races_a_lap_over_zenoh() {
-    let Some(r) = reference() else { return };
-    let dir = tmpdir("race");
+    let Some(r) = testkit::shared("reference/weights/pinp_model_weights.pth")
+        .map(|f| f.parent().unwrap().parent().unwrap().to_path_buf())
+    else {
+        return;
+    };
+    let tmp = testkit::tmpdir("race");
+    let dir = tmp.path().to_path_buf();
     let w = r.join("weights").canonicalize().unwrap();
     let cfg = dir.join("race.toml");
     std::fs::write(
@@ -245,7 +225,7 @@ params = {{ weights = "{0}/pinp_model_weights.pth", prior_weights = "{0}/np_prio
         ),
     )
     .unwrap();
-    let (ok, stdout, err) = run(&[
+    let (ok, stdout, err) = testkit::run(&[
         "race",
         cfg.to_str().unwrap(),
         "--quiet",
@@ -264,7 +244,7 @@ params = {{ weights = "{0}/pinp_model_weights.pth", prior_weights = "{0}/np_prio
         "name = \"x\"\n[[cars]]\nname = \"a\"\nagent = \"pinp\"\n",
     )
     .unwrap();
-    let (ok, _, err) = run(&[
+    let (ok, _, err) = testkit::run(&[
         "race",
         cfg.to_str().unwrap(),
         "--quiet",

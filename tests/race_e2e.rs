@@ -3,36 +3,10 @@
 //! drive commands, and the MCAP log read by independent decoders.
 
 use serde_json::Value;
-use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Output, Stdio};
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 use zenoh::Wait;
-
-/// The races of this file run one at a time: on a 2-core machine, several
-/// arenas and their agents at once could miss lockstep deadlines.
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn exe() -> &'static str {
-    env!("CARGO_BIN_EXE_paddock")
-}
-
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("paddock-e2e-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port()
-}
 
 fn results(dir: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).expect("results.json"))
@@ -46,19 +20,6 @@ fn car<'a>(r: &'a Value, name: &str) -> &'a Value {
         .iter()
         .find(|c| c["car"] == name)
         .unwrap()
-}
-
-/// Waits for a child with a timeout, killing it past the limit.
-fn wait(mut child: Child, limit: Duration) -> Output {
-    let start = Instant::now();
-    while child.try_wait().unwrap().is_none() {
-        if start.elapsed() > limit {
-            let _ = child.kill();
-            panic!("process did not end within {limit:?}");
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    child.wait_with_output().unwrap()
 }
 
 /// One lap of paddock_esses with these agents, arena listening on `port`.
@@ -79,7 +40,7 @@ fn one_lap_race(agents: &str, port: u16, out: &Path) -> Child {
 }
 
 fn race(args: &[&str], out: &Path) -> Child {
-    Command::new(exe())
+    Command::new(testkit::paddock())
         .arg("race")
         .args(args)
         .args(["--quiet", "--out", out.to_str().unwrap()])
@@ -89,28 +50,12 @@ fn race(args: &[&str], out: &Path) -> Child {
         .unwrap()
 }
 
-/// Python with the packages a test needs; None (skip) when absent outside CI.
-fn python(modules: &[&str]) -> Option<&'static str> {
-    let probe = Command::new("python3")
-        .arg("-c")
-        .arg(format!("import {}", modules.join(", ")))
-        .output();
-    if probe.map(|o| o.status.success()).unwrap_or(false) {
-        return Some("python3");
-    }
-    assert!(
-        std::env::var_os("CI").is_none(),
-        "CI must have the Python packages {modules:?} (.ci/run installs them)"
-    );
-    eprintln!("SKIP: python3 with {modules:?} is not installed (pip install eclipse-zenoh numpy mcap mcap-ros2-support rosbags)");
-    None
-}
-
 #[test]
 fn the_default_race_finishes_with_every_lap_counted() {
-    let _serial = serial();
-    let out = tmpdir("default");
-    let o = wait(race(&[], &out), Duration::from_secs(240));
+    let _serial = testkit::serial();
+    let tmp = testkit::tmpdir("default");
+    let out = tmp.path().to_path_buf();
+    let o = testkit::wait(race(&[], &out), Duration::from_secs(240));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let r = results(&out);
     assert_eq!(r["mode"], "lockstep");
@@ -143,12 +88,13 @@ fn the_default_race_finishes_with_every_lap_counted() {
 
 #[test]
 fn a_python_agent_completes_a_lockstep_race() {
-    let _serial = serial();
-    let Some(py) = python(&["zenoh", "numpy"]) else {
+    let _serial = testkit::serial();
+    let Some(py) = testkit::python(&["zenoh", "numpy"]) else {
         return;
     };
-    let out = tmpdir("python");
-    let port = free_port();
+    let tmp = testkit::tmpdir("python");
+    let out = tmp.path().to_path_buf();
+    let port = testkit::free_port();
     let arena = one_lap_race("external", port, &out);
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/python/ftg_agent.py");
     let agent = Command::new(py)
@@ -165,9 +111,9 @@ fn a_python_agent_completes_a_lockstep_race() {
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
-    let o = wait(arena, Duration::from_secs(120));
+    let o = testkit::wait(arena, Duration::from_secs(120));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let a = wait(agent, Duration::from_secs(30));
+    let a = testkit::wait(agent, Duration::from_secs(30));
     let r = results(&out);
     let c = car(&r, "car1");
     assert_eq!(c["finished"], true, "{c}");
@@ -181,11 +127,12 @@ fn a_python_agent_completes_a_lockstep_race() {
 
 #[test]
 fn killing_an_agent_retires_its_car_and_the_race_still_ends() {
-    let _serial = serial();
-    let out = tmpdir("kill");
-    let port = free_port();
+    let _serial = testkit::serial();
+    let tmp = testkit::tmpdir("kill");
+    let out = tmp.path().to_path_buf();
+    let port = testkit::free_port();
     let arena = one_lap_race("ftg,external", port, &out);
-    let mut victim = Command::new(exe())
+    let mut victim = Command::new(testkit::paddock())
         .args([
             "agent",
             "ftg",
@@ -222,7 +169,7 @@ fn killing_an_agent_retires_its_car_and_the_race_still_ends() {
     }
     victim.kill().unwrap();
     victim.wait().unwrap();
-    let o = wait(arena, Duration::from_secs(120));
+    let o = testkit::wait(arena, Duration::from_secs(120));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let r = results(&out);
     let killed = car(&r, "car2");
@@ -244,9 +191,10 @@ fn client(port: u16) -> zenoh::Config {
 
 #[test]
 fn garbage_and_nan_drive_commands_are_counted_and_ignored_and_the_log_decodes() {
-    let _serial = serial();
-    let out = tmpdir("garbage");
-    let port = free_port();
+    let _serial = testkit::serial();
+    let tmp = testkit::tmpdir("garbage");
+    let out = tmp.path().to_path_buf();
+    let port = testkit::free_port();
     let arena = race(
         &[
             "--agents",
@@ -312,7 +260,7 @@ fn garbage_and_nan_drive_commands_are_counted_and_ignored_and_the_log_decodes() 
             .unwrap(); // wrong stamp
     }
     drop(drive);
-    let o = wait(arena, Duration::from_secs(120));
+    let o = testkit::wait(arena, Duration::from_secs(120));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let r = results(&out);
     let c = car(&r, "car1");
@@ -326,7 +274,7 @@ fn garbage_and_nan_drive_commands_are_counted_and_ignored_and_the_log_decodes() 
     assert_eq!(c["collisions"], 0);
 
     // The log: read by the `mcap` package, decoded by two independent decoders.
-    let Some(py) = python(&["mcap", "mcap_ros2", "rosbags"]) else {
+    let Some(py) = testkit::python(&["mcap", "mcap_ros2", "rosbags"]) else {
         return;
     };
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_mcap.py");
@@ -363,7 +311,7 @@ fn garbage_and_nan_drive_commands_are_counted_and_ignored_and_the_log_decodes() 
     let pose: Vec<f64> = serde_json::from_value(v["odom"]["pose"].clone()).unwrap();
     let map = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("configs/tracks/paddock_esses/paddock_esses_map.yaml");
-    let o = Command::new(exe())
+    let o = Command::new(testkit::paddock())
         .args([
             "sim",
             "scan",
@@ -390,16 +338,14 @@ fn garbage_and_nan_drive_commands_are_counted_and_ignored_and_the_log_decodes() 
 
 #[test]
 fn ftg_drives_spielberg_like_the_paper() {
-    let _serial = serial();
-    let shared =
-        Path::new(env!("CARGO_MANIFEST_DIR")).join("../shared/tracks/Spielberg/Spielberg_map.yaml");
-    if !shared.exists() {
-        eprintln!("SKIP: ../shared/tracks is absent");
+    let _serial = testkit::serial();
+    let Some(shared) = testkit::shared("tracks/Spielberg/Spielberg_map.yaml") else {
         return;
-    }
-    let out = tmpdir("spielberg");
+    };
+    let tmp = testkit::tmpdir("spielberg");
+    let out = tmp.path().to_path_buf();
     let track = shared.to_str().unwrap();
-    let o = wait(
+    let o = testkit::wait(
         race(
             &[
                 "--agents",
@@ -430,8 +376,8 @@ fn ftg_drives_spielberg_like_the_paper() {
 
 #[test]
 fn bench_loop_prints_its_figures() {
-    let _serial = serial();
-    let o = Command::new(exe())
+    let _serial = testkit::serial();
+    let o = Command::new(testkit::paddock())
         .args(["bench", "loop", "--agents", "2", "--ticks", "300"])
         .output()
         .unwrap();
@@ -452,8 +398,9 @@ fn bench_loop_prints_its_figures() {
 
 #[test]
 fn ctrl_c_ends_the_race_cleanly_and_keeps_the_log() {
-    let _serial = serial();
-    let out = tmpdir("ctrlc");
+    let _serial = testkit::serial();
+    let tmp = testkit::tmpdir("ctrlc");
+    let out = tmp.path().to_path_buf();
     let child = race(&["--agents", "ftg", "--laps", "5"], &out);
     // Wait until the race has started writing its log.
     let start = Instant::now();
@@ -476,7 +423,7 @@ fn ctrl_c_ends_the_race_cleanly_and_keeps_the_log() {
         .status()
         .unwrap()
         .success());
-    let o = wait(child, Duration::from_secs(30));
+    let o = testkit::wait(child, Duration::from_secs(30));
     assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     let r = results(&out);
     let c = car(&r, "car1");
@@ -489,10 +436,11 @@ fn ctrl_c_ends_the_race_cleanly_and_keeps_the_log() {
 
 #[test]
 fn a_realtime_race_ticks_on_the_wall_clock() {
-    let _serial = serial();
-    let out = tmpdir("realtime");
+    let _serial = testkit::serial();
+    let tmp = testkit::tmpdir("realtime");
+    let out = tmp.path().to_path_buf();
     let started = Instant::now();
-    let o = wait(
+    let o = testkit::wait(
         race(
             &["--agents", "ftg", "--mode", "realtime", "--time-limit", "2"],
             &out,

@@ -4,49 +4,17 @@
 //! renders in headless Chromium with no error.
 
 use serde_json::Value;
-use std::path::{Path, PathBuf};
+use std::path::Path;
 use std::process::Command;
-
-fn exe() -> &'static str {
-    env!("CARGO_BIN_EXE_paddock")
-}
-
-fn tmpdir(name: &str) -> PathBuf {
-    let d = std::env::temp_dir().join(format!("paddock-tour-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
-/// The two tournaments of this file run one at a time (2-core machines).
-fn serial() -> std::sync::MutexGuard<'static, ()> {
-    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
-    LOCK.lock().unwrap_or_else(|e| e.into_inner())
-}
-
-fn have_python_zenoh() -> bool {
-    let ok = Command::new("python3")
-        .args(["-c", "import zenoh, numpy"])
-        .output()
-        .map(|o| o.status.success())
-        .unwrap_or(false);
-    if !ok {
-        assert!(
-            std::env::var_os("CI").is_none(),
-            "CI must have eclipse-zenoh and numpy (.ci/run installs them)"
-        );
-        eprintln!("SKIP: python3 with zenoh and numpy is not installed");
-    }
-    ok
-}
 
 #[test]
 fn a_python_entrant_is_ranked_and_a_ghost_gets_dnf_rows() {
-    let _s = serial();
-    if !have_python_zenoh() {
+    let _s = testkit::serial();
+    if testkit::python(&["zenoh", "numpy"]).is_none() {
         return;
     }
-    let dir = tmpdir("python");
+    let tmp = testkit::tmpdir("python");
+    let dir = tmp.path().to_path_buf();
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("examples/python/ftg_agent.py");
     let cfg = dir.join("t.toml");
     std::fs::write(
@@ -76,7 +44,7 @@ command = ["false"]
         ),
     )
     .unwrap();
-    let out = Command::new(exe())
+    let out = Command::new(testkit::paddock())
         .args([
             "tournament",
             cfg.to_str().unwrap(),
@@ -139,25 +107,12 @@ command = ["false"]
     assert!(md.contains("| Python FTG |"), "{md}");
 }
 
-fn chromium() -> Option<&'static str> {
-    for c in ["/usr/bin/chromium", "/usr/bin/chromium-browser"] {
-        if Path::new(c).exists() {
-            return Some(c);
-        }
-    }
-    assert!(
-        std::env::var_os("CI").is_none(),
-        "CI must have chromium (.ci/run installs it)"
-    );
-    eprintln!("SKIP: chromium is not installed (apt-get install chromium)");
-    None
-}
-
 #[test]
 fn reproduce_quick_writes_a_report_that_renders_in_chromium() {
-    let _s = serial();
-    let dir = tmpdir("reproduce");
-    let out = Command::new(exe())
+    let _s = testkit::serial();
+    let tmp = testkit::tmpdir("reproduce");
+    let dir = tmp.path().to_path_buf();
+    let out = Command::new(testkit::paddock())
         .args([
             "reproduce",
             "--quick",
@@ -227,7 +182,9 @@ fn reproduce_quick_writes_a_report_that_renders_in_chromium() {
         !html.contains("<script src") && !html.contains("<link"),
         "self-contained: no external resources"
     );
-    let Some(chrome) = chromium() else { return };
+    let Some(chrome) = testkit::chromium() else {
+        return;
+    };
     let shot = dir.join("shot.png");
     let o = Command::new(chrome)
         .args([

@@ -10,23 +10,14 @@
 
 use crate::learned::{LearnedPolicy, Weights};
 use crate::models::{Model, ModelKind};
-use crate::runtime::{zerr, Drive, Observation, Policy};
+use crate::runtime::{Drive, Observation, Policy};
 use anyhow::{Context, Result};
 use std::sync::{mpsc, Arc, Mutex};
 use std::time::{Duration, Instant};
+use wire::json::{CheckpointInfo, FollowStats, PolicyReport};
 use wire::keys;
+use wire::session::zerr;
 use zenoh::Wait;
-
-/// What the trainer attaches to a checkpoint reply and announcement.
-#[derive(Debug, Clone, Default, serde::Serialize, serde::Deserialize)]
-pub struct CheckpointInfo {
-    pub name: String,
-    pub step: u64,
-    #[serde(default)]
-    pub samples: u64,
-    #[serde(default)]
-    pub metrics: serde_json::Value,
-}
 
 /// Queries `paddock/models/<name>` once; the newest reply wins.
 pub fn fetch(
@@ -180,16 +171,17 @@ impl Policy for FollowWeights {
         self.inner.sent(drive);
     }
 
-    fn report(&self) -> serde_json::Value {
-        let mut r = self.inner.report();
+    fn report(&self) -> PolicyReport {
         let g = self.shared.lock().unwrap_or_else(|e| e.into_inner());
-        r["follow"] = serde_json::json!({
-            "name": self.name,
-            "updates": self.updates,
-            "step": self.step,
-            "fetch_errors": g.fetch_errors,
-            "last_error": g.last_error,
-        });
-        r
+        PolicyReport {
+            follow: Some(FollowStats {
+                name: self.name.clone(),
+                updates: self.updates,
+                step: self.step,
+                fetch_errors: g.fetch_errors,
+                last_error: g.last_error.clone(),
+            }),
+            ..self.inner.report()
+        }
     }
 }

@@ -135,6 +135,16 @@ pub struct FtgOutput {
     pub gap: (usize, usize),
 }
 
+impl FtgOutput {
+    /// The command it decided.
+    pub fn drive(&self) -> wire::Drive {
+        wire::Drive {
+            steer: self.steer,
+            speed: self.speed,
+        }
+    }
+}
+
 impl Ftg {
     pub fn new(config: FtgConfig) -> Self {
         Self {

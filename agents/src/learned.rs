@@ -19,6 +19,7 @@ use crate::runtime::{Drive, Observation, Policy};
 use anyhow::{bail, Result};
 use rand::SeedableRng;
 use rand_distr::{Distribution, StandardNormal};
+use wire::json::PolicyReport;
 
 /// v and omega from the odometry (0 before the first one).
 pub fn velocities(obs: &Observation) -> (f32, f32) {
@@ -232,12 +233,13 @@ impl Policy for LearnedPolicy {
         prev.1 = drive.steer as f32;
     }
 
-    fn report(&self) -> serde_json::Value {
-        serde_json::json!({
-            "model": self.config.kind.name(),
-            "errors": self.errors,
-            "last_error": self.last_error,
-        })
+    fn report(&self) -> PolicyReport {
+        PolicyReport {
+            model: Some(self.config.kind.to_string()),
+            errors: Some(self.errors),
+            last_error: self.last_error.clone(),
+            ..PolicyReport::default()
+        }
     }
 }
 
@@ -289,14 +291,12 @@ impl Policy for CbfFiltered {
         self.inner.finish();
     }
 
-    fn report(&self) -> serde_json::Value {
-        let mut r = self.inner.report();
-        if !r.is_object() {
-            r = serde_json::json!({});
+    fn report(&self) -> PolicyReport {
+        PolicyReport {
+            cbf_changed: Some(self.cbf.changed),
+            cbf_ticks: Some(self.cbf.ticks),
+            cbf_infeasible: Some(self.cbf.infeasible),
+            ..self.inner.report()
         }
-        r["cbf_changed"] = self.cbf.changed.into();
-        r["cbf_ticks"] = self.cbf.ticks.into();
-        r["cbf_infeasible"] = self.cbf.infeasible.into();
-        r
     }
 }

@@ -4,30 +4,30 @@
 //! - [`preprocess`]: scans to distance bins, phi*, d* (reference and paper);
 //! - [`models`]: AttNP, PI-AttNP, Res-MLP and the prior MLP in candle;
 //! - [`cbf`]: the control-barrier-function steering filter;
-//! - [`learned`]: the learned controllers as policies;
+//! - [`learned`]: the learned controllers as policies, the CBF as a wrapper;
+//! - [`build`]: a policy from its kind and parameters;
 //! - [`record`]: driving samples to a trainer, batched, resent until acknowledged;
 //! - [`follow`]: new weights from a trainer, swapped in between two ticks;
-//! - [`runtime`]: subscribe scan and odom, call a [`runtime::Policy`], publish the drive;
-//! - [`session`]: Zenoh sessions as Paddock opens them.
+//! - [`runtime`]: subscribe scan and odom, call a [`Policy`], publish the drive
+//!   (its doc shows how to write a policy);
+//! - [`launch`]: a whole agent process (policy, recorder, follower, runtime).
 
+pub mod build;
 pub mod cbf;
 pub mod follow;
 pub mod ftg;
+pub mod launch;
 pub mod learned;
 pub mod models;
 pub mod preprocess;
 pub mod record;
 pub mod runtime;
-pub mod session;
 
-pub use runtime::{Drive, Observation, Policy};
+pub use build::{build_policy, Kind, PolicyParams};
+pub use runtime::{decide, Drive, Observation, Policy};
 
 impl Policy for ftg::Ftg {
     fn act(&mut self, obs: &Observation) -> Drive {
-        let out = self.compute(&obs.scan.ranges);
-        Drive {
-            steer: out.steer,
-            speed: out.speed,
-        }
+        self.compute(&obs.scan.ranges).drive()
     }
 }

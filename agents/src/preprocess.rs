@@ -16,24 +16,31 @@
 
 use serde::{Deserialize, Serialize};
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    Serialize,
+    Deserialize,
+    strum::EnumString,
+    strum::IntoStaticStr,
+    strum::VariantNames,
+)]
 #[serde(rename_all = "kebab-case")]
+#[strum(serialize_all = "kebab-case")]
 pub enum Preprocess {
     #[default]
     Reference,
     Paper,
 }
 
-impl std::str::FromStr for Preprocess {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "reference" => Ok(Self::Reference),
-            "paper" => Ok(Self::Paper),
-            _ => Err(format!(
-                "unknown preprocessing {s:?} (available: reference, paper)"
-            )),
-        }
+impl Preprocess {
+    /// The name sample batches and configs carry.
+    pub fn name(self) -> &'static str {
+        self.into()
     }
 }
 

@@ -19,13 +19,14 @@
 
 use crate::ftg::Ftg;
 use crate::preprocess::{Features, PreprocessConfig, Preprocessor};
-use crate::runtime::{zerr, Drive, Observation, Policy};
+use crate::runtime::{Drive, Observation, Policy};
 use anyhow::Result;
-use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 use std::sync::mpsc;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
+use wire::json::{Acks, PolicyReport, RecordStats};
+use wire::session::zerr;
 use wire::{keys, SampleBatch};
 use zenoh::qos::CongestionControl;
 use zenoh::Wait;
@@ -63,41 +64,6 @@ impl RecordConfig {
             resend_per_round: 10_000,
             flush_timeout: Duration::from_secs(30),
         }
-    }
-}
-
-/// What the recorder did (in the agent's stats under `record`).
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct RecordStats {
-    pub stream: String,
-    /// Samples recorded (the stream's next sequence number).
-    pub samples: u64,
-    pub batches: u64,
-    pub resent_batches: u64,
-    pub resent_samples: u64,
-    pub acked_samples: u64,
-    /// Dropped from a full buffer before the trainer had them.
-    pub dropped_samples: u64,
-    /// Still unacknowledged when the recorder stopped.
-    pub unacked_samples: u64,
-    pub ack_replies: u64,
-    /// Ticks not recorded (a scan the preprocessing refused).
-    pub skipped_ticks: u64,
-    pub publish_errors: u64,
-}
-
-/// The trainer's answer on `paddock/trainer/acks/<stream>`: half-open
-/// sequence ranges `[lo, hi)` it holds.
-#[derive(Debug, Clone, Default, Serialize, Deserialize)]
-pub struct Acks {
-    pub stream: String,
-    pub ranges: Vec<[u64; 2]>,
-}
-
-impl Acks {
-    /// Whether `[lo, hi)` is inside one held range.
-    pub fn covers(&self, lo: u64, hi: u64) -> bool {
-        self.ranges.iter().any(|r| r[0] <= lo && hi <= r[1])
     }
 }
 
@@ -173,7 +139,7 @@ impl Recording {
             tick: None,
             batch: SampleBatch::new(
                 &config.stream,
-                preprocess_name(&config.preprocess),
+                config.preprocess.kind.name(),
                 config.preprocess.bins as u32,
                 0,
             ),
@@ -199,13 +165,6 @@ impl Recording {
         if let Some(tx) = &self.tx {
             let _ = tx.send(full);
         }
-    }
-}
-
-pub fn preprocess_name(p: &PreprocessConfig) -> &'static str {
-    match p.kind {
-        crate::preprocess::Preprocess::Reference => "reference",
-        crate::preprocess::Preprocess::Paper => "paper",
     }
 }
 
@@ -268,15 +227,13 @@ impl Policy for Recording {
         }
     }
 
-    fn report(&self) -> serde_json::Value {
-        let mut r = self.inner.report();
-        if !r.is_object() {
-            r = serde_json::json!({});
-        }
+    fn report(&self) -> PolicyReport {
         let mut st = self.stats.lock().unwrap_or_else(|e| e.into_inner()).clone();
         st.samples = self.next_seq;
-        r["record"] = serde_json::to_value(st).unwrap_or_default();
-        r
+        PolicyReport {
+            record: Some(st),
+            ..self.inner.report()
+        }
     }
 }
 

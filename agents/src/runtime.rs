@@ -1,25 +1,55 @@
 //! The agent runtime: subscribes a car's odometry and scan, calls a
 //! [`Policy`] on each scan, and publishes the drive command stamped with the
-//! scan's stamp (the arena's lockstep matches on it). A new policy is one
-//! small type implementing [`Policy`].
+//! scan's stamp (the arena's lockstep matches on it).
+//!
+//! A new policy is one small type implementing [`Policy`]:
+//!
+//! ```
+//! use agents::{decide, Drive, Observation, Policy};
+//!
+//! /// Drives at 2 m/s towards the longest range.
+//! struct Longest;
+//!
+//! impl Policy for Longest {
+//!     fn act(&mut self, obs: &Observation) -> Drive {
+//!         let s = obs.scan;
+//!         let (i, _) = s
+//!             .ranges
+//!             .iter()
+//!             .enumerate()
+//!             .fold((0, 0.0f32), |b, (i, &r)| if r > b.1 { (i, r) } else { b });
+//!         let angle = s.angle_min + i as f32 * s.angle_increment;
+//!         Drive { steer: (angle as f64).clamp(-0.4, 0.4), speed: 2.0 }
+//!     }
+//! }
+//!
+//! let scan = wire::LaserScan {
+//!     angle_min: -1.0,
+//!     angle_increment: 1.0,
+//!     ranges: vec![1.0, 2.0, 5.0],
+//!     ..Default::default()
+//! };
+//! let d = decide(&mut Longest, &Observation { scan: &scan, odom: None });
+//! assert_eq!(d, Drive { steer: 0.4, speed: 2.0 });
+//! // To race it: agents::runtime::run(&endpoints, "paddock", "car1", Box::new(Longest), stop, idle)
+//! ```
+//!
+//! `agents/examples/longest_range.rs` is such a policy as a whole agent
+//! process that joins a race.
 
-use crate::session::{open, Endpoints};
-use anyhow::{Context, Result};
+use anyhow::Result;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
-use wire::{keys, AckermannDriveStamped, Header, LaserScan, Odometry};
+use wire::json::{AgentStats, PolicyReport, RaceEvent};
+use wire::session::{open, zerr, Endpoints};
+use wire::{keys, AckermannDriveStamped, LaserScan, Odometry};
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
 use zenoh::sample::{Locality, SampleKind};
 use zenoh::Wait;
 
-/// A drive command.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Drive {
-    pub steer: f64,
-    pub speed: f64,
-}
+pub use wire::Drive;
 
 /// What a policy sees each tick.
 pub struct Observation<'a> {
@@ -34,33 +64,19 @@ pub trait Policy: Send + 'static {
     fn sent(&mut self, _drive: Drive) {}
     /// The run is over (flush what is buffered); called before `report`.
     fn finish(&mut self) {}
-    /// Policy-specific counters for the agent's stats (JSON object or null).
-    fn report(&self) -> serde_json::Value {
-        serde_json::Value::Null
+    /// Policy-specific counters for the agent's stats.
+    fn report(&self) -> PolicyReport {
+        PolicyReport::default()
     }
 }
 
-/// Runs `act` and tells the policy what was sent.
+/// Runs `act`, replaces a non-finite command by a stop, and tells the
+/// policy what was sent.
 pub fn decide(policy: &mut dyn Policy, obs: &Observation) -> Drive {
     let d = policy.act(obs);
-    let d = if d.steer.is_finite() && d.speed.is_finite() {
-        d
-    } else {
-        Drive::default()
-    };
+    let d = if d.is_finite() { d } else { Drive::default() };
     policy.sent(d);
     d
-}
-
-/// Counters an agent reports when it stops.
-#[derive(Debug, Clone, Default, serde::Serialize)]
-pub struct AgentStats {
-    pub ticks: u64,
-    pub undecodable: u64,
-    pub policy_us_p50: f64,
-    pub policy_us_p99: f64,
-    /// What the policy reports (CBF changes, model errors, ...).
-    pub policy: serde_json::Value,
 }
 
 struct AgentState {
@@ -70,6 +86,43 @@ struct AgentState {
     times: Vec<f64>,
     last_input: Instant,
     error: Option<String>,
+}
+
+impl AgentState {
+    /// One scan: decide, publish the drive with the scan's stamp.
+    fn on_scan(&mut self, scan: &LaserScan, frame: &str) -> AckermannDriveStamped {
+        let t0 = Instant::now();
+        let drive = decide(
+            self.policy.as_mut(),
+            &Observation {
+                scan,
+                odom: self.odom.as_ref(),
+            },
+        );
+        self.times.push(t0.elapsed().as_secs_f64() * 1e6);
+        self.stats.ticks += 1;
+        AckermannDriveStamped::new(scan.header.stamp, frame, drive)
+    }
+
+    /// Finishes the policy and sums up the run.
+    fn finish(&mut self) -> AgentStats {
+        let mut times = std::mem::take(&mut self.times);
+        let mut pct = |q| {
+            if times.is_empty() {
+                0.0
+            } else {
+                wire::stats::percentile(&mut times, q)
+            }
+        };
+        let (p50, p99) = (pct(0.5), pct(0.99));
+        self.policy.finish();
+        AgentStats {
+            policy_us_p50: p50,
+            policy_us_p99: p99,
+            policy: self.policy.report(),
+            ..self.stats.clone()
+        }
+    }
 }
 
 /// Runs `policy` for car `car` of race `race` until the race ends, `stop` is
@@ -83,6 +136,10 @@ pub fn run(
     stop: Arc<AtomicBool>,
     idle_timeout: Duration,
 ) -> Result<AgentStats> {
+    anyhow::ensure!(
+        keys::valid_name(race) && keys::valid_name(car),
+        "--race and --car must be non-empty names of [A-Za-z0-9_.-]"
+    );
     let session = open(endpoints)?;
     let publisher = session
         .declare_publisher(keys::drive(race, car))
@@ -101,7 +158,7 @@ pub fn run(
     }));
     let st = state.clone();
     let frame = car.to_string();
-    let _inputs = session
+    let inputs = session
         .declare_subscriber(format!("{}/{race}/{car}/*", keys::ROOT))
         .allowed_origin(Locality::Remote)
         .callback(move |sample| {
@@ -122,29 +179,10 @@ pub fn run(
                     s.stats.undecodable += 1;
                     return;
                 };
-                let t0 = Instant::now();
-                let s = &mut *s;
-                let drive = decide(
-                    s.policy.as_mut(),
-                    &Observation {
-                        scan: &scan,
-                        odom: s.odom.as_ref(),
-                    },
-                );
-                s.times.push(t0.elapsed().as_secs_f64() * 1e6);
-                let msg = AckermannDriveStamped {
-                    header: Header {
-                        stamp: scan.header.stamp,
-                        frame_id: frame.clone(),
-                    },
-                    steering_angle: drive.steer as f32,
-                    speed: drive.speed as f32,
-                    ..Default::default()
-                };
+                let msg = s.on_scan(&scan, &frame);
                 if let Err(e) = publisher.put(msg.encode()).wait() {
                     s.error = Some(format!("publishing the drive: {e}"));
                 }
-                s.stats.ticks += 1;
             }
         })
         .wait()
@@ -176,57 +214,37 @@ pub fn run(
             break;
         }
     }
-    drop(_inputs);
-    let mut s = state.lock().unwrap_or_else(|e| e.into_inner());
-    let mut times = std::mem::take(&mut s.times);
-    times.sort_by(f64::total_cmp);
-    let pct = |q: f64| {
-        if times.is_empty() {
-            0.0
-        } else {
-            times[((times.len() - 1) as f64 * q).round() as usize]
-        }
-    };
-    s.policy.finish();
-    let mut stats = s.stats.clone();
-    stats.policy = s.policy.report();
-    stats.policy_us_p50 = pct(0.5);
-    stats.policy_us_p99 = pct(0.99);
+    drop(inputs);
+    let stats = state.lock().unwrap_or_else(|e| e.into_inner()).finish();
     Ok(stats)
 }
 
 /// Whether an event says the race is over, or this car is out of it.
 fn race_ended(payload: &[u8], car: &str) -> bool {
-    let Ok(v) = serde_json::from_slice::<serde_json::Value>(payload) else {
-        return false;
-    };
-    match v["event"].as_str() {
-        Some("end") => true,
-        Some("finish") | Some("retire") => v["car"].as_str() == Some(car),
+    match serde_json::from_slice::<RaceEvent>(payload) {
+        Ok(RaceEvent::End { .. }) => true,
+        Ok(e @ (RaceEvent::Finish { .. } | RaceEvent::Retire { .. })) => e.car() == Some(car),
         _ => false,
     }
 }
 
-pub fn zerr(e: zenoh::Error) -> anyhow::Error {
-    anyhow::anyhow!("zenoh: {e}")
-}
+#[cfg(test)]
+mod tests {
+    use super::*;
 
-/// Runs a policy from the command line: connects, drives, prints its stats.
-pub fn run_cli(
-    endpoints: &Endpoints,
-    race: &str,
-    car: &str,
-    policy: Box<dyn Policy>,
-) -> Result<()> {
-    anyhow::ensure!(
-        keys::valid_name(race) && keys::valid_name(car),
-        "--race and --car must be non-empty names of [A-Za-z0-9_.-]"
-    );
-    let stop = Arc::new(AtomicBool::new(false));
-    let s = stop.clone();
-    ctrlc::set_handler(move || s.store(true, Ordering::Relaxed))
-        .context("installing the Ctrl-C handler")?;
-    let stats = run(endpoints, race, car, policy, stop, Duration::from_secs(120))?;
-    println!("{}", serde_json::to_string(&stats)?);
-    Ok(())
+    #[test]
+    fn the_race_ends_for_a_car_on_end_or_its_own_finish() {
+        assert!(race_ended(
+            br#"{"event":"end","time":1.0,"reason":"x"}"#,
+            "a"
+        ));
+        let fin = br#"{"event":"finish","car":"a","position":1,"total_time":2.0,"time":2.0}"#;
+        assert!(race_ended(fin, "a"));
+        assert!(!race_ended(fin, "b"));
+        assert!(!race_ended(b"garbage", "a"));
+        assert!(!race_ended(
+            br#"{"event":"lap","car":"a","lap":1,"lap_time":1.0,"time":1.0}"#,
+            "a"
+        ));
+    }
 }

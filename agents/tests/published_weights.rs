@@ -4,17 +4,6 @@
 
 use agents::models::predict::{predict, Case};
 use agents::models::{Model, ModelKind};
-use std::path::PathBuf;
-
-fn reference() -> Option<PathBuf> {
-    let dir = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference");
-    if dir.join("reference_model_parity.json").exists() {
-        Some(dir)
-    } else {
-        eprintln!("SKIP: ../shared/reference is absent; published-weight parity not checked");
-        None
-    }
-}
 
 fn max_diff(a: &[f32], b: &serde_json::Value) -> f64 {
     let b: Vec<f64> = serde_json::from_value(b.clone()).unwrap();
@@ -26,7 +15,11 @@ fn max_diff(a: &[f32], b: &serde_json::Value) -> f64 {
 }
 
 fn check(kind: ModelKind, key: &str, weights: &str) {
-    let Some(dir) = reference() else { return };
+    let Some(dir) = testkit::shared("reference/reference_model_parity.json")
+        .map(|f| f.parent().unwrap().to_path_buf())
+    else {
+        return;
+    };
     let cases: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(dir.join("reference_model_parity.json")).unwrap(),
     )
@@ -101,7 +94,11 @@ fn published_resmlp_matches() {
 
 #[test]
 fn safetensors_round_trip_keeps_the_outputs() {
-    let Some(dir) = reference() else { return };
+    let Some(dir) = testkit::shared("reference/reference_model_parity.json")
+        .map(|f| f.parent().unwrap().to_path_buf())
+    else {
+        return;
+    };
     let m = Model::load(
         &dir.join("weights/pinp_model_weights.pth"),
         Some(ModelKind::Pinp),
@@ -138,7 +135,11 @@ fn safetensors_round_trip_keeps_the_outputs() {
 fn fast_plans_match_the_published_outputs() {
     use agents::models::fast::{FastNp, FastPrior, FastResMlp};
     use agents::models::Net;
-    let Some(dir) = reference() else { return };
+    let Some(dir) = testkit::shared("reference/reference_model_parity.json")
+        .map(|f| f.parent().unwrap().to_path_buf())
+    else {
+        return;
+    };
     let cases: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(dir.join("reference_model_parity.json")).unwrap(),
     )

@@ -1,8 +1,10 @@
-//! Paddock's arena: the ground truth of a race.
+//! Paddock's arena: the ground truth of a race. It knows nothing of the
+//! network.
 //!
 //! - [`map`]: occupancy grids (ROS map_server yaml + image) and the exact ray caster;
 //! - [`centerline`]: the centerline, arc length and projection;
 //! - [`track`]: a map plus its centerline, loading by either file, the start grid;
+//! - [`builtin`]: the tracks Paddock ships, and naming a track by name or file;
 //! - [`vehicle`]: the F1TENTH single-track dynamics as f1tenth_gym steps them;
 //! - [`lidar`]: the 2-D LiDAR scan (walls and other cars);
 //! - [`collision`]: footprints against walls and cars;
@@ -10,6 +12,7 @@
 //! - [`generate`]: procedural tracks;
 //! - [`pursuit`]: a scripted centerline follower for demos and benchmarks.
 
+pub mod builtin;
 pub mod centerline;
 pub mod collision;
 pub mod error;
@@ -21,6 +24,7 @@ pub mod race;
 pub mod track;
 pub mod vehicle;
 
+pub use builtin::resolve_track;
 pub use error::LoadError;
 pub use lidar::{Lidar, LidarConfig};
 pub use map::OccupancyMap;

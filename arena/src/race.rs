@@ -18,8 +18,21 @@ use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
 /// What happens to a car after a collision.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    Serialize,
+    Deserialize,
+    strum::EnumString,
+    strum::Display,
+    strum::VariantNames,
+)]
 #[serde(rename_all = "lowercase")]
+#[strum(serialize_all = "lowercase")]
 pub enum CollisionPolicy {
     /// Put back on the centerline at the nearest point behind the contact,
     /// heading along the track, at rest. In a car-to-car contact the car
@@ -30,20 +43,6 @@ pub enum CollisionPolicy {
     Stop,
     /// Out of the race.
     Retire,
-}
-
-impl std::str::FromStr for CollisionPolicy {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "respawn" => Ok(Self::Respawn),
-            "stop" => Ok(Self::Stop),
-            "retire" => Ok(Self::Retire),
-            other => Err(format!(
-                "unknown collision policy {other:?} (expected respawn, stop or retire)"
-            )),
-        }
-    }
 }
 
 /// Race-wide settings.
@@ -98,7 +97,7 @@ pub struct Command {
 }
 
 /// What a car's odometry reports.
-#[derive(Debug, Clone, Copy, PartialEq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct Odometry {
     pub x: f64,
     pub y: f64,
@@ -129,16 +128,14 @@ impl Odometry {
 }
 
 /// What a car collided with.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-#[serde(rename_all = "lowercase", tag = "kind", content = "car")]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Obstacle {
     Wall,
     Car(usize),
 }
 
 /// Something that happened to a car during a tick.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-#[serde(rename_all = "lowercase", tag = "event")]
+#[derive(Debug, Clone, PartialEq)]
 pub enum Event {
     Lap {
         car: usize,
@@ -166,16 +163,15 @@ pub enum Event {
     },
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
-#[serde(rename_all = "lowercase")]
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum CarStatus {
     Racing,
     Finished,
     Retired,
 }
 
-/// A car's result, as `results.json` reports it.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+/// A car's result.
+#[derive(Debug, Clone, PartialEq)]
 pub struct CarResult {
     pub car: String,
     pub finished: bool,

@@ -84,25 +84,25 @@ impl VehicleParams {
 }
 
 /// Numerical integrator of one physics step.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    Serialize,
+    Deserialize,
+    strum::EnumString,
+    strum::Display,
+    strum::VariantNames,
+)]
 #[serde(rename_all = "lowercase")]
+#[strum(serialize_all = "lowercase")]
 pub enum Integrator {
     #[default]
     Rk4,
     Euler,
-}
-
-impl std::str::FromStr for Integrator {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "rk4" => Ok(Self::Rk4),
-            "euler" => Ok(Self::Euler),
-            other => Err(format!(
-                "unknown integrator {other:?} (expected rk4 or euler)"
-            )),
-        }
-    }
 }
 
 /// The single-track state `[x, y, steer, v, yaw, yaw_rate, slip]`, as f1tenth_gym orders it.

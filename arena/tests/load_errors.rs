@@ -4,13 +4,6 @@ use arena::{CarSpec, Race, RaceSettings, Track};
 use std::path::Path;
 use std::sync::Arc;
 
-fn tmpdir(name: &str) -> std::path::PathBuf {
-    let d = std::env::temp_dir().join(format!("paddock-load-{name}-{}", std::process::id()));
-    let _ = std::fs::remove_dir_all(&d);
-    std::fs::create_dir_all(&d).unwrap();
-    d
-}
-
 const SQUARE: &str = "# x_m, y_m, w_tr_right_m, w_tr_left_m\n0,0,1.1,1.1\n10,0,1.1,1.1\n10,10,1.1,1.1\n0,10,1.1,1.1\n";
 
 fn write_png(path: &Path, w: u32, h: u32, value: u8) {
@@ -25,7 +18,8 @@ fn err(path: &Path) -> String {
 
 #[test]
 fn missing_image_names_the_yaml_and_the_field() {
-    let d = tmpdir("missing-image");
+    let tmp = testkit::tmpdir("missing-image");
+    let d = tmp.path();
     std::fs::write(
         d.join("t_map.yaml"),
         "image: nowhere.png\nresolution: 0.05\norigin: [0, 0, 0]\nnegate: 0\n",
@@ -41,7 +35,8 @@ fn missing_image_names_the_yaml_and_the_field() {
 
 #[test]
 fn bad_yaml_keys_name_the_field() {
-    let d = tmpdir("bad-key");
+    let tmp = testkit::tmpdir("bad-key");
+    let d = tmp.path();
     write_png(&d.join("t_map.png"), 10, 10, 255);
     std::fs::write(d.join("t_centerline.csv"), SQUARE).unwrap();
     for (yaml, field) in [
@@ -79,7 +74,8 @@ fn bad_yaml_keys_name_the_field() {
 
 #[test]
 fn a_centerline_of_two_points_is_refused() {
-    let d = tmpdir("short");
+    let tmp = testkit::tmpdir("short");
+    let d = tmp.path();
     std::fs::write(
         d.join("t_centerline.csv"),
         "# x_m, y_m, w_tr_right_m, w_tr_left_m\n0,0,1,1\n5,0,1,1\n",
@@ -94,7 +90,8 @@ fn a_centerline_of_two_points_is_refused() {
 
 #[test]
 fn a_map_without_its_centerline_says_which_file_is_missing() {
-    let d = tmpdir("no-centerline");
+    let tmp = testkit::tmpdir("no-centerline");
+    let d = tmp.path();
     write_png(&d.join("t_map.png"), 10, 10, 255);
     std::fs::write(
         d.join("t_map.yaml"),
@@ -107,7 +104,8 @@ fn a_map_without_its_centerline_says_which_file_is_missing() {
 
 #[test]
 fn a_start_pose_inside_a_wall_is_refused() {
-    let d = tmpdir("start-in-wall");
+    let tmp = testkit::tmpdir("start-in-wall");
+    let d = tmp.path();
     // A map that is all wall around the centerline's start.
     write_png(&d.join("t_map.png"), 400, 400, 0);
     std::fs::write(
@@ -129,7 +127,8 @@ fn a_start_pose_inside_a_wall_is_refused() {
 
 #[test]
 fn a_centerline_alone_is_a_track_with_walls_from_its_widths() {
-    let d = tmpdir("centerline-only");
+    let tmp = testkit::tmpdir("centerline-only");
+    let d = tmp.path();
     std::fs::write(d.join("t_centerline.csv"), SQUARE).unwrap();
     let track = Track::load(&d.join("t_centerline.csv")).unwrap();
     // On the centerline: free; 1.5 m off it: wall.

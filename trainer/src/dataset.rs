@@ -23,6 +23,7 @@ use agents::preprocess::{model_input, Features, PreprocessConfig, Preprocessor};
 use anyhow::{Context, Result};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
+use wire::keys::topic::Leaf;
 use wire::{AckermannDriveStamped, LaserScan, Odometry};
 
 pub const GAP_FACTOR: f64 = 3.0;
@@ -210,9 +211,8 @@ impl Samples {
     }
 }
 
-/// One message of interest: log time, order in the file, kind (0 scan,
-/// 1 odom, 2 drive), payload.
-type Logged = (u64, usize, u8, Vec<u8>);
+/// One message of interest: log time, order in the file, kind, payload.
+type Logged = (u64, usize, Leaf, Vec<u8>);
 
 struct Pending {
     scan: LaserScan,
@@ -234,22 +234,23 @@ pub struct ReadReport {
     pub truncated: Option<String>,
 }
 
-/// Reads one MCAP file into samples with the given preprocessing.
-pub fn read_mcap(
+/// A file's messages of interest: ROS messages grouped by stream (the car,
+/// or "" for a one-car bag) and sample batches grouped by their stream.
+#[derive(Default)]
+struct Gathered {
+    by_stream: BTreeMap<String, Vec<Logged>>,
+    batches: BTreeMap<String, Vec<wire::SampleBatch>>,
+}
+
+fn gather(
     path: &Path,
+    bytes: &[u8],
     topics: &Topics,
     pre: PreprocessConfig,
-) -> Result<(Samples, ReadReport)> {
-    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
-    let mut report = ReadReport {
-        file: path.display().to_string(),
-        ..Default::default()
-    };
-    let stream = message_stream(path, &bytes)?;
-    // Messages of interest, grouped by stream name: (log time, order, kind, data).
-    let mut by_stream: BTreeMap<String, Vec<Logged>> = BTreeMap::new();
-    let mut batches: BTreeMap<String, Vec<wire::SampleBatch>> = BTreeMap::new();
-    for (order, m) in stream.enumerate() {
+    report: &mut ReadReport,
+) -> Result<Gathered> {
+    let mut g = Gathered::default();
+    for (order, m) in wire::log::messages(path, bytes)?.enumerate() {
         let m = match m {
             Ok(m) => m,
             Err(e) => {
@@ -259,8 +260,8 @@ pub fn read_mcap(
         };
         if m.channel.schema.as_ref().map(|s| s.name.as_str()) == Some(wire::samples::SAMPLE_BATCH) {
             match wire::SampleBatch::decode(&m.data) {
-                Ok(b) if b.bins as usize == pre.bins && b.preprocess == preprocess_name(pre) => {
-                    batches.entry(b.stream.clone()).or_default().push(b)
+                Ok(b) if b.bins as usize == pre.bins && b.preprocess == pre.kind.name() => {
+                    g.batches.entry(b.stream.clone()).or_default().push(b)
                 }
                 Ok(_) => report.other_preprocess += 1,
                 Err(_) => report.undecodable += 1,
@@ -269,57 +270,59 @@ pub fn read_mcap(
         }
         let topic = m.channel.topic.as_str();
         let (name, kind) = if topic == topics.scan {
-            ("", 0)
+            ("", Leaf::Scan)
         } else if topic == topics.odom {
-            ("", 1)
+            ("", Leaf::Odom)
         } else if topic == topics.drive {
-            ("", 2)
-        } else if let Some(car) = topic
-            .strip_prefix('/')
-            .and_then(|t| t.strip_suffix("/scan"))
-        {
-            (car, 0)
-        } else if let Some(car) = topic
-            .strip_prefix('/')
-            .and_then(|t| t.strip_suffix("/odom"))
-        {
-            (car, 1)
-        } else if let Some(car) = topic
-            .strip_prefix('/')
-            .and_then(|t| t.strip_suffix("/drive"))
-        {
-            (car, 2)
+            ("", Leaf::Drive)
+        } else if let Some(car_leaf) = wire::keys::topic::parse(topic) {
+            car_leaf
         } else {
             continue;
         };
-        if name.contains('/') {
-            continue;
-        }
-        by_stream.entry(name.to_string()).or_default().push((
+        g.by_stream.entry(name.to_string()).or_default().push((
             m.log_time,
             order,
             kind,
             m.data.into_owned(),
         ));
     }
-    let mut pp = Preprocessor::new(pre);
-    let mut ftg = agents::ftg::Ftg::new(Default::default());
-    let mut feats = Features::default();
-    let mut x = Vec::new();
-    let mut out = Samples::new(pre.bins + 2);
-    let file_stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("log");
-    for (name, mut msgs) in by_stream {
+    Ok(g)
+}
+
+/// Labels one stream's scans: each scan takes the latest odometry and the
+/// first drive after it.
+struct Labeller {
+    pre: Preprocessor,
+    ftg: agents::ftg::Ftg,
+    feats: Features,
+    x: Vec<f32>,
+    bins: usize,
+}
+
+impl Labeller {
+    fn new(pre: PreprocessConfig) -> Self {
+        Self {
+            pre: Preprocessor::new(pre),
+            ftg: agents::ftg::Ftg::new(Default::default()),
+            feats: Features::default(),
+            x: Vec::new(),
+            bins: pre.bins,
+        }
+    }
+
+    fn stream(&mut self, mut msgs: Vec<Logged>, report: &mut ReadReport) -> Samples {
         msgs.sort_by_key(|m| (m.0, m.1));
         let mut odom: Option<(f32, f32)> = None;
         let mut pending: Option<Pending> = None;
-        let mut s = Samples::new(pre.bins + 2);
+        let mut s = Samples::new(self.bins + 2);
         for (t, _, kind, data) in msgs {
             match kind {
-                1 => match Odometry::decode(&data) {
+                Leaf::Odom => match Odometry::decode(&data) {
                     Ok(o) => odom = Some((o.linear[0] as f32, o.angular[2] as f32)),
                     Err(_) => report.undecodable += 1,
                 },
-                0 => match LaserScan::decode(&data) {
+                Leaf::Scan => match LaserScan::decode(&data) {
                     Ok(scan) => {
                         if pending.is_some() {
                             report.unlabelled_scans += 1;
@@ -332,38 +335,92 @@ pub fn read_mcap(
                     }
                     Err(_) => report.undecodable += 1,
                 },
-                _ => {
+                Leaf::Drive => {
                     let Ok(d) = AckermannDriveStamped::decode(&data) else {
                         report.undecodable += 1;
                         continue;
                     };
-                    let Some(p) = pending.take() else { continue };
-                    if !d.steering_angle.is_finite() {
-                        continue;
+                    if let Some(p) = pending.take() {
+                        self.label(p, d.steering_angle, &mut s, report);
                     }
-                    let sc = &p.scan;
-                    if pp
-                        .features(&sc.ranges, sc.angle_min, sc.angle_increment, &mut feats)
-                        .is_err()
-                    {
-                        report.undecodable += 1;
-                        continue;
-                    }
-                    let (v, w) = p.odom.unwrap_or((0.0, 0.0));
-                    model_input(&feats, v, w, &mut x);
-                    let g = ftg.compute(&sc.ranges).steer as f32;
-                    s.push(
-                        &x,
-                        feats.phi_star,
-                        feats.d_star,
-                        g,
-                        d.steering_angle,
-                        p.stamp_ns,
-                        false,
-                    );
                 }
             }
         }
+        s
+    }
+
+    fn label(&mut self, p: Pending, steer: f32, s: &mut Samples, report: &mut ReadReport) {
+        if !steer.is_finite() {
+            return;
+        }
+        let sc = &p.scan;
+        if self
+            .pre
+            .features(
+                &sc.ranges,
+                sc.angle_min,
+                sc.angle_increment,
+                &mut self.feats,
+            )
+            .is_err()
+        {
+            report.undecodable += 1;
+            return;
+        }
+        let (v, w) = p.odom.unwrap_or((0.0, 0.0));
+        model_input(&self.feats, v, w, &mut self.x);
+        let g = self.ftg.compute(&sc.ranges).steer as f32;
+        s.push(
+            &self.x,
+            self.feats.phi_star,
+            self.feats.d_star,
+            g,
+            steer,
+            p.stamp_ns,
+            false,
+        );
+    }
+}
+
+/// A trainer dataset's stream: its batches in sequence order, each sample
+/// once; a missing number breaks the stream.
+fn batch_stream(mut bs: Vec<wire::SampleBatch>, bins: usize) -> Samples {
+    bs.sort_by_key(|b| b.first_seq);
+    let mut s = Samples::new(bins + 2);
+    let mut end = 0u64;
+    for b in &bs {
+        if b.end_seq() <= end {
+            continue;
+        }
+        let b = if b.first_seq < end {
+            b.slice(end, b.end_seq())
+        } else {
+            b.clone()
+        };
+        s.push_batch(&b, b.first_seq != end || s.is_empty());
+        end = b.end_seq();
+    }
+    s.mark_jumps(0);
+    s
+}
+
+/// Reads one MCAP file into samples with the given preprocessing.
+pub fn read_mcap(
+    path: &Path,
+    topics: &Topics,
+    pre: PreprocessConfig,
+) -> Result<(Samples, ReadReport)> {
+    let bytes = wire::log::read(path)?;
+    let mut report = ReadReport {
+        file: path.display().to_string(),
+        ..Default::default()
+    };
+    let g = gather(path, &bytes, topics, pre, &mut report)?;
+    let mut out = Samples::new(pre.bins + 2);
+    let file_stem = path.file_stem().and_then(|s| s.to_str()).unwrap_or("log");
+    let mut labeller = Labeller::new(pre);
+    for (name, msgs) in g.by_stream {
+        let mut s = labeller.stream(msgs, &mut report);
         if s.is_empty() {
             continue;
         }
@@ -376,48 +433,14 @@ pub fn read_mcap(
         report.streams += 1;
         out.append(&s);
     }
-    // Sample batches (a `paddock trainer` dataset): in sequence order, each
-    // sample once; a missing number breaks the stream.
-    for (name, mut bs) in batches {
-        bs.sort_by_key(|b| b.first_seq);
-        let mut s = Samples::new(pre.bins + 2);
-        let mut end = 0u64;
-        for b in &bs {
-            if b.end_seq() <= end {
-                continue;
-            }
-            let b = if b.first_seq < end {
-                crate::ingest::slice(b, end, b.end_seq())
-            } else {
-                b.clone()
-            };
-            s.push_batch(&b, b.first_seq != end || s.is_empty());
-            end = b.end_seq();
-        }
-        s.mark_jumps(0);
+    for (name, bs) in g.batches {
+        let mut s = batch_stream(bs, pre.bins);
         s.streams = vec![name];
         report.streams += 1;
         out.append(&s);
     }
     report.samples = out.len();
     Ok((out, report))
-}
-
-fn preprocess_name(pre: PreprocessConfig) -> &'static str {
-    agents::record::preprocess_name(&pre)
-}
-
-/// The messages of an MCAP file's bytes, read up to a missing end (a killed
-/// writer); an error naming the file if it is not MCAP.
-pub fn message_stream<'a>(path: &Path, bytes: &'a [u8]) -> Result<mcap::MessageStream<'a>> {
-    anyhow::ensure!(
-        bytes.starts_with(mcap::MAGIC),
-        "{}: not an MCAP file (no MCAP magic at the start)",
-        path.display()
-    );
-    let opts = enumset::enum_set!(mcap::read::Options::IgnoreEndMagic);
-    mcap::MessageStream::new_with_options(bytes, opts)
-        .with_context(|| format!("{}: not an MCAP file", path.display()))
 }
 
 /// Starts a new stream where the stamps jump.

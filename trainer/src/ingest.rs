@@ -15,11 +15,11 @@
 //! reads the same files.
 
 use anyhow::{Context, Result};
-use std::collections::{BTreeMap, HashMap};
-use std::fs::File;
-use std::io::BufWriter;
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
+use wire::json::StreamStats;
+use wire::log::{McapWriter, Schema, WriterOptions};
 use wire::samples::{SampleBatch, SAMPLE_BATCH, SAMPLE_BATCH_DEF};
 
 pub const FLUSH_EVERY: Duration = Duration::from_millis(100);
@@ -97,40 +97,6 @@ impl Ranges {
     }
 }
 
-/// Rows `[lo, hi)` (sequence numbers) of a batch as a batch of their own.
-pub fn slice(b: &SampleBatch, lo: u64, hi: u64) -> SampleBatch {
-    let (i, j) = ((lo - b.first_seq) as usize, (hi - b.first_seq) as usize);
-    let bins = b.bins as usize;
-    SampleBatch {
-        stream: b.stream.clone(),
-        preprocess: b.preprocess.clone(),
-        bins: b.bins,
-        first_seq: lo,
-        stamp_ns: b.stamp_ns[i..j].to_vec(),
-        v: b.v[i..j].to_vec(),
-        omega: b.omega[i..j].to_vec(),
-        phi_star: b.phi_star[i..j].to_vec(),
-        d_star: b.d_star[i..j].to_vec(),
-        ftg_steer: b.ftg_steer[i..j].to_vec(),
-        steer: b.steer[i..j].to_vec(),
-        speed: b.speed[i..j].to_vec(),
-        distances: b.distances[i * bins..j * bins].to_vec(),
-    }
-}
-
-/// One stream's counters.
-#[derive(Debug, Clone, Default, serde::Serialize)]
-pub struct StreamStats {
-    /// Samples the dataset holds (written, flushed or not).
-    pub held: u64,
-    /// One past the highest sequence number held.
-    pub end: u64,
-    pub gaps: u64,
-    /// Samples that arrived again and were dropped.
-    pub duplicates: u64,
-    pub batches: u64,
-}
-
 #[derive(Default)]
 struct Stream {
     /// Flushed to disk: what acknowledgements report.
@@ -146,14 +112,11 @@ struct Stream {
 /// The dataset folder being written.
 pub struct Dataset {
     dir: PathBuf,
-    writer: Option<mcap::Writer<BufWriter<File>>>,
+    writer: Option<McapWriter>,
     shard: usize,
     shard_samples: u64,
     /// Samples after which a new shard starts.
     pub max_shard_samples: u64,
-    schema: u16,
-    channels: HashMap<String, u16>,
-    sequence: u32,
     streams: BTreeMap<String, Stream>,
     last_flush: Instant,
     pub undecodable: u64,
@@ -182,9 +145,6 @@ impl Dataset {
             shard: 0,
             shard_samples: 0,
             max_shard_samples: 200_000,
-            schema: 0,
-            channels: HashMap::new(),
-            sequence: 0,
             streams: BTreeMap::new(),
             last_flush: Instant::now(),
             undecodable: 0,
@@ -201,7 +161,7 @@ impl Dataset {
                     st.all.insert(lo, hi);
                     st.flushed.insert(lo, hi);
                     ds.samples += hi - lo;
-                    old.push(slice(&b, lo, hi));
+                    old.push(b.slice(lo, hi));
                 }
             }
         }
@@ -212,18 +172,17 @@ impl Dataset {
         &self.dir
     }
 
-    fn writer(&mut self) -> Result<&mut mcap::Writer<BufWriter<File>>> {
+    /// The shard being written (a new one when none is open).
+    fn writer(&mut self) -> Result<&mut McapWriter> {
         if self.writer.is_none() {
             let path = self.dir.join(format!("shard-{:05}.mcap", self.shard));
-            let file = File::create(&path)
-                .with_context(|| format!("{}: cannot create", path.display()))?;
-            let opts = mcap::WriteOptions::new()
-                .compression(Some(mcap::Compression::Zstd))
-                .profile("ros2");
-            let mut w = mcap::Writer::with_options(BufWriter::with_capacity(1 << 20, file), opts)?;
-            self.schema = w.add_schema(SAMPLE_BATCH, "ros2msg", SAMPLE_BATCH_DEF.as_bytes())?;
-            self.channels.clear();
-            self.writer = Some(w);
+            // Flushed by the dataset's own clock, which also moves acks.
+            let opts = WriterOptions {
+                chunk_size: 4 << 20,
+                flush_every: None,
+                buffer: 1 << 20,
+            };
+            self.writer = Some(McapWriter::create(&path, opts)?);
             self.shard += 1;
             self.shard_samples = 0;
             self.shards_written += 1;
@@ -254,7 +213,7 @@ impl Dataset {
         } else {
             let mut v = Vec::with_capacity(missing.len());
             for &[lo, hi] in &missing {
-                let piece = slice(&b, lo, hi);
+                let piece = b.slice(lo, hi);
                 self.write(&piece, &piece.encode())?;
                 v.push(piece);
             }
@@ -278,30 +237,13 @@ impl Dataset {
 
     /// Writes `bytes`, the CDR of `b`, to b's channel.
     fn write(&mut self, b: &SampleBatch, bytes: &[u8]) -> Result<()> {
-        let topic = format!("/samples/{}", b.stream);
-        self.writer()?;
-        let known = self.channels.get(&topic).copied();
-        let schema = self.schema;
-        let w = self.writer.as_mut().expect("opened above");
-        let ch = match known {
-            Some(c) => c,
-            None => {
-                let c = w.add_channel(schema, &topic, "cdr", &BTreeMap::new())?;
-                self.channels.insert(topic, c);
-                c
-            }
-        };
-        self.sequence = self.sequence.wrapping_add(1);
+        let topic = wire::keys::topic::samples(&b.stream);
         let t = b.stamp_ns.first().copied().unwrap_or(0);
-        let header = mcap::records::MessageHeader {
-            channel_id: ch,
-            sequence: self.sequence,
-            log_time: t,
-            publish_time: t,
+        let schema = Schema::Ros2 {
+            name: SAMPLE_BATCH,
+            definition: SAMPLE_BATCH_DEF,
         };
-        let w = self.writer.as_mut().expect("opened above");
-        w.write_to_known_channel(&header, bytes)?;
-        Ok(())
+        self.writer()?.write(&topic, schema, t, bytes)
     }
 
     /// Flushes the current chunk to the file; what was pending becomes
@@ -329,7 +271,7 @@ impl Dataset {
 
     fn rotate(&mut self) -> Result<()> {
         self.flush()?;
-        if let Some(mut w) = self.writer.take() {
+        if let Some(w) = self.writer.take() {
             w.finish()?;
         }
         Ok(())
@@ -398,11 +340,11 @@ pub fn shards(dir: &Path) -> Result<Vec<(usize, PathBuf)>> {
 
 /// Every SampleBatch of an MCAP file, and a note if the file ends early.
 pub fn read_batches(path: &Path) -> Result<(Vec<SampleBatch>, Option<String>)> {
-    let bytes = std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))?;
+    let bytes = wire::log::read(path)?;
     if bytes.is_empty() {
         return Ok((Vec::new(), Some("empty file".into())));
     }
-    let stream = crate::dataset::message_stream(path, &bytes)?;
+    let stream = wire::log::messages(path, &bytes)?;
     let mut out = Vec::new();
     let mut truncated = None;
     for m in stream {

@@ -1,9 +1,20 @@
-//! Paddock's trainer: datasets from MCAP logs ([`dataset`]), imitation
-//! training of the learned controllers ([`train`]) and training curves
-//! ([`plot`]).
+//! Paddock's trainer: learned controllers from driving data.
+//!
+//! - [`dataset`]: samples from MCAP files (race logs, `paddock collect`
+//!   output, rosbag2 recordings, a trainer's shards);
+//! - [`train`]: the losses and Adam steps (ELBO, NLL);
+//! - [`offline`]: `paddock train`, a whole training run and its files;
+//! - [`metrics`]: `metrics.csv`, written and read by column name;
+//! - [`plot`]: training curves as SVG;
+//! - [`ingest`]: recorded sample batches into a dataset, exactly once;
+//! - [`server`]: `paddock trainer`, collecting over Zenoh and serving weights;
+//! - [`online`]: its replay buffer and training thread.
 
 pub mod dataset;
 pub mod ingest;
+pub mod metrics;
+pub mod offline;
+pub mod online;
 pub mod plot;
 pub mod server;
 pub mod train;

@@ -74,8 +74,8 @@ fn write_bag(path: &std::path::Path, ticks: u64, finish: bool) {
 
 #[test]
 fn a_rosbag2_recording_becomes_labelled_samples() {
-    let dir = std::env::temp_dir().join(format!("paddock-ds-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = testkit::tmpdir("ds");
+    let dir = tmp.path();
     let bag = dir.join("car.mcap");
     write_bag(&bag, 40, true);
     let (s, r) = read_mcap(&bag, &Topics::default(), PreprocessConfig::default()).unwrap();
@@ -95,8 +95,8 @@ fn a_rosbag2_recording_becomes_labelled_samples() {
 
 #[test]
 fn a_recording_cut_short_keeps_what_it_holds() {
-    let dir = std::env::temp_dir().join(format!("paddock-ds-cut-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = testkit::tmpdir("ds-cut");
+    let dir = tmp.path();
     let bag = dir.join("cut.mcap");
     write_bag(&bag, 30, false);
     let (s, _) = read_mcap(&bag, &Topics::default(), PreprocessConfig::default()).unwrap();
@@ -107,8 +107,8 @@ fn a_recording_cut_short_keeps_what_it_holds() {
 fn the_same_seed_trains_the_same_model() {
     use agents::models::{Model, ModelConfig, ModelKind};
     use trainer::train::Trainer;
-    let dir = std::env::temp_dir().join(format!("paddock-ds-seed-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).unwrap();
+    let tmp = testkit::tmpdir("ds-seed");
+    let dir = tmp.path();
     let bag = dir.join("seed.mcap");
     write_bag(&bag, 20, true);
     let (s, _) = read_mcap(&bag, &Topics::default(), PreprocessConfig::default()).unwrap();

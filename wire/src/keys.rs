@@ -89,3 +89,76 @@ pub fn valid_name(s: &str) -> bool {
         && s.chars()
             .all(|c| c.is_ascii_alphanumeric() || c == '_' || c == '-' || c == '.')
 }
+
+/// MCAP topic names of race logs, `paddock collect` output and the
+/// trainer's dataset (the ROS 2 names a bag of one car would have, under
+/// the car's name).
+pub mod topic {
+    pub const MAP: &str = "/map";
+    pub const STATUS: &str = "/status";
+    pub const EVENTS: &str = "/events";
+
+    /// What a per-car topic carries.
+    #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+    pub enum Leaf {
+        Scan,
+        Odom,
+        Drive,
+    }
+
+    impl Leaf {
+        pub fn name(self) -> &'static str {
+            match self {
+                Self::Scan => "scan",
+                Self::Odom => "odom",
+                Self::Drive => "drive",
+            }
+        }
+    }
+
+    /// `/<car>/<leaf>`.
+    pub fn car(car: &str, leaf: Leaf) -> String {
+        format!("/{car}/{}", leaf.name())
+    }
+    pub fn scan(car_name: &str) -> String {
+        car(car_name, Leaf::Scan)
+    }
+    pub fn odom(car_name: &str) -> String {
+        car(car_name, Leaf::Odom)
+    }
+    pub fn drive(car_name: &str) -> String {
+        car(car_name, Leaf::Drive)
+    }
+
+    /// The car and leaf of `/<car>/<leaf>` (None for any other topic).
+    pub fn parse(topic: &str) -> Option<(&str, Leaf)> {
+        let (car, leaf) = topic.strip_prefix('/')?.split_once('/')?;
+        let leaf = match leaf {
+            "scan" => Leaf::Scan,
+            "odom" => Leaf::Odom,
+            "drive" => Leaf::Drive,
+            _ => return None,
+        };
+        (!car.is_empty() && !car.contains('/')).then_some((car, leaf))
+    }
+
+    /// `/samples/<host>/<race>/<car>`: a stream's batches in a trainer dataset.
+    pub fn samples(stream: &str) -> String {
+        format!("/samples/{stream}")
+    }
+
+    #[cfg(test)]
+    mod tests {
+        use super::*;
+
+        #[test]
+        fn car_topics_round_trip_and_others_are_not_car_topics() {
+            assert_eq!(odom("car1"), "/car1/odom");
+            assert_eq!(parse(&scan("red")), Some(("red", Leaf::Scan)));
+            assert_eq!(parse("/a/b/scan"), None);
+            assert_eq!(parse("/events"), None);
+            assert_eq!(parse("//scan"), None);
+            assert_eq!(parse("/car1/lidar"), None);
+        }
+    }
+}

@@ -1,12 +1,27 @@
-//! Paddock's protocol (see `docs/protocol.md`): plain ROS 2 messages in CDR on
-//! Zenoh key expressions, and JSON race status and events.
+//! Paddock's protocol, once (see `docs/protocol.md`): plain ROS 2 messages
+//! in CDR on Zenoh key expressions, driving samples in batches, the Zenoh
+//! sessions every process opens, the typed JSON every process writes and
+//! reads, and the MCAP files it logs to.
+//!
+//! - [`cdr`]: XCDR1 little-endian, as ROS 2 writes it;
+//! - [`msgs`]: LaserScan, Odometry, AckermannDriveStamped, OccupancyGrid, [`Drive`];
+//! - [`samples`]: `paddock_msgs/msg/SampleBatch`, what recorders send trainers;
+//! - [`keys`]: key expressions and MCAP topic names;
+//! - [`session`]: Zenoh configuration and sessions;
+//! - [`json`]: status, events, results, agent stats, acks, checkpoints, trainer status;
+//! - [`log`]: MCAP writing and reading;
+//! - [`stats`]: percentiles, means.
 
 pub mod cdr;
+pub mod json;
 pub mod keys;
+pub mod log;
 pub mod msgs;
 pub mod samples;
+pub mod session;
+pub mod stats;
 
-pub use msgs::{AckermannDriveStamped, Header, LaserScan, OccupancyGrid, Odometry, Time};
+pub use msgs::{AckermannDriveStamped, Drive, Header, LaserScan, OccupancyGrid, Odometry, Time};
 pub use samples::SampleBatch;
 
 /// Zenoh encodings (MIME types) set on each sample.

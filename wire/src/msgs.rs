@@ -202,6 +202,21 @@ impl Odometry {
     }
 }
 
+/// A drive command: steering angle (rad, left positive) and speed (m/s).
+/// What a policy decides, what an agent sends (as an
+/// [`AckermannDriveStamped`]) and what the arena applies.
+#[derive(Debug, Clone, Copy, PartialEq, Default, serde::Serialize, serde::Deserialize)]
+pub struct Drive {
+    pub steer: f64,
+    pub speed: f64,
+}
+
+impl Drive {
+    pub fn is_finite(&self) -> bool {
+        self.steer.is_finite() && self.speed.is_finite()
+    }
+}
+
 /// `ackermann_msgs/msg/AckermannDriveStamped`.
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct AckermannDriveStamped {
@@ -214,6 +229,25 @@ pub struct AckermannDriveStamped {
 }
 
 impl AckermannDriveStamped {
+    /// The message carrying `drive`, stamped `stamp`, from frame `frame_id`.
+    pub fn new(stamp: Time, frame_id: &str, drive: Drive) -> Self {
+        Self {
+            header: Header {
+                stamp,
+                frame_id: frame_id.to_string(),
+            },
+            steering_angle: drive.steer as f32,
+            speed: drive.speed as f32,
+            ..Default::default()
+        }
+    }
+    /// The steering and speed it carries.
+    pub fn drive(&self) -> Drive {
+        Drive {
+            steer: self.steering_angle as f64,
+            speed: self.speed as f64,
+        }
+    }
     pub fn encode(&self) -> Vec<u8> {
         let mut w = CdrWriter::with_capacity(48);
         self.header.write(&mut w);

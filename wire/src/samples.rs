@@ -130,6 +130,31 @@ impl SampleBatch {
         self.speed.push(speed);
     }
 
+    /// Rows `[lo, hi)` (sequence numbers, within the batch) as a batch of
+    /// their own.
+    pub fn slice(&self, lo: u64, hi: u64) -> SampleBatch {
+        let (i, j) = (
+            (lo - self.first_seq) as usize,
+            (hi - self.first_seq) as usize,
+        );
+        let bins = self.bins as usize;
+        SampleBatch {
+            stream: self.stream.clone(),
+            preprocess: self.preprocess.clone(),
+            bins: self.bins,
+            first_seq: lo,
+            stamp_ns: self.stamp_ns[i..j].to_vec(),
+            v: self.v[i..j].to_vec(),
+            omega: self.omega[i..j].to_vec(),
+            phi_star: self.phi_star[i..j].to_vec(),
+            d_star: self.d_star[i..j].to_vec(),
+            ftg_steer: self.ftg_steer[i..j].to_vec(),
+            steer: self.steer[i..j].to_vec(),
+            speed: self.speed[i..j].to_vec(),
+            distances: self.distances[i * bins..j * bins].to_vec(),
+        }
+    }
+
     pub fn encode(&self) -> Vec<u8> {
         let mut w = CdrWriter::with_capacity(64 + self.distances.len() * 4 + self.len() * 40);
         w.string(&self.stream);
@@ -248,6 +273,15 @@ mod tests {
             .position(|w| w == 100u64.to_le_bytes())
             .unwrap();
         assert_eq!((at - 4) % 8, 0);
+    }
+
+    #[test]
+    fn a_slice_keeps_its_rows_and_numbers() {
+        let s = batch().slice(101, 102);
+        assert_eq!((s.first_seq, s.end_seq()), (101, 102));
+        assert_eq!(s.row(0), &[0.4, 0.5, 0.6]);
+        assert_eq!(s.stamp_ns, vec![8]);
+        s.check().unwrap();
     }
 
     #[test]

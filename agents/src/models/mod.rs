@@ -29,8 +29,22 @@ use serde::{Deserialize, Serialize};
 use std::collections::HashMap;
 use std::path::Path;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    Serialize,
+    Deserialize,
+    strum::EnumString,
+    strum::Display,
+    strum::IntoStaticStr,
+    strum::VariantNames,
+)]
 #[serde(rename_all = "lowercase")]
+#[strum(serialize_all = "lowercase")]
 pub enum ModelKind {
     /// PI-AttNP: the AttNP with a control prior in its decoder.
     Pinp,
@@ -41,14 +55,8 @@ pub enum ModelKind {
 }
 
 impl ModelKind {
-    pub const ALL: [ModelKind; 4] = [Self::Pinp, Self::Attnp, Self::Resmlp, Self::Prior];
     pub fn name(self) -> &'static str {
-        match self {
-            Self::Pinp => "pinp",
-            Self::Attnp => "attnp",
-            Self::Resmlp => "resmlp",
-            Self::Prior => "prior",
-        }
+        self.into()
     }
     /// A label as the paper's tables print it.
     pub fn label(self) -> &'static str {
@@ -64,27 +72,22 @@ impl ModelKind {
     }
 }
 
-impl std::fmt::Display for ModelKind {
-    fn fmt(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
-        f.write_str(self.name())
-    }
-}
-
-impl std::str::FromStr for ModelKind {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        Self::ALL
-            .into_iter()
-            .find(|k| k.name() == s)
-            .ok_or_else(|| {
-                format!("unknown model kind {s:?} (available: pinp, attnp, resmlp, prior)")
-            })
-    }
-}
-
 /// The PI-AttNP's control prior g.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    Serialize,
+    Deserialize,
+    strum::EnumString,
+    strum::Display,
+    strum::VariantNames,
+)]
 #[serde(rename_all = "kebab-case")]
+#[strum(serialize_all = "kebab-case")]
 pub enum ControlPrior {
     /// The paper: g = phi*, the angle of the widest bin.
     #[default]
@@ -94,20 +97,6 @@ pub enum ControlPrior {
     /// The FTG expert's own steering on the raw scan, as the published
     /// training code's `compute_control_prior` (without its added noise).
     Ftg,
-}
-
-impl std::str::FromStr for ControlPrior {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "max-gap-angle" => Ok(Self::MaxGapAngle),
-            "learned" => Ok(Self::Learned),
-            "ftg" => Ok(Self::Ftg),
-            _ => Err(format!(
-                "unknown control prior {s:?} (available: max-gap-angle, learned, ftg)"
-            )),
-        }
-    }
 }
 
 /// Everything needed to rebuild a model and feed it.

@@ -128,3 +128,39 @@ pub fn predict(model: &Model, prior: Option<&Model>, case: &Case) -> Result<Pred
         }
     }
 }
+
+/// The cases of a JSON file: a list of cases, `{"cases": [..]}`, or the
+/// reference parity file (its entry for `kind`).
+pub fn load_cases(path: &std::path::Path, kind: ModelKind) -> Result<Vec<Case>> {
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read", path.display()))?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{}: not JSON", path.display()))?;
+    let list = match &v {
+        serde_json::Value::Array(_) => v.clone(),
+        serde_json::Value::Object(o) if o.contains_key("cases") => o["cases"].clone(),
+        serde_json::Value::Object(o) if o.contains_key(kind.name()) => o[kind.name()].clone(),
+        _ => bail!(
+            "{}: expected a list of cases, {{\"cases\": [..]}} or a {:?} entry",
+            path.display(),
+            kind.name()
+        ),
+    };
+    serde_json::from_value(list).with_context(|| format!("{}: malformed case", path.display()))
+}
+
+/// What `paddock model predict` prints.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Predictions {
+    pub cases: Vec<Prediction>,
+}
+
+/// Every case through the model.
+pub fn predict_all(model: &Model, prior: Option<&Model>, cases: &[Case]) -> Result<Predictions> {
+    let cases = cases
+        .iter()
+        .enumerate()
+        .map(|(i, c)| predict(model, prior, c).with_context(|| format!("case {i}")))
+        .collect::<Result<_>>()?;
+    Ok(Predictions { cases })
+}

@@ -7,13 +7,9 @@ pub fn builtin(name: &str) -> PathBuf {
         .join(format!("../configs/tracks/{name}/{name}_map.yaml"))
 }
 
-/// `../shared` beside the project, if present.
+/// `../shared` beside the project: None (skip) outside CI when it is
+/// absent, a failure naming the file under CI.
 pub fn shared() -> Option<PathBuf> {
-    let p = PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../../shared");
-    if p.join("reference").exists() {
-        Some(p)
-    } else {
-        eprintln!("SKIP: ../shared is absent (needed for the f1tenth_gym reference data)");
-        None
-    }
+    testkit::shared("reference/f1tenth_gym_reference.json")?;
+    testkit::shared("")
 }

@@ -1,5 +1,5 @@
-//! Zenoh sessions as Paddock opens them: peer mode, explicit endpoints, no
-//! multicast scouting unless asked, so one laptop needs no router and no
+//! Zenoh sessions as every Paddock process opens them: peer mode, explicit
+//! endpoints, no multicast scouting, so one laptop needs no router and no
 //! configuration, and a wider network is one `--connect` away.
 
 use anyhow::Result;
@@ -9,17 +9,59 @@ use zenoh::Wait;
 /// recording agents look for it when given none: one laptop needs no flags.
 pub const DEFAULT_TRAINER: &str = "tcp/127.0.0.1:7447";
 
+/// The role of a session in the Zenoh network.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    strum::EnumString,
+    strum::Display,
+    strum::VariantNames,
+)]
+#[strum(serialize_all = "lowercase")]
+pub enum Mode {
+    #[default]
+    Peer,
+    Client,
+    Router,
+}
+
 /// Where a process listens and what it connects to.
 #[derive(Debug, Clone, Default)]
 pub struct Endpoints {
     pub listen: Vec<String>,
     pub connect: Vec<String>,
-    /// "peer" (default), "client" or "router".
-    pub mode: Option<String>,
+    pub mode: Mode,
     /// A session for large messages (sample batches, weights): Zenoh's
     /// low-latency transport cannot fragment a message larger than one
     /// batch (64 KiB), so bulk sessions use the default transport.
     pub bulk: bool,
+}
+
+impl Endpoints {
+    pub fn new(listen: Vec<String>, connect: Vec<String>) -> Self {
+        Self {
+            listen,
+            connect,
+            ..Self::default()
+        }
+    }
+    /// Only connects (a second session beside a driving one).
+    pub fn connecting(connect: Vec<String>) -> Self {
+        Self::new(Vec::new(), connect)
+    }
+    pub fn with_mode(mut self, mode: Mode) -> Self {
+        self.mode = mode;
+        self
+    }
+    /// Zenoh's default transport, for messages larger than 64 KiB.
+    pub fn for_bulk(mut self) -> Self {
+        self.bulk = true;
+        self
+    }
 }
 
 pub fn config(e: &Endpoints) -> Result<zenoh::Config> {
@@ -28,11 +70,7 @@ pub fn config(e: &Endpoints) -> Result<zenoh::Config> {
         c.insert_json5(k, &v)
             .map_err(|err| anyhow::anyhow!("zenoh config {k}: {err}"))
     };
-    set(
-        &mut c,
-        "mode",
-        format!("{:?}", e.mode.as_deref().unwrap_or("peer")),
-    )?;
+    set(&mut c, "mode", format!("{:?}", e.mode.to_string()))?;
     set(&mut c, "scouting/multicast/enabled", "false".into())?;
     set(
         &mut c,
@@ -66,6 +104,23 @@ pub fn open(e: &Endpoints) -> Result<zenoh::Session> {
     zenoh::open(config(e)?)
         .wait()
         .map_err(|err| anyhow::anyhow!("opening the zenoh session ({e:?}): {err}"))
+}
+
+/// Zenoh's errors as anyhow errors.
+pub fn zerr(e: zenoh::Error) -> anyhow::Error {
+    anyhow::anyhow!("zenoh: {e}")
+}
+
+/// A loopback TCP port nobody listens on now.
+pub fn free_port() -> Result<u16> {
+    Ok(std::net::TcpListener::bind("127.0.0.1:0")?
+        .local_addr()?
+        .port())
+}
+
+/// `tcp/127.0.0.1:<a free port>`.
+pub fn loopback_endpoint() -> Result<String> {
+    Ok(format!("tcp/127.0.0.1:{}", free_port()?))
 }
 
 /// This host's name in stream keys: `PADDOCK_HOST` if set, else the system

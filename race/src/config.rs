@@ -1,36 +1,78 @@
-//! Race configs (TOML, documented in `configs/races/`).
+//! Race configs (TOML, documented in `configs/races/default.toml`).
 
 use anyhow::{bail, Context, Result};
 use arena::{CollisionPolicy, Integrator, LidarConfig, VehicleParams};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+/// How the arena's clock runs.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    Serialize,
+    Deserialize,
+    strum::EnumString,
+    strum::Display,
+    strum::IntoStaticStr,
+    strum::VariantNames,
+)]
 #[serde(rename_all = "lowercase")]
+#[strum(serialize_all = "lowercase")]
 pub enum Mode {
+    /// Each tick waits (up to the deadline) for every car's command.
     #[default]
     Lockstep,
+    /// Ticks on the wall clock with each car's latest command.
     Realtime,
-}
-
-impl std::str::FromStr for Mode {
-    type Err = String;
-    fn from_str(s: &str) -> Result<Self, String> {
-        match s {
-            "lockstep" => Ok(Self::Lockstep),
-            "realtime" => Ok(Self::Realtime),
-            o => Err(format!(
-                "unknown mode {o:?} (expected lockstep or realtime)"
-            )),
-        }
-    }
 }
 
 impl Mode {
     pub fn name(self) -> &'static str {
+        self.into()
+    }
+}
+
+/// Who drives a car.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Serialize,
+    Deserialize,
+    strum::EnumString,
+    strum::Display,
+    strum::IntoStaticStr,
+    strum::VariantNames,
+)]
+#[serde(rename_all = "lowercase")]
+#[strum(serialize_all = "lowercase")]
+pub enum Driver {
+    Ftg,
+    Pinp,
+    Attnp,
+    Resmlp,
+    /// An agent the user starts (any language that speaks Zenoh).
+    External,
+}
+
+impl Driver {
+    pub fn name(self) -> &'static str {
+        self.into()
+    }
+    /// The policy the race starts for this car (None: external).
+    pub fn kind(self) -> Option<agents::Kind> {
         match self {
-            Self::Lockstep => "lockstep",
-            Self::Realtime => "realtime",
+            Self::Ftg => Some(agents::Kind::Ftg),
+            Self::Pinp => Some(agents::Kind::Pinp),
+            Self::Attnp => Some(agents::Kind::Attnp),
+            Self::Resmlp => Some(agents::Kind::Resmlp),
+            Self::External => None,
         }
     }
 }
@@ -41,7 +83,7 @@ impl Mode {
 pub struct CarConfig {
     pub name: String,
     /// `ftg`, `pinp`, `attnp`, `resmlp`, or `external` (an agent the user starts).
-    pub agent: String,
+    pub agent: Driver,
     /// Agent parameters: `weights`, `prior_weights`, `cbf`, `cbf_params`,
     /// `sample_z`, `speed`; for `ftg` also the FtgConfig fields.
     #[serde(default)]
@@ -49,6 +91,17 @@ pub struct CarConfig {
     /// Vehicle parameter overrides for this car.
     #[serde(default)]
     pub vehicle: toml::Table,
+}
+
+impl CarConfig {
+    pub fn new(name: impl Into<String>, agent: Driver) -> Self {
+        Self {
+            name: name.into(),
+            agent,
+            params: Default::default(),
+            vehicle: Default::default(),
+        }
+    }
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -81,7 +134,7 @@ impl Default for RaceConfig {
     fn default() -> Self {
         Self {
             name: "paddock".into(),
-            track: crate::builtin::DEFAULT_TRACK.into(),
+            track: arena::builtin::DEFAULT_TRACK.into(),
             laps: 3,
             time_limit: 600.0,
             mode: Mode::Lockstep,
@@ -95,12 +148,7 @@ impl Default for RaceConfig {
             lidar: LidarConfig::default(),
             vehicle: toml::Table::new(),
             cars: (1..=3)
-                .map(|i| CarConfig {
-                    name: format!("car{i}"),
-                    agent: "ftg".into(),
-                    params: Default::default(),
-                    vehicle: Default::default(),
-                })
+                .map(|i| CarConfig::new(format!("car{i}"), Driver::Ftg))
                 .collect(),
         }
     }
@@ -144,15 +192,9 @@ impl RaceConfig {
             if !names.insert(&c.name) {
                 bail!("cars: name {:?} is used twice", c.name);
             }
-            if c.agent != "external" && !crate::agent_cmd::KINDS.contains(&c.agent.as_str()) {
-                bail!(
-                    "cars: {}: unknown agent {:?} (expected {} or external)",
-                    c.name,
-                    c.agent,
-                    crate::agent_cmd::KINDS.join(", ")
-                );
-            }
-            if c.agent != "ftg" && c.agent != "external" && !c.params.contains_key("weights") {
+            if !matches!(c.agent, Driver::Ftg | Driver::External)
+                && !c.params.contains_key("weights")
+            {
                 bail!(
                     "cars: {}: a {} agent needs params.weights (a .safetensors of ours or a published .pth)",
                     c.name,
@@ -177,5 +219,58 @@ impl RaceConfig {
         }
         VehicleParams::deserialize(table)
             .with_context(|| format!("vehicle overrides of car {}", car.name))
+    }
+
+    /// The settings of the simulator's race.
+    pub fn settings(&self) -> arena::RaceSettings {
+        arena::RaceSettings {
+            laps: self.laps,
+            time_limit: self.time_limit,
+            dt: self.dt_ns() as f64 * 1e-9,
+            integrator: self.integrator,
+            seed: self.seed,
+            collision: self.collision,
+            lidar: self.lidar,
+        }
+    }
+
+    /// The simulator's cars.
+    pub fn car_specs(&self) -> Result<Vec<arena::CarSpec>> {
+        self.cars
+            .iter()
+            .map(|c| {
+                Ok(arena::CarSpec {
+                    name: c.name.clone(),
+                    params: self.vehicle_params(c)?,
+                })
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_shipped_configs_load_and_bad_ones_name_the_field() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/races");
+        for f in ["default.toml", "external.toml", "spielberg_ftg.toml"] {
+            let c = RaceConfig::load(&dir.join(f)).unwrap();
+            assert!(!c.cars.is_empty());
+        }
+        let bad = |text: &str| {
+            toml::from_str::<RaceConfig>(text)
+                .map_err(|e| e.to_string())
+                .and_then(|c| c.validate().map_err(|e| format!("{e:#}")))
+                .unwrap_err()
+        };
+        assert!(bad("laps = 0").contains("laps"));
+        assert!(bad("mode = \"warp\"").contains("lockstep"));
+        let e = bad("[[cars]]\nname = \"a\"\nagent = \"pinp\"");
+        assert!(e.contains("params.weights"), "{e}");
+        let e =
+            bad("[[cars]]\nname = \"a\"\nagent = \"ftg\"\n[[cars]]\nname = \"a\"\nagent = \"ftg\"");
+        assert!(e.contains("twice"), "{e}");
     }
 }

@@ -1,0 +1,215 @@
+//! From a kind and its parameters to a running policy: FTG or a learned
+//! controller (our `.safetensors` or the paper's `.pth`), optionally behind
+//! the CBF filter, optionally following a trainer's weights.
+//!
+//! The parameters are what `paddock agent --params JSON` and a race
+//! config's `[cars.params]` hold: `weights`, `prior_weights`, `cbf`,
+//! `cbf_params`, `sample_z`, `speed`, and for FTG its own fields
+//! ([`FtgConfig`]).
+
+use crate::cbf::CbfConfig;
+use crate::ftg::{Ftg, FtgConfig, SpeedConfig};
+use crate::learned::{CbfFiltered, LearnedPolicy};
+use crate::models::{Model, ModelKind};
+use crate::Policy;
+use anyhow::{bail, Context, Result};
+use serde::{Deserialize, Serialize};
+use std::path::PathBuf;
+
+/// The policies Paddock ships.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Hash,
+    Serialize,
+    Deserialize,
+    strum::EnumString,
+    strum::Display,
+    strum::IntoStaticStr,
+    strum::VariantNames,
+)]
+#[serde(rename_all = "lowercase")]
+#[strum(serialize_all = "lowercase")]
+pub enum Kind {
+    /// The paper's Follow-the-Gap expert.
+    Ftg,
+    /// PI-AttNP.
+    Pinp,
+    Attnp,
+    Resmlp,
+}
+
+impl Kind {
+    pub fn name(self) -> &'static str {
+        self.into()
+    }
+    /// The learned model it runs (None for FTG).
+    pub fn model(self) -> Option<ModelKind> {
+        match self {
+            Self::Ftg => None,
+            Self::Pinp => Some(ModelKind::Pinp),
+            Self::Attnp => Some(ModelKind::Attnp),
+            Self::Resmlp => Some(ModelKind::Resmlp),
+        }
+    }
+}
+
+/// A policy's parameters.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct PolicyParams {
+    /// Our `.safetensors` or a published `.pth` (learned kinds).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub weights: Option<PathBuf>,
+    /// The learned control prior's weights (PI-AttNP with the `learned` prior).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub prior_weights: Option<PathBuf>,
+    /// Filter the steering through the CBF-QP.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub cbf: bool,
+    /// The [`CbfConfig`] fields (d_safe, alpha, solver, sectors, ...); implies `cbf`.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub cbf_params: Option<serde_json::Value>,
+    /// Sample z from the latent prior each tick instead of its mean.
+    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
+    pub sample_z: bool,
+    /// The speed rule on the steering (every kind).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub speed: Option<SpeedConfig>,
+    /// FTG's own fields ([`FtgConfig`]); nothing else for learned kinds.
+    #[serde(flatten)]
+    pub rest: serde_json::Map<String, serde_json::Value>,
+}
+
+impl PolicyParams {
+    /// Parses `--params` JSON.
+    pub fn from_json(text: &str) -> Result<Self> {
+        serde_json::from_str(text).with_context(|| format!("--params {text}"))
+    }
+
+    /// The CBF configuration, when the CBF is on.
+    pub fn cbf_config(&self) -> Result<Option<CbfConfig>> {
+        if !self.cbf && self.cbf_params.is_none() {
+            return Ok(None);
+        }
+        let config: CbfConfig = match &self.cbf_params {
+            Some(v) => serde_json::from_value(v.clone()).context("cbf_params")?,
+            None => CbfConfig::default(),
+        };
+        anyhow::ensure!(
+            config.d_safe.is_finite() && config.alpha > 0.0 && config.wheelbase > 0.0,
+            "cbf_params: need d_safe finite, alpha > 0, wheelbase > 0"
+        );
+        Ok(Some(config))
+    }
+}
+
+/// Where a learned agent's weights come from when it follows a trainer.
+pub struct Follow<'a> {
+    pub session: &'a zenoh::Session,
+    pub name: &'a str,
+    /// How long to wait at start for the first weights (without `weights`).
+    pub wait: std::time::Duration,
+}
+
+/// The policy of kind `kind` as `params` describe it.
+pub fn build_policy(kind: Kind, params: &PolicyParams) -> Result<Box<dyn Policy>> {
+    build(kind, params, None)
+}
+
+/// [`build_policy`], the learned policy optionally following a trainer's weights.
+pub fn build(kind: Kind, p: &PolicyParams, follow: Option<Follow>) -> Result<Box<dyn Policy>> {
+    let mut speed = p.speed.unwrap_or_default();
+    let policy: Box<dyn Policy> = match kind.model() {
+        None if follow.is_some() => {
+            bail!("--follow-weights needs a learned agent (pinp, attnp or resmlp), not ftg")
+        }
+        None => {
+            let mut config: FtgConfig =
+                serde_json::from_value(serde_json::Value::Object(p.rest.clone()))
+                    .context("--params: FTG parameters")?;
+            if let Some(s) = p.speed {
+                config.speed = s;
+            }
+            speed = config.speed;
+            Box::new(Ftg::new(config))
+        }
+        Some(model_kind) => {
+            if !p.rest.is_empty() {
+                let keys: Vec<&String> = p.rest.keys().collect();
+                bail!("--params: unknown keys {keys:?} for a {kind} agent");
+            }
+            learned(model_kind, p, speed, follow)?
+        }
+    };
+    Ok(match p.cbf_config()? {
+        Some(config) => Box::new(CbfFiltered::new(policy, config, speed)),
+        None => policy,
+    })
+}
+
+fn learned(
+    kind: ModelKind,
+    p: &PolicyParams,
+    speed: SpeedConfig,
+    follow: Option<Follow>,
+) -> Result<Box<dyn Policy>> {
+    let (model, step) = match (&p.weights, &follow) {
+        (Some(w), _) => (Model::load(w, Some(kind))?, 0),
+        (None, Some(f)) => {
+            eprintln!("waiting for weights on {}", wire::keys::model(f.name));
+            let (m, info) = crate::follow::fetch_initial(f.session, f.name, kind, f.wait)?;
+            eprintln!("{}: starting on step {}", f.name, info.step);
+            (m, info.step)
+        }
+        (None, None) => {
+            bail!("a {kind} agent needs --weights (a .safetensors of ours or a published .pth)")
+        }
+    };
+    let prior = p
+        .prior_weights
+        .as_ref()
+        .map(|pw| Model::load(pw, Some(ModelKind::Prior)))
+        .transpose()?;
+    let mut lp = LearnedPolicy::new(model, prior)?;
+    lp.sample_z = p.sample_z;
+    lp.speed = speed;
+    Ok(match follow {
+        Some(f) => Box::new(crate::follow::FollowWeights::new(
+            lp,
+            f.session.clone(),
+            f.name,
+            step,
+        )?),
+        None => Box::new(lp),
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn kinds_parse_and_params_are_checked() {
+        assert_eq!("pinp".parse::<Kind>().unwrap(), Kind::Pinp);
+        assert!("mpc".parse::<Kind>().is_err());
+        let p = PolicyParams::from_json(r#"{"max_range": 5.0, "cbf": true}"#).unwrap();
+        assert!(build_policy(Kind::Ftg, &p).is_ok());
+        let bad = PolicyParams::from_json(r#"{"max_rnge": 5.0}"#).unwrap();
+        let e = build_policy(Kind::Ftg, &bad).err().unwrap();
+        assert!(format!("{e:#}").contains("max_rnge"), "{e:#}");
+        let e = build_policy(Kind::Pinp, &PolicyParams::default())
+            .err()
+            .unwrap();
+        assert!(e.to_string().contains("--weights"), "{e}");
+        let e = build_policy(
+            Kind::Resmlp,
+            &PolicyParams::from_json(r#"{"weights": "w.pth", "bubble": 3}"#).unwrap(),
+        )
+        .err()
+        .unwrap();
+        assert!(e.to_string().contains("unknown keys"), "{e}");
+    }
+}

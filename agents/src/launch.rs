@@ -1,0 +1,112 @@
+//! An agent process: the policy, its optional links to a trainer
+//! (recording its samples, following its weights) and the runtime that
+//! drives one car.
+//!
+//! Recording and weight following share a second Zenoh session that only
+//! connects (the driving session keeps Zenoh's low-latency transport, which
+//! cannot carry sample batches or weights): to `join`, else to the driving
+//! session's `connect` endpoints, else to a trainer on this machine.
+
+use crate::build::{build, Follow, Kind, PolicyParams};
+use crate::preprocess::Preprocess;
+use crate::record::{RecordConfig, Recording};
+use anyhow::Result;
+use std::sync::atomic::AtomicBool;
+use std::sync::Arc;
+use std::time::Duration;
+use wire::json::AgentStats;
+use wire::session::{Endpoints, DEFAULT_TRAINER};
+
+/// `--record`: the recorder's settings.
+#[derive(Debug, Clone)]
+pub struct RecordOptions {
+    /// This host's name in the stream key `<host>/<race>/<car>`.
+    pub host: String,
+    pub batch: usize,
+    pub buffer: usize,
+    pub preprocess: Preprocess,
+    pub flush_timeout: Duration,
+}
+
+/// `--follow-weights NAME`.
+#[derive(Debug, Clone)]
+pub struct FollowOptions {
+    pub name: String,
+    pub wait: Duration,
+}
+
+/// Everything an agent process needs.
+#[derive(Debug, Clone)]
+pub struct AgentOptions {
+    pub kind: Kind,
+    pub params: PolicyParams,
+    pub race: String,
+    pub car: String,
+    /// The driving session's endpoints (the arena, or a router to it).
+    pub endpoints: Endpoints,
+    pub record: Option<RecordOptions>,
+    pub follow: Option<FollowOptions>,
+    /// The trainer's network (recording, weights).
+    pub join: Vec<String>,
+    /// Stop when no scan has come for this long.
+    pub idle_timeout: Duration,
+}
+
+impl AgentOptions {
+    /// The second session's endpoints, when recording or following.
+    fn trainer_endpoints(&self) -> Option<Endpoints> {
+        if self.record.is_none() && self.follow.is_none() {
+            return None;
+        }
+        let connect = if !self.join.is_empty() {
+            self.join.clone()
+        } else if !self.endpoints.connect.is_empty() {
+            self.endpoints.connect.clone()
+        } else {
+            vec![DEFAULT_TRAINER.to_string()]
+        };
+        Some(Endpoints::connecting(connect).for_bulk())
+    }
+}
+
+/// Builds the policy and drives until the race ends or `stop` is set.
+pub fn run_agent(o: &AgentOptions, stop: Arc<AtomicBool>) -> Result<AgentStats> {
+    anyhow::ensure!(
+        wire::keys::valid_name(&o.race) && wire::keys::valid_name(&o.car),
+        "--race and --car must be non-empty names of [A-Za-z0-9_.-]"
+    );
+    let wide = o
+        .trainer_endpoints()
+        .map(|e| wire::session::open(&e))
+        .transpose()?;
+    let follow = match (&o.follow, &wide) {
+        (Some(f), Some(session)) => {
+            anyhow::ensure!(
+                wire::keys::valid_name(&f.name),
+                "--follow-weights {:?}: use [A-Za-z0-9_.-]",
+                f.name
+            );
+            Some(Follow {
+                session,
+                name: &f.name,
+                wait: f.wait,
+            })
+        }
+        _ => None,
+    };
+    let mut policy = build(o.kind, &o.params, follow)?;
+    if let (Some(r), Some(session)) = (&o.record, &wide) {
+        anyhow::ensure!(
+            wire::keys::valid_name(&r.host),
+            "--host {:?}: use [A-Za-z0-9_.-]",
+            r.host
+        );
+        let mut rc = RecordConfig::new(format!("{}/{}/{}", r.host, o.race, o.car));
+        rc.batch = r.batch;
+        rc.buffer_samples = r.buffer.max(r.batch);
+        rc.preprocess.kind = r.preprocess;
+        rc.flush_timeout = r.flush_timeout;
+        policy = Box::new(Recording::new(policy, session.clone(), rc)?);
+    }
+    crate::runtime::run(&o.endpoints, &o.race, &o.car, policy, stop, o.idle_timeout)
+}

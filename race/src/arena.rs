@@ -1,0 +1,558 @@
+//! The arena process: owns the track and the physics, publishes each car's
+//! scan and odometry over Zenoh, takes the agents' drive commands, and writes
+//! `results.json` and `race.mcap`.
+//!
+//! Lockstep (default): each tick publishes every racing car's odometry then
+//! scan, stamped with the sim time, and waits for each car's drive command
+//! echoing that stamp, up to `deadline_ms` of wall time. A car that misses
+//! keeps its previous command and the miss is counted; after `max_missed`
+//! misses in a row it retires. Real-time: ticks on the wall clock at
+//! `rate_hz` with each car's latest command. A car whose agent's liveliness
+//! token goes away retires at once.
+//!
+//! [`run`] is these steps: [`Io::declare`], [`wait_for_agents`], then each
+//! tick [`Io::liveliness`], [`publish_observations`], [`collect_commands`],
+//! [`apply_deadlines`], the physics step with its events and status, and at
+//! the end [`finish`].
+
+use crate::config::{Mode, RaceConfig};
+use crate::duel::Duel;
+use crate::log::RaceLog;
+use crate::progress::RaceProgress;
+use crate::sim::Sim;
+use anyhow::{Context, Result};
+use arena::Command;
+use std::path::PathBuf;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::Arc;
+use std::time::{Duration, Instant};
+use wire::json::{RaceEvent, RaceResults, Timing};
+use wire::session::{open, zerr, Endpoints};
+use wire::{keys, msgs, AckermannDriveStamped, Drive, Time};
+use zenoh::bytes::Encoding;
+use zenoh::pubsub::{Publisher, Subscriber};
+use zenoh::qos::CongestionControl;
+use zenoh::sample::{Sample, SampleKind};
+use zenoh::Wait;
+
+pub struct ArenaOptions {
+    pub endpoints: Endpoints,
+    pub out: PathBuf,
+    /// Show a progress bar (laps, positions, sim time, real-time factor).
+    pub progress: bool,
+    /// Set to end the race early (Ctrl-C); results and log are still written.
+    pub stop: Arc<AtomicBool>,
+    /// Write race.mcap (benchmarks turn it off to time the loop alone).
+    pub log: bool,
+}
+
+/// Per-car bookkeeping of the process (the simulator keeps the rest).
+#[derive(Debug, Default, Clone)]
+pub struct CarLink {
+    /// The agent's liveliness token is there.
+    pub alive: bool,
+    /// The command in force (the last valid one).
+    pub command: Command,
+    pub missed: u64,
+    pub missed_in_row: u32,
+    last_warning: Option<Instant>,
+}
+
+impl CarLink {
+    fn warn(&mut self, car: &str, what: &str) {
+        if self
+            .last_warning
+            .is_none_or(|t| t.elapsed() > Duration::from_secs(1))
+        {
+            tracing::warn!(
+                "car {car}: dropped a drive command: {what} (further warnings for 1 s suppressed)"
+            );
+            self.last_warning = Some(Instant::now());
+        }
+    }
+}
+
+type Subscribed = Subscriber<zenoh::handlers::FifoChannelHandler<Sample>>;
+
+/// The arena's Zenoh publishers and subscribers.
+pub struct Io {
+    scans: Vec<Publisher<'static>>,
+    odoms: Vec<Publisher<'static>>,
+    status: Publisher<'static>,
+    events: Publisher<'static>,
+    drives: Subscribed,
+    tokens: Subscribed,
+    names: Vec<String>,
+}
+
+impl Io {
+    /// Declares every key of race `race` with cars `names`.
+    pub fn declare(session: &zenoh::Session, race: &str, names: &[String]) -> Result<Self> {
+        let cdr_publisher = |key: String, ty: &str| {
+            session
+                .declare_publisher(key)
+                .encoding(Encoding::APPLICATION_CDR.with_schema(ty))
+                .congestion_control(CongestionControl::Block)
+                .express(true)
+                .wait()
+                .map_err(zerr)
+        };
+        let json_publisher = |key: String, cc: CongestionControl| {
+            session
+                .declare_publisher(key)
+                .encoding(Encoding::APPLICATION_JSON)
+                .congestion_control(cc)
+                .wait()
+                .map_err(zerr)
+        };
+        Ok(Self {
+            scans: names
+                .iter()
+                .map(|n| cdr_publisher(keys::scan(race, n), msgs::LASER_SCAN))
+                .collect::<Result<_>>()?,
+            odoms: names
+                .iter()
+                .map(|n| cdr_publisher(keys::odom(race, n), msgs::ODOMETRY))
+                .collect::<Result<_>>()?,
+            status: json_publisher(keys::status(race), CongestionControl::Drop)?,
+            events: json_publisher(keys::events(race), CongestionControl::Block)?,
+            drives: session
+                .declare_subscriber(keys::drives(race))
+                .wait()
+                .map_err(zerr)?,
+            tokens: session
+                .liveliness()
+                .declare_subscriber(keys::agent_tokens(race))
+                .history(true)
+                .wait()
+                .map_err(zerr)?,
+            names: names.to_vec(),
+        })
+    }
+
+    /// The car a key `paddock/<race>/<car>/<leaf>` is about.
+    fn car_index(&self, key: &str) -> Option<usize> {
+        keys::car_of(key).and_then(|c| self.names.iter().position(|n| n == c))
+    }
+
+    /// Applies liveliness changes; a car whose agent left retires.
+    pub fn liveliness(&self, sim: &mut Sim, links: &mut [CarLink]) {
+        while let Ok(Some(s)) = self.tokens.try_recv() {
+            self.token(&s, sim, links);
+        }
+    }
+
+    fn token(&self, s: &Sample, sim: &mut Sim, links: &mut [CarLink]) {
+        if let Some(i) = self.car_index(s.key_expr().as_str()) {
+            let alive = s.kind() == SampleKind::Put;
+            if links[i].alive && !alive {
+                sim.retire(i, "agent left");
+            }
+            links[i].alive = alive;
+        }
+    }
+
+    /// Publishes and logs an event.
+    fn event(&self, sim: &mut Sim, json: &str) -> Result<()> {
+        self.events.put(json.to_string()).wait().map_err(zerr)?;
+        sim.log_event(json.as_bytes())
+    }
+}
+
+/// Waits up to the start timeout for every car's agent; the cars whose
+/// agent did not come retire ("agent never joined").
+pub fn wait_for_agents(
+    io: &Io,
+    sim: &mut Sim,
+    links: &mut [CarLink],
+    cfg: &RaceConfig,
+    stop: &AtomicBool,
+) {
+    let start = Instant::now();
+    let timeout = Duration::from_secs_f64(cfg.start_timeout_s);
+    while links.iter().any(|l| !l.alive)
+        && start.elapsed() < timeout
+        && !stop.load(Ordering::Relaxed)
+    {
+        if let Ok(Some(s)) = io.tokens.recv_timeout(Duration::from_millis(50)) {
+            io.token(&s, sim, links);
+        }
+    }
+    for (i, l) in links.iter().enumerate() {
+        if !l.alive {
+            sim.retire(i, "agent never joined");
+        }
+    }
+}
+
+/// Publishes (and logs) every racing car's odometry then scan; returns when
+/// each scan went out.
+pub fn publish_observations(io: &Io, sim: &mut Sim) -> Result<Vec<Option<Instant>>> {
+    let mut sent = vec![None; sim.cars()];
+    for (i, t) in sent.iter_mut().enumerate() {
+        if !sim.racing(i) {
+            continue;
+        }
+        let o = sim.observe(i)?;
+        io.odoms[i].put(o.odom).wait().map_err(zerr)?;
+        *t = Some(Instant::now());
+        io.scans[i].put(o.scan_cdr).wait().map_err(zerr)?;
+    }
+    Ok(sent)
+}
+
+/// A drive command as the arena takes it, or why it is dropped: it must
+/// decode, be finite, and in lockstep echo this tick's stamp.
+pub fn check_drive(bytes: &[u8], mode: Mode, stamp: Time) -> Result<Drive, String> {
+    let d = AckermannDriveStamped::decode(bytes).map_err(|e| format!("undecodable ({e})"))?;
+    if !d.drive().is_finite() {
+        return Err("non-finite steering or speed".to_string());
+    }
+    if mode == Mode::Lockstep && d.header.stamp != stamp {
+        return Err(format!(
+            "stamp {}.{:09} is not this tick's {}.{:09}",
+            d.header.stamp.sec, d.header.stamp.nanosec, stamp.sec, stamp.nanosec
+        ));
+    }
+    Ok(d.drive())
+}
+
+/// Takes the drive commands: in lockstep until every racing, live car has
+/// answered or the deadline passes; in real time whatever has arrived.
+/// Returns which cars answered; round trips (µs) go to `round_trips`.
+pub fn collect_commands(
+    io: &Io,
+    sim: &mut Sim,
+    links: &mut [CarLink],
+    cfg: &RaceConfig,
+    sent: &[Option<Instant>],
+    round_trips: &mut Vec<f64>,
+) -> Result<Vec<bool>> {
+    let n = sim.cars();
+    let stamp = sim.stamp();
+    let mut answered = vec![false; n];
+    let deadline = Instant::now() + Duration::from_secs_f64(cfg.deadline_ms / 1000.0);
+    loop {
+        let sample = match cfg.mode {
+            Mode::Lockstep => {
+                let waiting = (0..n).any(|i| sim.racing(i) && links[i].alive && !answered[i]);
+                if !waiting {
+                    break;
+                }
+                match io.drives.recv_deadline(deadline).map_err(zerr)? {
+                    Some(s) => s,
+                    None => break,
+                }
+            }
+            Mode::Realtime => match io.drives.try_recv().map_err(zerr)? {
+                Some(s) => s,
+                None => break,
+            },
+        };
+        let Some(i) = io.car_index(sample.key_expr().as_str()) else {
+            continue;
+        };
+        let bytes = sample.payload().to_bytes();
+        match check_drive(&bytes, cfg.mode, stamp) {
+            Ok(d) => {
+                links[i].command = crate::messages::command(d);
+                answered[i] = true;
+                if let Some(t) = sent[i] {
+                    round_trips.push(t.elapsed().as_secs_f64() * 1e6);
+                }
+                sim.log_drive(i, &bytes)?;
+            }
+            Err(why) => {
+                sim.race.count_rejected(i);
+                links[i].warn(&io.names[i], &why);
+            }
+        }
+    }
+    Ok(answered)
+}
+
+/// Lockstep: counts each racing, live car's missed deadline; `max_missed`
+/// in a row retire it.
+pub fn apply_deadlines(sim: &mut Sim, links: &mut [CarLink], answered: &[bool], max_missed: u32) {
+    for (i, link) in links.iter_mut().enumerate() {
+        if !sim.racing(i) || !link.alive {
+            continue;
+        }
+        if answered[i] {
+            link.missed_in_row = 0;
+        } else {
+            link.missed += 1;
+            link.missed_in_row += 1;
+            if link.missed_in_row >= max_missed {
+                sim.retire(i, &format!("missed {max_missed} deadlines in a row"));
+            }
+        }
+    }
+}
+
+/// The loop's state besides the simulator.
+struct Loop {
+    links: Vec<CarLink>,
+    duel: Duel,
+    round_trips: Vec<f64>,
+    wall_start: Instant,
+    last_status: Instant,
+}
+
+impl Loop {
+    fn missed(&self) -> Vec<u64> {
+        self.links.iter().map(|l| l.missed).collect()
+    }
+
+    /// One tick: observations out, commands in, deadlines, physics, events,
+    /// status (10 Hz of wall time).
+    fn tick(
+        &mut self,
+        io: &Io,
+        sim: &mut Sim,
+        cfg: &RaceConfig,
+        progress: &RaceProgress,
+    ) -> Result<()> {
+        io.liveliness(sim, &mut self.links);
+        let sent = publish_observations(io, sim)?;
+        let answered =
+            collect_commands(io, sim, &mut self.links, cfg, &sent, &mut self.round_trips)?;
+        if cfg.mode == Mode::Lockstep {
+            apply_deadlines(sim, &mut self.links, &answered, cfg.max_missed);
+        }
+        let commands: Vec<Command> = self.links.iter().map(|l| l.command).collect();
+        let events = sim.step(&commands)?;
+        self.duel.tick(&sim.race, events.iter().map(|(e, _)| e));
+        for (ev, json) in &events {
+            progress.event(ev, &sim.names);
+            io.event(sim, json)?;
+        }
+        if self.last_status.elapsed() >= Duration::from_millis(100) {
+            self.last_status = Instant::now();
+            let wall = self.wall_start.elapsed().as_secs_f64();
+            let json =
+                serde_json::to_vec(&crate::results::status(&sim.race, &self.missed(), wall))?;
+            io.status.put(json.clone()).wait().map_err(zerr)?;
+            sim.log_status(&json)?;
+            progress.status(&sim.race, &sim.names, wall);
+        }
+        if cfg.mode == Mode::Realtime {
+            let period = Duration::from_nanos(sim.dt_ns());
+            let next = self.wall_start + period * (sim.race.ticks() as u32);
+            if let Some(wait) = next.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
+        }
+        Ok(())
+    }
+}
+
+/// Runs one race to its end. Returns the results (also written to
+/// `out/results.json`).
+pub fn run(cfg: &RaceConfig, opts: &ArenaOptions) -> Result<RaceResults> {
+    cfg.validate()?;
+    std::fs::create_dir_all(&opts.out)
+        .with_context(|| format!("{}: cannot create", opts.out.display()))?;
+    let track = Arc::new(arena::resolve_track(&cfg.track)?);
+    let log = if opts.log {
+        RaceLog::create(&opts.out.join("race.mcap"))?
+    } else {
+        RaceLog::off()
+    };
+    let mut sim = Sim::new(cfg, track, log)?;
+    let session = open(&opts.endpoints)?;
+    let io = Io::declare(&session, &cfg.name, &sim.names)?;
+    let progress = RaceProgress::new(opts.progress, &sim.names, cfg.laps);
+    progress.message(&format!(
+        "waiting for {} agents on {}",
+        sim.cars(),
+        sim.track.name
+    ));
+    let mut lp = Loop {
+        links: vec![CarLink::default(); sim.cars()],
+        duel: Duel::new(sim.cars()),
+        round_trips: Vec::new(),
+        wall_start: Instant::now(),
+        last_status: Instant::now() - Duration::from_secs(1),
+    };
+    wait_for_agents(&io, &mut sim, &mut lp.links, cfg, &opts.stop);
+    let start = RaceEvent::Start {
+        time: 0.0,
+        race: cfg.name.clone(),
+        track: sim.track.name.clone(),
+        cars: (0..sim.cars())
+            .filter(|&i| lp.links[i].alive)
+            .map(|i| sim.names[i].clone())
+            .collect(),
+        mode: cfg.mode.name().into(),
+    };
+    io.event(&mut sim, &serde_json::to_string(&start)?)?;
+    lp.wall_start = Instant::now();
+    while !sim.race.is_over() && !opts.stop.load(Ordering::Relaxed) {
+        lp.tick(&io, &mut sim, cfg, &progress)?;
+    }
+    let loop_seconds = lp.wall_start.elapsed().as_secs_f64();
+    progress.finish();
+    finish(cfg, opts, &io, sim, lp, loop_seconds)
+}
+
+/// Publishes the end, writes results.json and finishes the log.
+fn finish(
+    cfg: &RaceConfig,
+    opts: &ArenaOptions,
+    io: &Io,
+    mut sim: Sim,
+    mut lp: Loop,
+    loop_seconds: f64,
+) -> Result<RaceResults> {
+    let reason = if opts.stop.load(Ordering::Relaxed) {
+        "stopped"
+    } else if sim.race.time() >= cfg.time_limit - 1e-9 {
+        "time limit"
+    } else {
+        "all cars done"
+    };
+    let end = RaceEvent::End {
+        time: sim.race.time(),
+        reason: reason.into(),
+    };
+    io.event(&mut sim, &serde_json::to_string(&end)?)?;
+    let agents: Vec<&str> = cfg.cars.iter().map(|c| c.agent.name()).collect();
+    let race = &sim.race;
+    let timing = Timing {
+        ticks: race.ticks(),
+        ticks_per_second: race.ticks() as f64 / loop_seconds.max(1e-9),
+        real_time_factor: race.time() / loop_seconds.max(1e-9),
+        round_trip_us_p50: wire::stats::percentile(&mut lp.round_trips, 0.5),
+        round_trip_us_p99: wire::stats::percentile(&mut lp.round_trips, 0.99),
+    };
+    let results = RaceResults {
+        race: cfg.name.clone(),
+        track: sim.track.name.clone(),
+        laps: cfg.laps,
+        mode: cfg.mode.name().into(),
+        sim_time: race.time(),
+        cars: crate::results::car_results(race, &agents, &lp.missed(), &lp.duel),
+        timing: Some(timing),
+    };
+    results.save(&opts.out.join("results.json"))?;
+    sim.finish()?;
+    Ok(results)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{CarConfig, Driver};
+
+    fn one_car(laps: u32) -> RaceConfig {
+        RaceConfig {
+            name: format!("unit{}", std::process::id()),
+            track: "paddock_ring".into(),
+            laps,
+            cars: vec![CarConfig::new("car1", Driver::External)],
+            ..RaceConfig::default()
+        }
+    }
+
+    #[test]
+    fn missed_deadlines_count_and_retire_after_max_in_a_row() {
+        let cfg = one_car(1);
+        let track = Arc::new(arena::resolve_track(&cfg.track).unwrap());
+        let mut sim = Sim::new(&cfg, track, RaceLog::off()).unwrap();
+        let mut links = vec![CarLink {
+            alive: true,
+            ..Default::default()
+        }];
+        apply_deadlines(&mut sim, &mut links, &[false], 3);
+        apply_deadlines(&mut sim, &mut links, &[true], 3);
+        assert_eq!((links[0].missed, links[0].missed_in_row), (1, 0));
+        for _ in 0..3 {
+            apply_deadlines(&mut sim, &mut links, &[false], 3);
+        }
+        assert_eq!(links[0].missed, 4);
+        let events = sim.step(&[Command::default()]).unwrap();
+        assert!(
+            events
+                .iter()
+                .any(|(_, j)| j.contains("missed 3 deadlines in a row")),
+            "{events:?}"
+        );
+        assert!(!sim.racing(0));
+    }
+
+    #[test]
+    fn the_loop_races_an_in_process_agent_over_zenoh() {
+        let cfg = one_car(1);
+        let port = wire::session::free_port().unwrap();
+        let ep = format!("tcp/127.0.0.1:{port}");
+        let stop = Arc::new(AtomicBool::new(false));
+        let (race, st) = (cfg.name.clone(), stop.clone());
+        let agent_ep = Endpoints::connecting(vec![ep.clone()]);
+        let agent = std::thread::spawn(move || {
+            let ftg = Box::new(agents::ftg::Ftg::new(Default::default()));
+            agents::runtime::run(&agent_ep, &race, "car1", ftg, st, Duration::from_secs(30))
+        });
+        let out = std::env::temp_dir().join(format!("race-unit-{}", std::process::id()));
+        let opts = ArenaOptions {
+            endpoints: Endpoints::new(vec![ep], vec![]),
+            out: out.clone(),
+            progress: false,
+            stop: Arc::new(AtomicBool::new(false)),
+            log: true,
+        };
+        let r = run(&cfg, &opts).unwrap();
+        let stats = agent.join().unwrap().unwrap();
+        let car = r.car("car1").unwrap();
+        assert!(car.finished && car.laps_completed == 1, "{car:?}");
+        assert_eq!(car.missed_deadlines, 0);
+        let ticks = r.timing.as_ref().unwrap().ticks;
+        assert!(
+            stats.ticks >= ticks - 1 && stats.ticks <= ticks + 1,
+            "{} vs {ticks}",
+            stats.ticks
+        );
+        assert_eq!(RaceResults::load(&out.join("results.json")).unwrap(), r);
+        let _ = std::fs::remove_dir_all(&out);
+    }
+
+    #[test]
+    fn a_drive_must_decode_be_finite_and_echo_the_stamp() {
+        let stamp = Time::from_tick(7, 10_000_000);
+        let good = AckermannDriveStamped::new(
+            stamp,
+            "car1",
+            Drive {
+                steer: 0.1,
+                speed: 2.0,
+            },
+        );
+        assert_eq!(
+            check_drive(&good.encode(), Mode::Lockstep, stamp),
+            Ok(Drive {
+                steer: 0.1f32 as f64,
+                speed: 2.0
+            })
+        );
+        let late = AckermannDriveStamped::new(Time::from_tick(6, 10_000_000), "car1", good.drive());
+        let e = check_drive(&late.encode(), Mode::Lockstep, stamp).unwrap_err();
+        assert!(e.contains("not this tick"), "{e}");
+        assert!(check_drive(&late.encode(), Mode::Realtime, stamp).is_ok());
+        let nan = AckermannDriveStamped::new(
+            stamp,
+            "car1",
+            Drive {
+                steer: f64::NAN,
+                speed: 1.0,
+            },
+        );
+        assert!(check_drive(&nan.encode(), Mode::Lockstep, stamp)
+            .unwrap_err()
+            .contains("non-finite"));
+        assert!(
+            check_drive(b"\x00\x01\x00\x00garbage", Mode::Lockstep, stamp)
+                .unwrap_err()
+                .contains("undecodable")
+        );
+    }
+}

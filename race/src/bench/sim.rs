@@ -1,0 +1,84 @@
+//! `paddock bench sim`: steps a race of scripted cars on one thread.
+//! `steps_per_second` is race ticks (physics, collisions, laps and every
+//! car's scan) plus the drivers, per wall second; `step_us_p50` the median
+//! tick; `scan_us_p50` the median of one car's scan timed on its own at each
+//! tick's pose.
+
+use crate::demo::{demo_driver, scripted_commands};
+use anyhow::{bail, Result};
+use arena::pursuit::PurePursuit;
+use arena::{CarSpec, Command, Lidar, LidarConfig, Race, RaceSettings};
+use serde::Serialize;
+use std::sync::Arc;
+use std::time::Instant;
+use wire::stats::percentile;
+
+#[derive(Debug, Serialize)]
+pub struct SimBench {
+    pub cars: usize,
+    pub steps_per_second: f64,
+    pub scan_us_p50: f64,
+    pub step_us_p50: f64,
+    pub beams: usize,
+    pub track: String,
+    pub sim_seconds: f64,
+    pub collisions: u32,
+}
+
+pub fn run(track: &str, cars: usize, steps: usize, beams: usize) -> Result<SimBench> {
+    if cars == 0 || steps == 0 || beams == 0 {
+        bail!("--cars, --steps and --beams must be at least 1");
+    }
+    let track = Arc::new(arena::resolve_track(track)?);
+    let lidar_cfg = LidarConfig {
+        beams,
+        ..LidarConfig::default()
+    };
+    let settings = RaceSettings {
+        laps: 1000,
+        time_limit: 1e9,
+        lidar: lidar_cfg,
+        ..RaceSettings::default()
+    };
+    let specs = (0..cars)
+        .map(|i| CarSpec::new(format!("car{}", i + 1)))
+        .collect();
+    let mut race = Race::new(track.clone(), settings, specs)?;
+    let drivers: Vec<PurePursuit> = (0..cars).map(demo_driver).collect();
+    let lidar = Lidar::new(lidar_cfg);
+    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
+    let mut scan_buf = Vec::with_capacity(beams);
+    let mut cmds = vec![Command::default(); cars];
+    let mut step_us = Vec::with_capacity(steps);
+    let mut scan_us = Vec::with_capacity(steps);
+    let mut loop_time = 0.0;
+    for _ in 0..steps {
+        let t0 = Instant::now();
+        scripted_commands(&race, &drivers, &mut cmds);
+        let t1 = Instant::now();
+        race.step(&cmds);
+        let t2 = Instant::now();
+        loop_time += (t2 - t0).as_secs_f64();
+        step_us.push((t2 - t1).as_secs_f64() * 1e6);
+        let st = race.state(0);
+        let t3 = Instant::now();
+        lidar.scan(
+            &track.map,
+            [st.x, st.y, st.yaw],
+            &[],
+            &mut rng,
+            &mut scan_buf,
+        );
+        scan_us.push(t3.elapsed().as_secs_f64() * 1e6);
+    }
+    Ok(SimBench {
+        cars,
+        steps_per_second: steps as f64 / loop_time,
+        scan_us_p50: percentile(&mut scan_us, 0.5),
+        step_us_p50: percentile(&mut step_us, 0.5),
+        beams,
+        track: track.name.clone(),
+        sim_seconds: race.time(),
+        collisions: race.results().iter().map(|r| r.collisions).sum(),
+    })
+}

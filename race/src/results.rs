@@ -1,0 +1,100 @@
+//! A race's `results.json` and its status samples, from the simulator and
+//! the arena's own counters.
+
+use crate::duel::Duel;
+use arena::Race;
+use wire::json::{CarResult, CarStatus, RaceStatus};
+
+/// Each car's result: `agents[i]` drove car i, `missed[i]` deadlines it missed.
+pub fn car_results(race: &Race, agents: &[&str], missed: &[u64], duel: &Duel) -> Vec<CarResult> {
+    race.results()
+        .into_iter()
+        .enumerate()
+        .map(|(i, r)| CarResult {
+            car: r.car,
+            agent: agents[i].to_string(),
+            finished: r.finished,
+            retired: r.retired,
+            position: r.position,
+            laps_completed: r.laps,
+            lap_times: r.lap_times,
+            total_time: r.total_time,
+            collisions: r.collisions,
+            mean_abs_steer_rate: r.mean_abs_steer_rate,
+            abs_mean_steer_rate: r.abs_mean_steer_rate,
+            missed_deadlines: missed[i],
+            rejected_commands: r.rejected_commands,
+            progress_m: r.progress,
+            overtakes: duel.overtakes[i],
+            car_contacts: duel.contacts[i],
+            agent_stats: None,
+        })
+        .collect()
+}
+
+/// The status sample: every car's laps, position and counters.
+pub fn status(race: &Race, missed: &[u64], wall_seconds: f64) -> RaceStatus {
+    RaceStatus {
+        time: race.time(),
+        tick: race.ticks(),
+        real_time_factor: if wall_seconds > 0.0 {
+            race.time() / wall_seconds
+        } else {
+            0.0
+        },
+        cars: race
+            .results()
+            .into_iter()
+            .zip(missed)
+            .map(|(r, &m)| CarStatus {
+                car: r.car,
+                laps: r.laps,
+                lap_times: r.lap_times,
+                collisions: r.collisions,
+                position: r.position,
+                progress: r.progress,
+                finished: r.finished,
+                retired: r.retired,
+                missed_deadlines: m,
+                rejected_commands: r.rejected_commands,
+            })
+            .collect(),
+    }
+}
+
+/// The results table `paddock race` prints.
+pub fn print_table(r: &wire::json::RaceResults) {
+    println!(
+        "{} laps of {} ({}), {:.2} s of sim time",
+        r.laps, r.track, r.mode, r.sim_time
+    );
+    println!(
+        "{:<4} {:<10} {:<9} {:>5} {:>10} {:>9} {:>10} {:>8} {:>8}",
+        "pos", "car", "agent", "laps", "total s", "best lap", "collisions", "missed", "rejected"
+    );
+    let mut cars: Vec<&CarResult> = r.cars.iter().collect();
+    cars.sort_by_key(|c| c.position);
+    for c in cars {
+        let best = c.lap_times.iter().copied().reduce(f64::min);
+        let state = if c.finished {
+            ""
+        } else if c.retired {
+            " (retired)"
+        } else {
+            " (running)"
+        };
+        println!(
+            "{:<4} {:<10} {:<9} {:>5} {:>10.2} {:>9} {:>10} {:>8} {:>8}{state}",
+            c.position,
+            c.car,
+            c.agent,
+            c.laps_completed,
+            c.total_time,
+            best.map(|b| format!("{b:.2}"))
+                .unwrap_or_else(|| "-".into()),
+            c.collisions,
+            c.missed_deadlines,
+            c.rejected_commands,
+        );
+    }
+}

@@ -1,0 +1,367 @@
+//! `paddock sim ...`, `paddock track ...`, `paddock bench ...`.
+
+use crate::agent_cmd::PolicyArgs;
+use crate::common::{choice, exe, run_dir};
+use anyhow::{bail, Context, Result};
+use arena::{Integrator, Lidar, LidarConfig, OccupancyMap, State, Vehicle, VehicleParams};
+use clap::Args;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+
+#[derive(Args)]
+pub struct ScanArgs {
+    /// Map yaml (or a centerline csv, or a built-in track name).
+    #[arg(long)]
+    map: String,
+    /// Sensor pose X,Y,YAW.
+    #[arg(
+        long,
+        allow_hyphen_values = true,
+        conflicts_with = "poses",
+        required_unless_present = "poses"
+    )]
+    pose: Option<String>,
+    /// JSON file with an array of [x, y, yaw] poses.
+    #[arg(long)]
+    poses: Option<PathBuf>,
+    #[arg(long, default_value_t = 1080)]
+    beams: usize,
+    #[arg(long, default_value_t = 4.7)]
+    fov: f64,
+    #[arg(long, default_value_t = 30.0)]
+    max_range: f64,
+    #[arg(long, default_value_t = 0.0)]
+    noise_std: f64,
+    /// Seed of the range noise.
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+}
+
+fn load_map(spec: &str) -> Result<OccupancyMap> {
+    let p = Path::new(spec);
+    let is_yaml = p.extension().is_some_and(|e| e == "yaml" || e == "yml");
+    if is_yaml && p.exists() {
+        Ok(OccupancyMap::load(p)?)
+    } else {
+        Ok(arena::resolve_track(spec)?.map)
+    }
+}
+
+fn parse_pose(s: &str) -> Result<[f64; 3]> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| {
+            x.trim()
+                .parse::<f64>()
+                .with_context(|| format!("--pose {s:?}: {x:?} is not a number"))
+        })
+        .collect::<Result<_>>()?;
+    match v.as_slice() {
+        [x, y, yaw] if v.iter().all(|a| a.is_finite()) => Ok([*x, *y, *yaw]),
+        _ => bail!("--pose {s:?}: expected X,Y,YAW"),
+    }
+}
+
+pub fn scan(a: ScanArgs) -> Result<()> {
+    let positive = |x: f64| x.is_finite() && x > 0.0;
+    let valid = a.beams > 0
+        && positive(a.fov)
+        && positive(a.max_range)
+        && a.noise_std.is_finite()
+        && a.noise_std >= 0.0;
+    if !valid {
+        bail!("--beams, --fov and --max-range must be > 0 and --noise-std >= 0");
+    }
+    let map = load_map(&a.map)?;
+    let lidar = Lidar::new(LidarConfig {
+        beams: a.beams,
+        fov: a.fov,
+        max_range: a.max_range,
+        noise_std: a.noise_std,
+        mount_offset: 0.0,
+    });
+    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(a.seed);
+    let mut out = Vec::new();
+    let mut scan_one = |pose: [f64; 3]| {
+        lidar.scan(&map, pose, &[], &mut rng, &mut out);
+        out.clone()
+    };
+    let stdout = std::io::stdout();
+    let mut w = std::io::BufWriter::new(stdout.lock());
+    if let Some(file) = a.poses {
+        let text = std::fs::read_to_string(&file)
+            .with_context(|| format!("{}: cannot read", file.display()))?;
+        let poses: Vec<[f64; 3]> = serde_json::from_str(&text)
+            .with_context(|| format!("{}: expected a JSON array of [x, y, yaw]", file.display()))?;
+        let scans: Vec<Vec<f32>> = poses.into_iter().map(&mut scan_one).collect();
+        serde_json::to_writer(&mut w, &serde_json::json!({ "scans": scans }))?;
+    } else {
+        let pose = parse_pose(a.pose.as_deref().unwrap_or_default())?;
+        serde_json::to_writer(&mut w, &serde_json::json!({ "ranges": scan_one(pose) }))?;
+    }
+    writeln!(w)?;
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct RolloutArgs {
+    /// CSV with one `steer,speed` row per step, no header.
+    #[arg(long)]
+    commands: PathBuf,
+    #[arg(long, default_value = "rk4", value_parser = choice::<Integrator>())]
+    integrator: Integrator,
+    #[arg(long, default_value_t = 0.01)]
+    dt: f64,
+}
+
+/// One `steer,speed` row.
+fn command_row(file: &Path, i: usize, line: &str) -> Result<(f64, f64)> {
+    let v: Vec<f64> = line
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| {
+            anyhow::anyhow!(
+                "{}: line {}: expected steer,speed numbers, got {line:?}",
+                file.display(),
+                i + 1
+            )
+        })?;
+    match v[..] {
+        [steer, speed] => Ok((steer, speed)),
+        _ => bail!(
+            "{}: line {}: expected 2 columns steer,speed, got {}",
+            file.display(),
+            i + 1,
+            v.len()
+        ),
+    }
+}
+
+pub fn rollout(a: RolloutArgs) -> Result<()> {
+    if !(a.dt.is_finite() && a.dt > 0.0) {
+        bail!("--dt must be > 0");
+    }
+    let text = std::fs::read_to_string(&a.commands)
+        .with_context(|| format!("{}: cannot read", a.commands.display()))?;
+    let mut car = Vehicle::new(VehicleParams::default(), State::default());
+    let stdout = std::io::stdout();
+    let mut w = std::io::BufWriter::new(stdout.lock());
+    writeln!(w, "x,y,steer,v,yaw,yaw_rate,slip")?;
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() {
+            continue;
+        }
+        let (steer, speed) = command_row(&a.commands, i, line)?;
+        car.step(steer, speed, a.dt, a.integrator);
+        let s = car.state;
+        writeln!(
+            w,
+            "{},{},{},{},{},{},{}",
+            s.x, s.y, s.steer, s.v, s.yaw, s.yaw_rate, s.slip
+        )?;
+    }
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct DemoArgs {
+    /// Built-in track name, map yaml, centerline csv or track folder.
+    #[arg(long, default_value = arena::builtin::DEFAULT_TRACK)]
+    track: String,
+    #[arg(long, default_value_t = 3)]
+    cars: usize,
+    #[arg(long, default_value_t = 3)]
+    laps: u32,
+    #[arg(long, default_value_t = 0)]
+    seed: u64,
+    /// Folder for results.json (default runs/<timestamp>/).
+    #[arg(long)]
+    out: Option<PathBuf>,
+}
+
+pub fn demo(a: DemoArgs) -> Result<()> {
+    let started = std::time::Instant::now();
+    let (race, results) =
+        race::demo::demo_race(&a.track, a.cars, a.laps, a.seed, |car, lap, t, time| {
+            eprintln!("{time:>8.2} s  {car} lap {lap}: {t:.2} s");
+        })?;
+    let wall = started.elapsed().as_secs_f64();
+    println!(
+        "track {} ({:.1} m), {} laps, {:.1} s sim in {:.2} s wall ({:.0}x real time)",
+        results.track,
+        race.track().centerline.length(),
+        a.laps,
+        race.time(),
+        wall,
+        race.time() / wall
+    );
+    race::results::print_table(&results);
+    let out = a.out.unwrap_or_else(|| run_dir(""));
+    std::fs::create_dir_all(&out).with_context(|| format!("{}: cannot create", out.display()))?;
+    results.save(&out.join("results.json"))?;
+    println!("results: {}", out.join("results.json").display());
+    Ok(())
+}
+
+#[derive(Args)]
+pub struct GenerateArgs {
+    #[arg(long)]
+    seed: u64,
+    /// Approximate centerline length in metres.
+    #[arg(long)]
+    length: f64,
+    /// Output folder; the files are named after it (DIR/NAME_map.yaml, ...).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn generate(a: GenerateArgs) -> Result<()> {
+    let name = a
+        .out
+        .file_name()
+        .and_then(|s| s.to_str())
+        .unwrap_or("track")
+        .to_string();
+    let (track, stats) =
+        arena::generate::generate(&name, a.seed, a.length).map_err(anyhow::Error::msg)?;
+    arena::generate::write_track(&track, &a.out)?;
+    println!(
+        "{}",
+        serde_json::json!({
+            "out": a.out, "name": name, "seed": a.seed, "length_m": stats.length,
+            "longest_straight_m": stats.longest_straight, "max_turn_in_16m_deg": stats.max_turn_in_16m_deg,
+            "min_radius_m": stats.min_radius, "attempts": stats.attempts,
+        })
+    );
+    Ok(())
+}
+
+pub fn list_tracks() {
+    for t in arena::builtin::TRACKS {
+        let default = if t.name == arena::builtin::DEFAULT_TRACK {
+            " (default)"
+        } else {
+            ""
+        };
+        println!("{}{default}", t.name);
+    }
+}
+
+#[derive(Args)]
+pub struct SimBenchArgs {
+    /// Built-in track name, map yaml, centerline csv or track folder.
+    #[arg(long)]
+    track: String,
+    #[arg(long, default_value_t = 1)]
+    cars: usize,
+    #[arg(long, default_value_t = 10000)]
+    steps: usize,
+    #[arg(long, default_value_t = 1080)]
+    beams: usize,
+}
+
+#[derive(Args)]
+pub struct LoopBenchArgs {
+    /// FTG agent processes (one car each).
+    #[arg(long, default_value_t = 1)]
+    agents: usize,
+    /// Lockstep ticks to run.
+    #[arg(long, default_value_t = 3000)]
+    ticks: u64,
+    /// Built-in track name, map yaml, centerline csv or track folder.
+    #[arg(long, default_value = arena::builtin::DEFAULT_TRACK)]
+    track: String,
+    /// Also write race.mcap (off: the loop alone is timed).
+    #[arg(long)]
+    log: bool,
+    /// Also run the loop with every agent recording to a `paddock trainer`
+    /// process that trains online, after a reference run without; prints
+    /// both and their ratios.
+    #[arg(long)]
+    record: bool,
+}
+
+#[derive(Args)]
+pub struct PolicyBenchArgs {
+    /// ftg, pinp, attnp or resmlp.
+    #[arg(long, value_parser = choice::<agents::Kind>())]
+    kind: agents::Kind,
+    /// --weights default: a freshly initialised model of the published size.
+    #[command(flatten)]
+    policy: PolicyArgs,
+    #[arg(long, default_value_t = 2000)]
+    ticks: usize,
+    /// Track the simulated scans come from (FTG drives it).
+    #[arg(long, default_value = arena::builtin::DEFAULT_TRACK)]
+    track: String,
+}
+
+#[derive(Args)]
+pub struct IngestBenchArgs {
+    /// Samples to send in all.
+    #[arg(long, default_value_t = 200_000)]
+    samples: u64,
+    /// Distance bins per sample.
+    #[arg(long, default_value_t = 256)]
+    bins: u32,
+    /// Streams sending at once.
+    #[arg(long, default_value_t = 4)]
+    streams: usize,
+    /// Samples per batch.
+    #[arg(long, default_value_t = 50)]
+    batch: usize,
+    /// Train online while ingesting (default: collection only).
+    #[arg(long)]
+    train: bool,
+}
+
+fn print<T: serde::Serialize>(v: &T) -> Result<()> {
+    println!("{}", serde_json::to_string(v)?);
+    Ok(())
+}
+
+pub fn bench_sim(a: SimBenchArgs) -> Result<()> {
+    print(&race::bench::sim::run(&a.track, a.cars, a.steps, a.beams)?)
+}
+
+pub fn bench_loop(a: LoopBenchArgs) -> Result<()> {
+    let o = race::bench::lockstep::LoopOptions {
+        exe: exe()?,
+        agents: a.agents,
+        ticks: a.ticks,
+        track: a.track,
+        log: a.log,
+    };
+    if a.record {
+        print(&race::bench::lockstep::run_recording(&o)?)
+    } else {
+        print(&race::bench::lockstep::run(&o, None)?)
+    }
+}
+
+pub fn bench_policy(a: PolicyBenchArgs) -> Result<()> {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+    print(&race::bench::policy::run(
+        a.kind,
+        a.policy.params()?,
+        a.ticks,
+        &a.track,
+    )?)
+}
+
+pub fn bench_ingest(a: IngestBenchArgs) -> Result<()> {
+    print(&race::bench::ingest::run(
+        &race::bench::ingest::IngestOptions {
+            exe: exe()?,
+            samples: a.samples,
+            bins: a.bins,
+            streams: a.streams,
+            batch: a.batch,
+            train: a.train,
+        },
+    )?)
+}

@@ -1,0 +1,133 @@
+//! What Paddock's tests share.
+//!
+//! - [`shared`]: a file of `../shared` beside the project. Outside CI a test
+//!   whose data is missing skips with a message naming the file; under CI
+//!   (`CI` set) it fails with that message, so a parity test can never pass
+//!   by not running.
+//! - [`python`], [`chromium`]: the same rule for the tools `.ci/run` installs.
+//! - [`tmpdir`], [`serial`], [`wait`], [`paddock`]: temp folders removed on
+//!   drop, one-at-a-time sections for tests that race processes on 2 cores,
+//!   a child with a time limit, the `paddock` binary.
+
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Output};
+use std::time::{Duration, Instant};
+
+/// The workspace root.
+pub fn root() -> PathBuf {
+    Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
+}
+
+/// Whether the tests run under CI.
+pub fn under_ci() -> bool {
+    std::env::var_os("CI").is_some()
+}
+
+/// Fails under CI; outside CI says the test skips. The same message.
+pub fn missing<T>(what: &str) -> Option<T> {
+    assert!(!under_ci(), "CI: {what}");
+    eprintln!("SKIP: {what}");
+    None
+}
+
+/// `../shared/<rel>` beside the project, if it is there (see the module doc).
+pub fn shared(rel: &str) -> Option<PathBuf> {
+    let p = root().join("../shared").join(rel);
+    if p.exists() {
+        return Some(p.canonicalize().unwrap_or(p));
+    }
+    missing(&format!(
+        "{} is missing (../shared must sit beside the project)",
+        Path::new("../shared").join(rel).display()
+    ))
+}
+
+/// `python3` if it imports `modules` (see the module doc).
+pub fn python(modules: &[&str]) -> Option<&'static str> {
+    let ok = Command::new("python3")
+        .arg("-c")
+        .arg(format!("import {}", modules.join(", ")))
+        .output()
+        .is_ok_and(|o| o.status.success());
+    if ok {
+        return Some("python3");
+    }
+    missing(&format!(
+        "python3 cannot import {modules:?} (pip install eclipse-zenoh numpy mcap mcap-ros2-support rosbags; .ci/run does)"
+    ))
+}
+
+/// Debian's Chromium, if installed (see the module doc).
+pub fn chromium() -> Option<&'static str> {
+    for c in ["/usr/bin/chromium", "/usr/bin/chromium-browser"] {
+        if Path::new(c).exists() {
+            return Some(c);
+        }
+    }
+    missing("chromium is not installed (apt-get install chromium; .ci/run does)")
+}
+
+/// A fresh temporary folder, removed when dropped.
+pub fn tmpdir(name: &str) -> tempfile::TempDir {
+    tempfile::Builder::new()
+        .prefix(&format!("paddock-{name}-"))
+        .tempdir()
+        .expect("a temporary folder")
+}
+
+/// Holds a lock so that tests racing real processes run one at a time: on
+/// a 2-core machine several arenas with their agents at once could miss
+/// lockstep deadlines. One lock per test binary.
+pub fn serial() -> std::sync::MutexGuard<'static, ()> {
+    static LOCK: std::sync::Mutex<()> = std::sync::Mutex::new(());
+    LOCK.lock().unwrap_or_else(|e| e.into_inner())
+}
+
+/// Waits for a child, killing it and failing past `limit`.
+pub fn wait(mut child: Child, limit: Duration) -> Output {
+    let start = Instant::now();
+    while child.try_wait().expect("try_wait").is_none() {
+        if start.elapsed() > limit {
+            let _ = child.kill();
+            let o = child.wait_with_output().expect("output");
+            panic!(
+                "process did not end within {limit:?}; stderr:\n{}",
+                String::from_utf8_lossy(&o.stderr)
+            );
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    child.wait_with_output().expect("output")
+}
+
+/// The `paddock` binary that cargo built for this test run (the root
+/// package's integration tests have it next to their own binary).
+pub fn paddock() -> PathBuf {
+    let exe = std::env::current_exe().expect("the test binary");
+    let dir = exe
+        .parent()
+        .and_then(Path::parent)
+        .expect("target/<profile>");
+    dir.join(format!("paddock{}", std::env::consts::EXE_SUFFIX))
+}
+
+/// A loopback TCP port nobody listens on now.
+pub fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .expect("a free port")
+        .port()
+}
+
+/// `paddock ARGS`: (success, stdout, stderr).
+pub fn run(args: &[&str]) -> (bool, String, String) {
+    let o = Command::new(paddock())
+        .args(args)
+        .output()
+        .expect("paddock");
+    (
+        o.status.success(),
+        String::from_utf8_lossy(&o.stdout).into_owned(),
+        String::from_utf8_lossy(&o.stderr).into_owned(),
+    )
+}

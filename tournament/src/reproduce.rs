@@ -1,0 +1,388 @@
+//! `paddock reproduce [--out DIR] [--quick]`: the paper end to end on
+//! built-in defaults.
+//!
+//! 1. FTG drives the built-in training tracks (`paddock collect`);
+//! 2. AttNP, PI-AttNP and Res-MLP train on that data (`paddock train`,
+//!    2000 steps, batch 100, Adam 1e-3), two at a time;
+//! 3. a tournament on `paddock_grand`, which none of them trained on: time
+//!    trials of FTG, PI-AttNP, PI-AttNP+CBF, AttNP and Res-MLP (5 laps each),
+//!    the paper's published weights too when `../shared` has them, and a
+//!    head-to-head field of the five;
+//! 4. the report, with the paper's tables beside ours.
+//!
+//! The PI-AttNP trains with the `ftg` control prior, the one the published
+//! training code feeds its decoder (see docs/learned.md). `--quick` runs
+//! the same pipeline with fewer steps and laps.
+
+use crate::config::{Entrant, EntrantAgent, Format, HeadToHead, TimeTrial, TournamentConfig};
+use crate::runner::{run_races, RunOptions};
+use crate::summary::{ComputeRow, PaperTables, Provenance, RacingRow, Summary, TrainingRow};
+use agents::models::{ControlPrior, ModelKind};
+use anyhow::{Context, Result};
+use race::collect::{collect, CollectConfig};
+use std::path::{Path, PathBuf};
+use std::time::Instant;
+use trainer::offline::{Summary as TrainSummary, TrainConfig};
+
+pub const TRAIN_TRACKS: [&str; 3] = ["paddock_ring", "paddock_esses", "paddock_hairpins"];
+pub const TEST_TRACK: &str = "paddock_grand";
+
+#[derive(Debug, Clone)]
+pub struct ReproduceOptions {
+    /// The `paddock` binary (races).
+    pub exe: PathBuf,
+    pub out: PathBuf,
+    /// The same pipeline, smaller: 200 training steps, 1-lap races.
+    pub quick: bool,
+    pub jobs: usize,
+    pub quiet: bool,
+}
+
+/// The pipeline's sizes.
+struct Plan {
+    collect_laps: u32,
+    steps: usize,
+    tt_laps: u32,
+    h2h_laps: u32,
+    rounds: usize,
+}
+
+impl Plan {
+    fn new(quick: bool) -> Self {
+        if quick {
+            Self {
+                collect_laps: 1,
+                steps: 200,
+                tt_laps: 1,
+                h2h_laps: 1,
+                rounds: 1,
+            }
+        } else {
+            Self {
+                collect_laps: 2,
+                steps: 2000,
+                tt_laps: 5,
+                h2h_laps: 2,
+                rounds: 5,
+            }
+        }
+    }
+}
+
+/// The models, each with the control prior it trains with.
+const MODELS: [(ModelKind, ControlPrior); 3] = [
+    (ModelKind::Pinp, ControlPrior::Ftg),
+    (ModelKind::Attnp, ControlPrior::MaxGapAngle),
+    (ModelKind::Resmlp, ControlPrior::MaxGapAngle),
+];
+
+/// The published weights, when `../shared/reference/weights` is beside us.
+fn published_weights() -> Option<PathBuf> {
+    let candidates = [
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../shared/reference/weights"),
+        PathBuf::from("../shared/reference/weights"),
+    ];
+    candidates
+        .into_iter()
+        .find(|p| p.join("pinp_model_weights.pth").exists())
+        .and_then(|p| p.canonicalize().ok())
+}
+
+fn params(pairs: &[(&str, &Path)], cbf: bool) -> toml::Table {
+    let mut t: toml::Table = pairs
+        .iter()
+        .map(|(k, p)| (k.to_string(), toml::Value::String(p.display().to_string())))
+        .collect();
+    if cbf {
+        t.insert("cbf".into(), toml::Value::Boolean(true));
+    }
+    t
+}
+
+/// Trains the three models, as many at a time as `jobs` (up to 3).
+fn train_models(out: &Path, data: &Path, steps: usize, jobs: usize) -> Result<Vec<TrainSummary>> {
+    if std::env::var_os("RAYON_NUM_THREADS").is_none() {
+        std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+    let configs: Vec<TrainConfig> = MODELS
+        .iter()
+        .map(|&(m, prior)| TrainConfig {
+            steps,
+            control_prior: prior,
+            ..TrainConfig::new(
+                m,
+                vec![data.to_path_buf()],
+                out.join("models").join(m.name()),
+            )
+        })
+        .collect();
+    let mut done = Vec::new();
+    for chunk in configs.chunks(jobs.clamp(1, 3)) {
+        let results: Vec<Result<TrainSummary>> = std::thread::scope(|sc| {
+            let hs: Vec<_> = chunk
+                .iter()
+                .map(|c| {
+                    sc.spawn(move || trainer::offline::run(c, &indicatif::ProgressBar::hidden()))
+                })
+                .collect();
+            hs.into_iter()
+                .map(|h| {
+                    h.join()
+                        .unwrap_or_else(|_| Err(anyhow::anyhow!("training panicked")))
+                })
+                .collect()
+        });
+        for (c, r) in chunk.iter().zip(results) {
+            done.push(r.with_context(|| format!("training {}", c.model))?);
+        }
+    }
+    Ok(done)
+}
+
+/// The five controllers of the paper, then the published weights.
+fn entrants(out: &Path) -> (Vec<Entrant>, usize) {
+    let w = |m: &str| out.join("models").join(m).join("weights.safetensors");
+    let trained = |name: &str, agent, m: &str, cbf: bool| Entrant {
+        training: Some(out.join("models").join(m)),
+        ..Entrant::new(name, agent, params(&[("weights", &w(m))], cbf))
+    };
+    let mut es = vec![
+        Entrant::new("FTG", EntrantAgent::Ftg, Default::default()),
+        trained("PI-AttNP", EntrantAgent::Pinp, "pinp", false),
+        trained("PI-AttNP+CBF", EntrantAgent::Pinp, "pinp", true),
+        trained("AttNP", EntrantAgent::Attnp, "attnp", false),
+        trained("Res-MLP", EntrantAgent::Resmlp, "resmlp", false),
+    ];
+    let paper = es.len();
+    if let Some(pw) = published_weights() {
+        let prior = pw.join("np_prior_weights.pth");
+        let pinp = pw.join("pinp_model_weights.pth");
+        es.extend([
+            Entrant::new(
+                "PI-AttNP+CBF (published)",
+                EntrantAgent::Pinp,
+                params(&[("weights", &pinp), ("prior_weights", &prior)], true),
+            ),
+            Entrant::new(
+                "AttNP (published)",
+                EntrantAgent::Attnp,
+                params(&[("weights", &pw.join("attnp_model_weights.pth"))], false),
+            ),
+            Entrant::new(
+                "Res-MLP (published)",
+                EntrantAgent::Resmlp,
+                params(&[("weights", &pw.join("mlp_model_weights.pth"))], false),
+            ),
+        ]);
+    }
+    (es, paper)
+}
+
+/// Time trials of every entrant, then a head-to-head field of the paper's
+/// five; the summary of both.
+fn race_all(o: &ReproduceOptions, plan: &Plan, say: &dyn Fn(&str)) -> Result<Summary> {
+    let (entrants, paper_entrants) = entrants(&o.out);
+    let cfg = TournamentConfig {
+        name: if o.quick {
+            "reproduce-quick"
+        } else {
+            "reproduce"
+        }
+        .into(),
+        seed: 0,
+        tracks: vec![TEST_TRACK.into()],
+        entrants,
+        time_trial: Some(TimeTrial { laps: plan.tt_laps }),
+        head_to_head: None,
+        time_limit: 200.0 * plan.tt_laps as f64,
+        noise_std: None,
+        start_timeout_s: 30.0,
+    };
+    cfg.validate()?;
+    if cfg.entrants.len() > paper_entrants {
+        say("the paper's published weights are here: they race too");
+    }
+    say(&format!(
+        "time trials: {} entrants, {} laps of {TEST_TRACK}",
+        cfg.entrants.len(),
+        plan.tt_laps
+    ));
+    // Races land in out/races/, where the report reads the logs.
+    let run = RunOptions {
+        exe: o.exe.clone(),
+        out: o.out.clone(),
+        jobs: o.jobs,
+        quiet: o.quiet,
+    };
+    let (mut races, mut rows) = run_races(&cfg, &run);
+    let h2h = TournamentConfig {
+        entrants: cfg.entrants[..paper_entrants].to_vec(),
+        time_trial: None,
+        head_to_head: Some(HeadToHead {
+            laps: plan.h2h_laps,
+            format: Format::Field,
+            rounds: plan.rounds,
+        }),
+        time_limit: 200.0 * plan.h2h_laps as f64,
+        ..cfg.clone()
+    };
+    say(&format!(
+        "head-to-head: a field of {paper_entrants}, {} round(s) of {} lap(s)",
+        plan.rounds, plan.h2h_laps
+    ));
+    let (r2, rows2) = run_races(&h2h, &run);
+    races.extend(r2);
+    rows.extend(rows2);
+    let full = TournamentConfig {
+        head_to_head: h2h.head_to_head.clone(),
+        ..cfg
+    };
+    Ok(crate::summary::summarise(&full, &races, &rows))
+}
+
+pub fn run(o: &ReproduceOptions) -> Result<Summary> {
+    let started = Instant::now();
+    std::fs::create_dir_all(&o.out)
+        .with_context(|| format!("{}: cannot create", o.out.display()))?;
+    let o = &ReproduceOptions {
+        out: o.out.canonicalize()?,
+        ..o.clone()
+    };
+    let plan = Plan::new(o.quick);
+    let say = |m: &str| {
+        if !o.quiet {
+            eprintln!("[{:>6.1} s] {m}", started.elapsed().as_secs_f64());
+        }
+    };
+    say(&format!(
+        "collecting FTG data on {}",
+        TRAIN_TRACKS.join(", ")
+    ));
+    let data = o.out.join("data");
+    let collected = collect(
+        &CollectConfig {
+            tracks: TRAIN_TRACKS.iter().map(|s| s.to_string()).collect(),
+            laps: plan.collect_laps,
+            out: data.clone(),
+            cars: 1,
+            seed: 0,
+            time_limit: 600.0,
+        },
+        true,
+    )?;
+    say(&format!(
+        "training PI-AttNP, AttNP and Res-MLP, {} steps each",
+        plan.steps
+    ));
+    let trained = train_models(&o.out, &data, plan.steps, o.jobs)?;
+    if !o.quiet {
+        trainer::offline::print_summary(&trained);
+    }
+    let mut summary = race_all(o, &plan, &say)?;
+    summary.paper = Some(paper_tables(&summary, &trained)?);
+    summary.training = trained;
+    summary.collected = collected;
+    summary.provenance = Provenance::here(
+        &describe(o.quick, &plan),
+        0,
+        started.elapsed().as_secs_f64(),
+        o.jobs,
+    );
+    crate::report::write(&summary, &o.out)?;
+    say(&format!("done in {:.0} s", started.elapsed().as_secs_f64()));
+    Ok(summary)
+}
+
+fn describe(quick: bool, p: &Plan) -> String {
+    format!(
+        "paddock reproduce{}\ncollect: {} laps on {}\ntrain: {} steps, batch 100, Adam 1e-3, seed 0; PI-AttNP control prior ftg\ntime trials: {} laps of {TEST_TRACK}\nhead-to-head: field, {} round(s), {} lap(s)\n",
+        if quick { " --quick" } else { "" },
+        p.collect_laps,
+        TRAIN_TRACKS.join(", "),
+        p.steps,
+        p.tt_laps,
+        p.rounds,
+        p.h2h_laps
+    )
+}
+
+/// The paper's three tables with our figures beside them.
+fn paper_tables(summary: &Summary, trained: &[TrainSummary]) -> Result<PaperTables> {
+    let tt = |n: &str| {
+        summary
+            .entrant(n)
+            .map(|e| e.time_trial.clone())
+            .unwrap_or_default()
+    };
+    let obs = race::bench::policy::simulated_observations(
+        race::config::RaceConfig::default().track.as_str(),
+        2000,
+    )?;
+    let (cbf_us, _) = race::bench::policy::cbf_alone(&obs, agents::cbf::CbfSolver::ClosedForm);
+    let mut compute: Vec<ComputeRow> = [("PI-AttNP", 3.414), ("AttNP", 3.219), ("Res-MLP", 3.107)]
+        .iter()
+        .map(|&(n, ms)| ComputeRow {
+            name: n.into(),
+            paper_ms: ms,
+            ours_us_p50: tt(n).compute_us_p50,
+            ours_us_p99: tt(n).compute_us_p99,
+        })
+        .collect();
+    compute.push(ComputeRow {
+        name: "CBF (closed form)".into(),
+        paper_ms: 0.096,
+        ours_us_p50: Some(cbf_us),
+        ours_us_p99: None,
+    });
+    let training = [
+        ("PI-AttNP", ModelKind::Pinp, 0.00032, -2.6600),
+        ("AttNP", ModelKind::Attnp, 0.02005, -1.06039),
+        ("Res-MLP", ModelKind::Resmlp, 0.01719, -2.15674),
+    ]
+    .iter()
+    .map(|&(n, k, mae, nll)| {
+        let s = trained.iter().find(|s| s.model == k.name());
+        TrainingRow {
+            name: n.into(),
+            paper_mae: mae,
+            paper_nll: nll,
+            ours_mae: s.map(|s| s.lowest_train_mae),
+            ours_nll: s.map(|s| s.lowest_train_nll),
+            ours_val_mae: s.map(|s| s.final_val_mae),
+        }
+    })
+    .collect();
+    let racing = PAPER_RACING
+        .iter()
+        .map(|&(n, ttf, collisions, rate)| {
+            let m = tt(n);
+            RacingRow {
+                name: n.into(),
+                track: TEST_TRACK.into(),
+                paper_ttf: ttf,
+                paper_collisions: collisions,
+                paper_steer_rate: rate,
+                ours_lap: m.lap_time_mean_s,
+                ours_collisions: m.collisions_per_run,
+                ours_steer_rate: m.steer_rate_abs_of_mean_rad_s,
+                ours_steer_rate_abs: m.steer_rate_mean_of_abs_rad_s,
+                ours_completion: m.completion_rate,
+            }
+        })
+        .collect();
+    Ok(PaperTables {
+        compute,
+        training,
+        racing,
+    })
+}
+
+/// The paper's racing table: controller, TTF (s), collisions per run,
+/// |mean dδ/dt| (rad/s).
+pub const PAPER_RACING: [(&str, f64, f64, f64); 5] = [
+    ("FTG", 40.3, 0.4, 0.010288),
+    ("PI-AttNP", 40.4, 0.4, 0.004262),
+    ("PI-AttNP+CBF", 40.6, 0.2, 0.009561),
+    ("AttNP", 40.1, 0.8, 0.005566),
+    ("Res-MLP", 39.5, 1.2, 0.016821),
+];

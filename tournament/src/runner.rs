@@ -1,0 +1,335 @@
+//! Runs a tournament's races: each a real `paddock race` process (arena and
+//! agent processes over Zenoh on loopback) plus any command entrants, up to
+//! `jobs` at once; each race's outcome as one [`Row`] per entrant. An
+//! entrant that crashes, never joins or whose race fails gets a DNF row with
+//! the reason, and the tournament goes on.
+
+use crate::config::{EntrantAgent, TournamentConfig};
+use crate::schedule::{schedule, Event, Scheduled};
+use anyhow::{bail, Context, Result};
+use race::{CarConfig, RaceConfig};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Child, Command, Stdio};
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+use wire::json::{CarResult, RaceResults};
+
+/// How the races run.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// The `paddock` binary.
+    pub exe: PathBuf,
+    /// Races land in `out/races/<race>/`.
+    pub out: PathBuf,
+    /// Races at once.
+    pub jobs: usize,
+    pub quiet: bool,
+}
+
+/// One entrant's row of one race.
+#[derive(Debug, Clone, Serialize, Deserialize, Default, PartialEq)]
+#[serde(default)]
+pub struct Row {
+    pub race: String,
+    pub event: Event,
+    pub track: String,
+    pub entrant: String,
+    pub grid: usize,
+    pub laps: u32,
+    pub laps_completed: u32,
+    pub lap_times: Vec<f64>,
+    pub finished: bool,
+    pub dnf: bool,
+    pub dnf_reason: Option<String>,
+    pub position: usize,
+    pub collisions: u32,
+    pub car_contacts: u32,
+    pub overtakes: u32,
+    pub abs_mean_steer_rate: f64,
+    pub mean_abs_steer_rate: f64,
+    pub missed_deadlines: u64,
+    pub cbf_changed: Option<u64>,
+    pub compute_us_p50: Option<f64>,
+    pub compute_us_p99: Option<f64>,
+}
+
+impl Row {
+    /// What the car's results say.
+    fn fill(&mut self, x: &CarResult, cars: usize) {
+        self.laps_completed = x.laps_completed;
+        self.lap_times = x.lap_times.clone();
+        self.finished = x.finished;
+        self.dnf = !x.finished;
+        if self.dnf {
+            self.dnf_reason = Some(if x.laps_completed == 0 && x.progress_m < 1.0 {
+                "never drove (crashed or never joined)".into()
+            } else {
+                "did not finish".into()
+            });
+        }
+        self.position = if x.position == 0 { cars } else { x.position };
+        self.collisions = x.collisions;
+        self.car_contacts = x.car_contacts;
+        self.overtakes = x.overtakes;
+        self.abs_mean_steer_rate = x.abs_mean_steer_rate;
+        self.mean_abs_steer_rate = x.mean_abs_steer_rate;
+        self.missed_deadlines = x.missed_deadlines;
+        if let Some(st) = &x.agent_stats {
+            self.compute_us_p50 = Some(st.policy_us_p50);
+            self.compute_us_p99 = Some(st.policy_us_p99);
+            self.cbf_changed = st.policy.cbf_changed;
+        }
+    }
+}
+
+/// The race config of one scheduled race.
+pub fn race_config(c: &TournamentConfig, s: &Scheduled) -> Result<RaceConfig> {
+    let mut rc = RaceConfig {
+        name: crate::config::car_name(&format!("{}-{}", c.name, s.name)),
+        track: s.track.clone(),
+        laps: s.laps,
+        time_limit: c.time_limit,
+        seed: c.seed,
+        start_timeout_s: c.start_timeout_s,
+        cars: s
+            .grid
+            .iter()
+            .map(|&e| {
+                let en = &c.entrants[e];
+                CarConfig {
+                    params: en.params.clone(),
+                    ..CarConfig::new(en.car(), en.agent.driver())
+                }
+            })
+            .collect(),
+        ..RaceConfig::default()
+    };
+    if let Some(n) = c.noise_std {
+        rc.lidar.noise_std = n;
+    }
+    rc.validate()?;
+    Ok(rc)
+}
+
+/// Starts each command entrant of the race.
+fn start_commands(
+    c: &TournamentConfig,
+    s: &Scheduled,
+    rc: &RaceConfig,
+    endpoint: &str,
+    dir: &Path,
+) -> Result<Vec<Child>> {
+    let mut out = Vec::new();
+    for en in s.grid.iter().map(|&e| &c.entrants[e]) {
+        if en.agent != EntrantAgent::Command {
+            continue;
+        }
+        let args: Vec<String> = en
+            .command
+            .iter()
+            .map(|a| {
+                a.replace("{race}", &rc.name)
+                    .replace("{car}", &en.car())
+                    .replace("{endpoint}", endpoint)
+            })
+            .collect();
+        let elog = std::fs::File::create(dir.join(format!("{}.log", en.car())))?;
+        match Command::new(&args[0])
+            .args(&args[1..])
+            .stdout(Stdio::null())
+            .stderr(elog)
+            .spawn()
+        {
+            Ok(ch) => out.push(ch),
+            Err(e) => tracing::warn!("{}: cannot start {:?}: {e}", en.name, args[0]),
+        }
+    }
+    Ok(out)
+}
+
+/// Runs one race as `paddock race` (plus any command entrants); its
+/// results, or why it failed.
+pub fn run_race(c: &TournamentConfig, s: &Scheduled, o: &RunOptions) -> Result<RaceResults> {
+    let dir = o.out.join("races").join(&s.name);
+    std::fs::create_dir_all(&dir)?;
+    let rc = race_config(c, s)?;
+    let cfg_path = dir.join("race.toml");
+    std::fs::write(&cfg_path, toml::to_string(&rc)?)?;
+    let port = wire::session::free_port()?;
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let log = std::fs::File::create(dir.join("race.log"))?;
+    let mut race = Command::new(&o.exe)
+        .arg("race")
+        .arg(&cfg_path)
+        .args(["--quiet", "--port", &port.to_string(), "--out"])
+        .arg(&dir)
+        .stdout(Stdio::null())
+        .stderr(log)
+        .spawn()
+        .context("starting paddock race")?;
+    let externals = start_commands(c, s, &rc, &endpoint, &dir)?;
+    let limit = Duration::from_secs_f64(c.time_limit * 4.0 + c.start_timeout_s + 120.0);
+    let start = Instant::now();
+    let status = loop {
+        if let Some(st) = race.try_wait()? {
+            break st;
+        }
+        if start.elapsed() > limit {
+            let _ = race.kill();
+            bail!("the race did not end within {limit:?}");
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    for mut ch in externals {
+        let _ = ch.kill();
+        let _ = ch.wait();
+    }
+    if !status.success() {
+        let log = std::fs::read_to_string(dir.join("race.log")).unwrap_or_default();
+        let last = log
+            .lines()
+            .rev()
+            .find(|l| !l.trim().is_empty())
+            .unwrap_or("");
+        bail!("paddock race failed: {last}");
+    }
+    RaceResults::load(&dir.join("results.json"))
+}
+
+/// One row per entrant of a race's outcome.
+pub fn rows_of(c: &TournamentConfig, s: &Scheduled, res: &Result<RaceResults>) -> Vec<Row> {
+    s.grid
+        .iter()
+        .enumerate()
+        .map(|(g, &e)| {
+            let en = &c.entrants[e];
+            let mut row = Row {
+                race: s.name.clone(),
+                event: s.event,
+                track: s.track.clone(),
+                entrant: en.name.clone(),
+                grid: g + 1,
+                laps: s.laps,
+                position: s.grid.len(),
+                dnf: true,
+                ..Default::default()
+            };
+            match res {
+                Err(e) => row.dnf_reason = Some(format!("{e:#}")),
+                Ok(r) => match r.car(&en.car()) {
+                    Some(x) => row.fill(x, s.grid.len()),
+                    None => row.dnf_reason = Some("not in the results".into()),
+                },
+            }
+            row
+        })
+        .collect()
+}
+
+/// Runs every race of `races` on `jobs` workers; the rows in schedule order.
+pub fn run_schedule(c: &TournamentConfig, races: &[Scheduled], o: &RunOptions) -> Vec<Row> {
+    let bar = race::progress::bar(races.len() as u64, o.quiet, "races");
+    let next = Mutex::new(0usize);
+    let running: Mutex<BTreeMap<usize, String>> = Mutex::default();
+    let results: Mutex<Vec<Option<Vec<Row>>>> = Mutex::new(vec![None; races.len()]);
+    let lock = |m: &'_ Mutex<BTreeMap<usize, String>>| {
+        let r = m.lock().unwrap_or_else(|e| e.into_inner());
+        r.values().cloned().collect::<Vec<_>>().join(" ")
+    };
+    std::thread::scope(|sc| {
+        for _ in 0..o.jobs.max(1) {
+            sc.spawn(|| loop {
+                let i = {
+                    let mut n = next.lock().unwrap_or_else(|e| e.into_inner());
+                    *n += 1;
+                    *n - 1
+                };
+                let Some(s) = races.get(i) else { break };
+                running
+                    .lock()
+                    .unwrap_or_else(|e| e.into_inner())
+                    .insert(i, s.name.clone());
+                bar.set_message(lock(&running));
+                let res = run_race(c, s, o);
+                if let Err(e) = &res {
+                    bar.println(format!("{}: {e:#}", s.name));
+                }
+                results.lock().unwrap_or_else(|e| e.into_inner())[i] = Some(rows_of(c, s, &res));
+                running.lock().unwrap_or_else(|e| e.into_inner()).remove(&i);
+                bar.set_message(lock(&running));
+                bar.inc(1);
+            });
+        }
+    });
+    bar.finish_and_clear();
+    results
+        .into_inner()
+        .unwrap_or_else(|e| e.into_inner())
+        .into_iter()
+        .flatten()
+        .flatten()
+        .collect()
+}
+
+/// Schedules and runs a tournament's races.
+pub fn run_races(c: &TournamentConfig, o: &RunOptions) -> (Vec<Scheduled>, Vec<Row>) {
+    let races = schedule(c);
+    let rows = run_schedule(c, &races, o);
+    (races, rows)
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::config::{Entrant, TimeTrial};
+
+    #[test]
+    fn a_failed_race_gives_dnf_rows_with_the_reason_and_results_fill_rows() {
+        let c = TournamentConfig {
+            name: "t".into(),
+            seed: 0,
+            tracks: vec!["paddock_ring".into()],
+            entrants: vec![
+                Entrant::new("A car", EntrantAgent::Ftg, Default::default()),
+                Entrant::new("B", EntrantAgent::Ftg, Default::default()),
+            ],
+            time_trial: Some(TimeTrial { laps: 2 }),
+            head_to_head: None,
+            time_limit: 100.0,
+            noise_std: Some(0.01),
+            start_timeout_s: 5.0,
+        };
+        let s = Scheduled {
+            name: "h".into(),
+            event: Event::HeadToHead,
+            track: "paddock_ring".into(),
+            laps: 2,
+            grid: vec![1, 0],
+        };
+        let rc = race_config(&c, &s).unwrap();
+        assert_eq!(rc.cars[0].name, "B");
+        assert_eq!(rc.cars[1].name, "A_car");
+        assert_eq!(rc.lidar.noise_std, 0.01);
+        let rows = rows_of(&c, &s, &Err(anyhow::anyhow!("boom")));
+        assert!(rows
+            .iter()
+            .all(|r| r.dnf && r.dnf_reason.as_deref() == Some("boom")));
+        assert_eq!(rows[0].entrant, "B");
+        let results = RaceResults {
+            cars: vec![CarResult {
+                car: "A_car".into(),
+                finished: true,
+                position: 1,
+                laps_completed: 2,
+                lap_times: vec![10.0, 9.0],
+                ..Default::default()
+            }],
+            ..Default::default()
+        };
+        let rows = rows_of(&c, &s, &Ok(results));
+        assert_eq!(rows[0].dnf_reason.as_deref(), Some("not in the results"));
+        assert!(rows[1].finished && !rows[1].dnf && rows[1].position == 1 && rows[1].grid == 2);
+    }
+}

@@ -1,0 +1,455 @@
+//! The JSON every Paddock process writes and reads, one typed struct each:
+//!
+//! | struct | where | written by | read by |
+//! |---|---|---|---|
+//! | [`RaceStatus`] | `paddock/<race>/status`, `/status` in `race.mcap` | arena, 10 Hz | spectators, viewers |
+//! | [`RaceEvent`] | `paddock/<race>/events`, `/events` in `race.mcap` | arena | agents, reports, viewers |
+//! | [`RaceResults`] | `results.json` of a race | arena, `paddock sim race` | tournaments, benches, tests |
+//! | [`AgentStats`] | the last line an agent prints | agent | the race that started it |
+//! | [`Acks`] | `paddock/trainer/acks/<stream>` replies | trainer | recorders |
+//! | [`CheckpointInfo`] | `paddock/models/<name>` attachment and `/updated` | trainer | followers |
+//! | [`TrainerStatus`] | `paddock/trainer/status`, `DIR/status.json` | trainer | benches, tests, people |
+//!
+//! Floats that may be undefined (a mean of nothing) are written as `null`
+//! and read back as NaN ([`nan_as_null`]).
+
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::PathBuf;
+
+/// Serde for `f64` fields that may be NaN: non-finite values are written as
+/// `null` (JSON has no NaN) and `null` reads back as NaN.
+pub mod nan_as_null {
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &f64, s: S) -> Result<S::Ok, S::Error> {
+        if v.is_finite() {
+            s.serialize_f64(*v)
+        } else {
+            s.serialize_none()
+        }
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<f64, D::Error> {
+        Ok(Option::<f64>::deserialize(d)?.unwrap_or(f64::NAN))
+    }
+}
+
+/// One car in a [`RaceStatus`].
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct CarStatus {
+    pub car: String,
+    pub laps: u32,
+    pub lap_times: Vec<f64>,
+    pub collisions: u32,
+    pub position: usize,
+    /// Metres along the centerline since the start.
+    pub progress: f64,
+    pub finished: bool,
+    pub retired: bool,
+    pub missed_deadlines: u64,
+    pub rejected_commands: u32,
+}
+
+/// `paddock/<race>/status`, 10 Hz of wall time.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RaceStatus {
+    /// Sim seconds.
+    pub time: f64,
+    pub tick: u64,
+    pub real_time_factor: f64,
+    pub cars: Vec<CarStatus>,
+}
+
+/// One sample on `paddock/<race>/events`, tagged by `"event"`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "event", rename_all = "lowercase")]
+pub enum RaceEvent {
+    /// The race starts with the cars whose agents joined.
+    Start {
+        time: f64,
+        race: String,
+        track: String,
+        cars: Vec<String>,
+        mode: String,
+    },
+    Lap {
+        car: String,
+        lap: u32,
+        lap_time: f64,
+        time: f64,
+    },
+    /// `with` is `"wall"` or the other car's name.
+    Collision {
+        car: String,
+        with: String,
+        x: f64,
+        y: f64,
+        time: f64,
+    },
+    Finish {
+        car: String,
+        position: usize,
+        total_time: f64,
+        time: f64,
+    },
+    Retire {
+        car: String,
+        reason: String,
+        time: f64,
+    },
+    /// The race is over: `all cars done`, `time limit` or `stopped`.
+    End { time: f64, reason: String },
+}
+
+impl RaceEvent {
+    /// The car the event is about (None for start and end).
+    pub fn car(&self) -> Option<&str> {
+        match self {
+            Self::Lap { car, .. }
+            | Self::Collision { car, .. }
+            | Self::Finish { car, .. }
+            | Self::Retire { car, .. } => Some(car),
+            Self::Start { .. } | Self::End { .. } => None,
+        }
+    }
+}
+
+/// The loop's own figures in a race's results.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Timing {
+    pub ticks: u64,
+    pub ticks_per_second: f64,
+    pub real_time_factor: f64,
+    /// From a car's scan publish to its drive command's arrival (lockstep).
+    #[serde(with = "nan_as_null")]
+    pub round_trip_us_p50: f64,
+    #[serde(with = "nan_as_null")]
+    pub round_trip_us_p99: f64,
+}
+
+/// One car of a race's `results.json`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct CarResult {
+    pub car: String,
+    /// Who drove it: `ftg`, `pinp`, `attnp`, `resmlp`, `external`, `pursuit`.
+    pub agent: String,
+    pub finished: bool,
+    pub retired: bool,
+    pub position: usize,
+    pub laps_completed: u32,
+    pub lap_times: Vec<f64>,
+    /// Time to finish, or the sim time the car stopped racing.
+    pub total_time: f64,
+    pub collisions: u32,
+    /// Mean of |d steer / dt| of the commanded steering (rad/s).
+    pub mean_abs_steer_rate: f64,
+    /// |mean of the signed d steer / dt| (the paper's table figure, rad/s).
+    pub abs_mean_steer_rate: f64,
+    pub missed_deadlines: u64,
+    pub rejected_commands: u32,
+    /// Metres along the centerline from the start slot.
+    pub progress_m: f64,
+    pub overtakes: u32,
+    pub car_contacts: u32,
+    /// What the car's agent process reported, when the race started it.
+    pub agent_stats: Option<AgentStats>,
+}
+
+/// A race's `results.json`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct RaceResults {
+    pub race: String,
+    pub track: String,
+    pub laps: u32,
+    /// `lockstep`, `realtime` or `in-process`.
+    pub mode: String,
+    pub sim_time: f64,
+    pub cars: Vec<CarResult>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub timing: Option<Timing>,
+}
+
+impl RaceResults {
+    pub fn car(&self, name: &str) -> Option<&CarResult> {
+        self.cars.iter().find(|c| c.car == name)
+    }
+    pub fn car_mut(&mut self, name: &str) -> Option<&mut CarResult> {
+        self.cars.iter_mut().find(|c| c.car == name)
+    }
+    pub fn load(path: &std::path::Path) -> anyhow::Result<Self> {
+        read_file(path)
+    }
+    pub fn save(&self, path: &std::path::Path) -> anyhow::Result<()> {
+        write_file(path, self)
+    }
+}
+
+/// What a recording agent did (`AgentStats::policy.record`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct RecordStats {
+    pub stream: String,
+    /// Samples recorded (the stream's next sequence number).
+    pub samples: u64,
+    pub batches: u64,
+    pub resent_batches: u64,
+    pub resent_samples: u64,
+    pub acked_samples: u64,
+    /// Dropped from a full buffer before the trainer had them.
+    pub dropped_samples: u64,
+    /// Still unacknowledged when the recorder stopped.
+    pub unacked_samples: u64,
+    pub ack_replies: u64,
+    /// Ticks not recorded (a scan the preprocessing refused).
+    pub skipped_ticks: u64,
+    pub publish_errors: u64,
+}
+
+/// What a weight-following agent did (`AgentStats::policy.follow`).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct FollowStats {
+    pub name: String,
+    pub updates: u64,
+    /// The checkpoint step driving at the end.
+    pub step: u64,
+    pub fetch_errors: u64,
+    pub last_error: Option<String>,
+}
+
+/// What a policy reports about itself; each layer (model, CBF filter,
+/// recorder, follower) fills its own fields.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct PolicyReport {
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub model: Option<String>,
+    /// Ticks the model failed on (FTG steering sent instead).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub errors: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub last_error: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cbf_changed: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cbf_ticks: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub cbf_infeasible: Option<u64>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub record: Option<RecordStats>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub follow: Option<FollowStats>,
+}
+
+/// The counters an agent prints (one JSON line on stdout) when it stops.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct AgentStats {
+    pub ticks: u64,
+    pub undecodable: u64,
+    #[serde(with = "nan_as_null")]
+    pub policy_us_p50: f64,
+    #[serde(with = "nan_as_null")]
+    pub policy_us_p99: f64,
+    pub policy: PolicyReport,
+}
+
+impl AgentStats {
+    /// The last line of `stdout` that parses as stats.
+    pub fn from_output(stdout: &str) -> Option<Self> {
+        stdout
+            .lines()
+            .rev()
+            .find_map(|l| serde_json::from_str(l.trim()).ok())
+    }
+}
+
+/// The trainer's answer on `paddock/trainer/acks/<stream>`: half-open
+/// sequence ranges `[lo, hi)` it holds, flushed to its dataset.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Acks {
+    pub stream: String,
+    pub ranges: Vec<[u64; 2]>,
+}
+
+impl Acks {
+    /// Whether `[lo, hi)` is inside one held range.
+    pub fn covers(&self, lo: u64, hi: u64) -> bool {
+        self.ranges.iter().any(|r| r[0] <= lo && hi <= r[1])
+    }
+    /// Samples held.
+    pub fn count(&self) -> u64 {
+        self.ranges.iter().map(|r| r[1] - r[0]).sum()
+    }
+}
+
+/// Training metrics: means over the last training batches.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct TrainingFigures {
+    #[serde(with = "nan_as_null", default = "nan")]
+    pub loss: f64,
+    #[serde(with = "nan_as_null", default = "nan")]
+    pub mae: f64,
+    #[serde(with = "nan_as_null", default = "nan")]
+    pub nll: f64,
+    #[serde(default)]
+    pub replay_rows: usize,
+}
+
+fn nan() -> f64 {
+    f64::NAN
+}
+
+/// What the trainer attaches to a checkpoint reply and announcement.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct CheckpointInfo {
+    pub name: String,
+    pub step: u64,
+    pub samples: u64,
+    pub metrics: TrainingFigures,
+}
+
+/// One stream's counters in the trainer's dataset.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct StreamStats {
+    /// Samples the dataset holds (written, flushed or not).
+    pub held: u64,
+    /// One past the highest sequence number held.
+    pub end: u64,
+    pub gaps: u64,
+    /// Samples that arrived again and were dropped.
+    pub duplicates: u64,
+    pub batches: u64,
+}
+
+/// The online training's state.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TrainStatus {
+    pub enabled: bool,
+    pub steps: u64,
+    /// Steps earned by the samples so far and not yet taken.
+    pub owed: u64,
+    pub replay_rows: usize,
+    pub purged: u64,
+    /// Means over the last 50 steps' training batches.
+    #[serde(with = "nan_as_null")]
+    pub loss: f64,
+    #[serde(with = "nan_as_null")]
+    pub mae: f64,
+    #[serde(with = "nan_as_null")]
+    pub nll: f64,
+    pub steps_per_second: f64,
+    pub checkpoint_step: u64,
+    /// Steps skipped because the loss was not finite.
+    pub failed_steps: u64,
+    /// Received rows with a non-finite value, kept out of the replay buffer.
+    pub nonfinite_rows: u64,
+    /// The last failed step's error.
+    pub error: Option<String>,
+    /// `--max-steps` reached.
+    pub done: bool,
+}
+
+/// `paddock/trainer/status` (1 Hz) and `DIR/status.json`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct TrainerStatus {
+    pub name: String,
+    pub model: String,
+    pub uptime_s: f64,
+    pub samples: u64,
+    /// Samples found in the dataset at start (a resumed run).
+    pub resumed_samples: u64,
+    pub gaps: u64,
+    pub duplicates: u64,
+    pub streams: BTreeMap<String, StreamStats>,
+    pub batches: u64,
+    pub undecodable: u64,
+    /// Batches whose stream name differs from their key's.
+    pub rejected: u64,
+    /// Samples of another preprocessing than the model's (kept, not trained on).
+    pub other_preprocess: u64,
+    pub write_errors: u64,
+    pub last_error: Option<String>,
+    pub training: TrainStatus,
+    pub dataset: PathBuf,
+    pub shards: usize,
+}
+
+/// Reads a JSON file into its struct; errors name the file.
+pub fn read_file<T: serde::de::DeserializeOwned>(path: &std::path::Path) -> anyhow::Result<T> {
+    use anyhow::Context;
+    let text = std::fs::read_to_string(path)
+        .with_context(|| format!("{}: cannot read", path.display()))?;
+    serde_json::from_str(&text).with_context(|| format!("{}: malformed", path.display()))
+}
+
+/// Writes a struct as pretty JSON.
+pub fn write_file<T: Serialize>(path: &std::path::Path, value: &T) -> anyhow::Result<()> {
+    use anyhow::Context;
+    std::fs::write(path, serde_json::to_string_pretty(value)?)
+        .with_context(|| format!("{}: cannot write", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn events_are_tagged_as_the_protocol_says() {
+        let e = RaceEvent::Collision {
+            car: "car1".into(),
+            with: "wall".into(),
+            x: 1.0,
+            y: 2.0,
+            time: 3.5,
+        };
+        let v: serde_json::Value = serde_json::to_value(&e).unwrap();
+        assert_eq!(v["event"], "collision");
+        assert_eq!(v["with"], "wall");
+        let back: RaceEvent = serde_json::from_value(v).unwrap();
+        assert_eq!(back, e);
+        let end: RaceEvent =
+            serde_json::from_str(r#"{"event":"end","time":1.0,"reason":"stopped"}"#).unwrap();
+        assert_eq!(end.car(), None);
+        assert!(serde_json::from_str::<RaceEvent>(r#"{"event":"teleport"}"#).is_err());
+    }
+
+    #[test]
+    fn undefined_figures_round_trip_as_null() {
+        let info = CheckpointInfo {
+            name: "pinp".into(),
+            step: 3,
+            samples: 10,
+            metrics: TrainingFigures {
+                loss: f64::NAN,
+                mae: 0.5,
+                nll: f64::NAN,
+                replay_rows: 7,
+            },
+        };
+        let text = serde_json::to_string(&info).unwrap();
+        assert!(text.contains("\"loss\":null"), "{text}");
+        let back: CheckpointInfo = serde_json::from_str(&text).unwrap();
+        assert!(back.metrics.loss.is_nan() && back.metrics.mae == 0.5 && back.step == 3);
+    }
+
+    #[test]
+    fn results_read_what_older_agents_printed() {
+        // An agent's stats line with only some fields, after other output.
+        let s = AgentStats::from_output("{\"ticks\": 5}\nnot json\n").unwrap();
+        assert_eq!(s.ticks, 5);
+        let r: RaceResults = serde_json::from_str(
+            r#"{"race":"r","track":"t","laps":1,"mode":"lockstep","sim_time":2.0,
+                "cars":[{"car":"car1","agent":"ftg","lap_times":[1.5]}]}"#,
+        )
+        .unwrap();
+        assert_eq!(r.car("car1").unwrap().lap_times, vec![1.5]);
+        assert!(r.car("car2").is_none() && r.timing.is_none());
+    }
+}
