@@ -83,3 +83,20 @@ pub fn cores() -> usize {
 pub fn exe() -> Result<PathBuf> {
     std::env::current_exe().context("finding the paddock binary")
 }
+
+/// A pose `X,Y,YAW` (metres, metres, radians), as `--start` and `--pose`
+/// take it.
+pub fn pose(s: &str) -> std::result::Result<[f64; 3], String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| {
+            x.trim()
+                .parse::<f64>()
+                .map_err(|_| format!("{x:?} is not a number (expected X,Y,YAW)"))
+        })
+        .collect::<std::result::Result<_, _>>()?;
+    match v.as_slice() {
+        [x, y, yaw] if v.iter().all(|a| a.is_finite()) => Ok([*x, *y, *yaw]),
+        _ => Err(format!("{s:?}: expected X,Y,YAW, three finite numbers")),
+    }
+}

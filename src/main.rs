@@ -7,6 +7,7 @@ mod race_cmd;
 mod tools_cmd;
 mod tournament_cmd;
 mod train_cmd;
+mod view_cmd;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -54,6 +55,19 @@ enum Command {
     /// Track tools.
     #[command(subcommand)]
     Track(TrackCommand),
+    /// Race-log tools.
+    #[command(subcommand)]
+    Log(LogCommand),
+    /// Watch races live in the browser (a Zenoh subscriber with a page in
+    /// front of it), or replay a race.mcap.
+    View(view_cmd::ViewArgs),
+}
+
+#[derive(Subcommand)]
+enum LogCommand {
+    /// Rewrites a log that a killed process left without its end as a
+    /// finished MCAP file (every complete chunk kept); prints what it kept.
+    Repair(tools_cmd::RepairArgs),
 }
 
 #[derive(Subcommand)]
@@ -82,6 +96,10 @@ enum BenchCommand {
     Policy(tools_cmd::PolicyBenchArgs),
     /// Trainer ingest over loopback: recorded samples into the dataset, per second.
     Ingest(tools_cmd::IngestBenchArgs),
+    /// A subscriber that sleeps per sample, until killed (`bench loop
+    /// --slow-reader` runs one as a process of its own).
+    #[command(hide = true)]
+    SlowReader(tools_cmd::SlowReaderArgs),
 }
 
 #[derive(Subcommand)]
@@ -90,6 +108,9 @@ enum TrackCommand {
     Generate(tools_cmd::GenerateArgs),
     /// Lists the built-in tracks.
     List,
+    /// Extracts the centerline of a map that has none (the medial axis of
+    /// the corridor through the start pose) and writes it as a CSV.
+    Centerline(tools_cmd::CenterlineArgs),
 }
 
 fn main() {
@@ -101,8 +122,19 @@ fn main() {
         .with_writer(std::io::stderr)
         .init();
     if let Err(e) = run(Cli::parse().command) {
-        eprintln!("error: {e:#}");
-        std::process::exit(1);
+        // A config or flag that cannot be used: its one line, exit code 2
+        // (as clap's usage errors), and nothing was started.
+        let invalid = e.chain().find_map(|c| c.downcast_ref::<bounds::Invalid>());
+        match invalid {
+            Some(i) => {
+                eprintln!("error: {i}");
+                std::process::exit(2);
+            }
+            None => {
+                eprintln!("error: {e:#}");
+                std::process::exit(1);
+            }
+        }
     }
 }
 
@@ -125,7 +157,11 @@ fn run(command: Command) -> Result<()> {
         Command::Bench(BenchCommand::Loop(a)) => tools_cmd::bench_loop(a),
         Command::Bench(BenchCommand::Policy(a)) => tools_cmd::bench_policy(a),
         Command::Bench(BenchCommand::Ingest(a)) => tools_cmd::bench_ingest(a),
+        Command::Bench(BenchCommand::SlowReader(a)) => tools_cmd::slow_reader(a),
         Command::Track(TrackCommand::Generate(a)) => tools_cmd::generate(a),
+        Command::Track(TrackCommand::Centerline(a)) => tools_cmd::centerline(a),
+        Command::Log(LogCommand::Repair(a)) => tools_cmd::repair(a),
+        Command::View(a) => view_cmd::view(a),
         Command::Track(TrackCommand::List) => {
             tools_cmd::list_tracks();
             Ok(())

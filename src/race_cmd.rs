@@ -19,8 +19,20 @@ pub struct RaceArgs {
     /// Track: built-in name, map yaml or centerline csv.
     #[arg(long)]
     track: Option<String>,
+    /// Start pose X,Y,YAW: the start/finish line and the direction of
+    /// racing (a map without a centerline gets one through it; default
+    /// 0,0,0).
+    #[arg(long, value_parser = crate::common::pose, allow_hyphen_values = true)]
+    start: Option<[f64; 3]>,
+    /// What a collision does: respawn, stop or retire.
+    #[arg(long, value_parser = choice::<arena::CollisionPolicy>())]
+    collision: Option<arena::CollisionPolicy>,
     #[arg(long)]
     laps: Option<u32>,
+    /// Log every scan and odometry of every tick (default: scans at 10 Hz,
+    /// odometry at 25 Hz, every drive; `[log]` in the config).
+    #[arg(long)]
+    full_log: bool,
     /// One car per entry: ftg, pinp, attnp, resmlp or external.
     #[arg(long, value_delimiter = ',', value_parser = choice::<Driver>())]
     agents: Option<Vec<Driver>>,
@@ -58,6 +70,10 @@ pub struct RaceArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// Also serve the live page of this race (`paddock view`) at ADDR
+    /// (default 127.0.0.1:8080) and print its URL.
+    #[arg(long, num_args = 0..=1, default_missing_value = "127.0.0.1:8080")]
+    view: Option<String>,
 }
 
 impl RaceArgs {
@@ -77,6 +93,15 @@ impl RaceArgs {
         if let Some(l) = self.laps {
             cfg.laps = l;
         }
+        if self.start.is_some() {
+            cfg.start = self.start;
+        }
+        if let Some(c) = self.collision {
+            cfg.collision = c;
+        }
+        if self.full_log {
+            cfg.log.full = true;
+        }
         if let Some(list) = &self.agents {
             cfg.cars = list
                 .iter()
@@ -85,9 +110,6 @@ impl RaceArgs {
                 .collect();
         }
         if let Some(x) = self.noise_std {
-            if !(x.is_finite() && x >= 0.0) {
-                bail!("--noise-std must be >= 0");
-            }
             cfg.lidar.noise_std = x;
         }
         if let Some(m) = self.mode {
@@ -102,9 +124,6 @@ impl RaceArgs {
             cfg.name = format!("{}-{}", cfg.name, self.host());
         }
         if let Some(t) = self.time_limit {
-            if !(t.is_finite() && t > 0.0) {
-                bail!("--time-limit must be > 0");
-            }
             cfg.time_limit = t;
         }
         cfg.validate()?;
@@ -115,10 +134,19 @@ impl RaceArgs {
 pub fn race(a: RaceArgs) -> Result<()> {
     let cfg = a.config()?;
     let out = a.out.clone().unwrap_or_else(|| run_dir(""));
+    let port = match (a.port, &a.view) {
+        (Some(p), _) => Some(p),
+        (None, Some(_)) => Some(wire::session::free_port()?),
+        (None, None) => None,
+    };
+    let _viewer = match (&a.view, port) {
+        (Some(addr), Some(port)) => Some(start_viewer(addr, port, &cfg.name)?),
+        _ => None,
+    };
     let o = LocalOptions {
         exe: exe()?,
         out: out.clone(),
-        port: a.port,
+        port,
         listen: a.zenoh.listen.clone(),
         connect: a.zenoh.connect.clone(),
         record: a.record,
@@ -134,6 +162,20 @@ pub fn race(a: RaceArgs) -> Result<()> {
         out.join("race.mcap").display()
     );
     Ok(())
+}
+
+/// `paddock view` on this race, a child that ends with the race.
+fn start_viewer(addr: &str, port: u16, race: &str) -> Result<race::local::Children> {
+    view::server::check_listen(addr)?;
+    let mut cmd = std::process::Command::new(exe()?);
+    race::local::die_with_parent(&mut cmd);
+    cmd.args(["view", "--connect", &format!("tcp/127.0.0.1:{port}")])
+        .args(["--race", race, "--listen", addr])
+        .stdout(std::process::Stdio::null());
+    let mut children = race::local::Children::new();
+    children.push("viewer", cmd.spawn()?);
+    eprintln!("view: http://{addr}/");
+    Ok(children)
 }
 
 #[derive(Args)]
@@ -158,8 +200,9 @@ pub fn arena(a: ArenaArgs) -> Result<()> {
         progress: !a.quiet,
         stop: stop_flag()?,
         log: true,
+        startup_check: None,
     };
-    let results = race::arena::run(&cfg, &opts)?;
+    let results = race::arena::run(&race::arena::Prepared::new(&cfg)?, &opts)?;
     race::results::print_table(&results);
     println!("results: {}", out.join("results.json").display());
     Ok(())

@@ -1,7 +1,7 @@
 //! `paddock sim ...`, `paddock track ...`, `paddock bench ...`.
 
 use crate::agent_cmd::PolicyArgs;
-use crate::common::{choice, exe, run_dir};
+use crate::common::{choice, exe, run_dir, stop_flag};
 use anyhow::{bail, Context, Result};
 use arena::{Integrator, Lidar, LidarConfig, OccupancyMap, State, Vehicle, VehicleParams};
 use clap::Args;
@@ -48,38 +48,20 @@ fn load_map(spec: &str) -> Result<OccupancyMap> {
 }
 
 fn parse_pose(s: &str) -> Result<[f64; 3]> {
-    let v: Vec<f64> = s
-        .split(',')
-        .map(|x| {
-            x.trim()
-                .parse::<f64>()
-                .with_context(|| format!("--pose {s:?}: {x:?} is not a number"))
-        })
-        .collect::<Result<_>>()?;
-    match v.as_slice() {
-        [x, y, yaw] if v.iter().all(|a| a.is_finite()) => Ok([*x, *y, *yaw]),
-        _ => bail!("--pose {s:?}: expected X,Y,YAW"),
-    }
+    crate::common::pose(s).map_err(|e| anyhow::anyhow!("--pose {e}"))
 }
 
 pub fn scan(a: ScanArgs) -> Result<()> {
-    let positive = |x: f64| x.is_finite() && x > 0.0;
-    let valid = a.beams > 0
-        && positive(a.fov)
-        && positive(a.max_range)
-        && a.noise_std.is_finite()
-        && a.noise_std >= 0.0;
-    if !valid {
-        bail!("--beams, --fov and --max-range must be > 0 and --noise-std >= 0");
-    }
-    let map = load_map(&a.map)?;
-    let lidar = Lidar::new(LidarConfig {
+    let config = LidarConfig {
         beams: a.beams,
         fov: a.fov,
         max_range: a.max_range,
         noise_std: a.noise_std,
         mount_offset: 0.0,
-    });
+    };
+    config.validate(&bounds::Fields::new(""))?;
+    let map = load_map(&a.map)?;
+    let lidar = Lidar::new(config);
     let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(a.seed);
     let mut out = Vec::new();
     let mut scan_one = |pose: [f64; 3]| {
@@ -139,9 +121,7 @@ fn command_row(file: &Path, i: usize, line: &str) -> Result<(f64, f64)> {
 }
 
 pub fn rollout(a: RolloutArgs) -> Result<()> {
-    if !(a.dt.is_finite() && a.dt > 0.0) {
-        bail!("--dt must be > 0");
-    }
+    bounds::Fields::new("").positive("dt", a.dt, 1.0)?;
     let text = std::fs::read_to_string(&a.commands)
         .with_context(|| format!("{}: cannot read", a.commands.display()))?;
     let mut car = Vehicle::new(VehicleParams::default(), State::default());
@@ -238,6 +218,38 @@ pub fn generate(a: GenerateArgs) -> Result<()> {
     Ok(())
 }
 
+#[derive(Args)]
+pub struct CenterlineArgs {
+    /// The map: a ROS map_server yaml and its image.
+    map: PathBuf,
+    /// Start pose X,Y,YAW: a point of the track and the direction of racing
+    /// (default 0,0,0, as f1tenth_gym_ros starts).
+    #[arg(long, value_parser = crate::common::pose, allow_hyphen_values = true)]
+    start: Option<[f64; 3]>,
+    /// The centerline CSV to write (f1tenth_racetracks layout).
+    #[arg(long)]
+    out: PathBuf,
+}
+
+pub fn centerline(a: CenterlineArgs) -> Result<()> {
+    let started = std::time::Instant::now();
+    let map = OccupancyMap::load(&a.map)?;
+    let start = a.start.unwrap_or([0.0, 0.0, 0.0]);
+    let cl = arena::extract::extract(&map, start, &a.map)?;
+    std::fs::write(&a.out, cl.to_csv()).with_context(|| format!("writing {}", a.out.display()))?;
+    let widths = cl.points.iter().map(|p| p.w_left + p.w_right);
+    println!(
+        "{}",
+        serde_json::json!({
+            "out": a.out, "start": start, "points": cl.len(), "length_m": cl.length(),
+            "min_width_m": widths.clone().fold(f64::INFINITY, f64::min),
+            "max_width_m": widths.fold(0.0, f64::max),
+            "seconds": started.elapsed().as_secs_f64(),
+        })
+    );
+    Ok(())
+}
+
 pub fn list_tracks() {
     for t in arena::builtin::TRACKS {
         let default = if t.name == arena::builtin::DEFAULT_TRACK {
@@ -281,6 +293,33 @@ pub struct LoopBenchArgs {
     /// both and their ratios.
     #[arg(long)]
     record: bool,
+    /// Also run the loop with `paddock view` and headless Chromium showing
+    /// its page; prints both (medians of --rounds interleaved rounds) and
+    /// their ratios.
+    #[arg(long, conflicts_with_all = ["record", "slow_reader"])]
+    view: bool,
+    /// Also run the loop with a subscriber on paddock/<race>/** that sleeps
+    /// 50 ms per sample; prints both and their ratios.
+    #[arg(long, conflicts_with = "record")]
+    slow_reader: bool,
+    /// Interleaved rounds of --view and --slow-reader.
+    #[arg(long, default_value_t = 3)]
+    rounds: usize,
+}
+
+#[derive(Args)]
+pub struct SlowReaderArgs {
+    #[arg(long)]
+    connect: Vec<String>,
+    /// The key expression it subscribes to.
+    #[arg(long)]
+    key: String,
+    #[arg(long, default_value_t = 50)]
+    sleep_ms: u64,
+}
+
+pub fn slow_reader(a: SlowReaderArgs) -> Result<()> {
+    race::bench::lockstep::slow_reader(a.connect, &a.key, a.sleep_ms, &*stop_flag()?)
 }
 
 #[derive(Args)]
@@ -317,6 +356,16 @@ pub struct IngestBenchArgs {
     train: bool,
 }
 
+#[derive(Args)]
+pub struct RepairArgs {
+    /// The MCAP file (a race log, a dataset shard); rewritten in place.
+    file: PathBuf,
+}
+
+pub fn repair(a: RepairArgs) -> Result<()> {
+    print(&wire::log::repair(&a.file)?)
+}
+
 fn print<T: serde::Serialize>(v: &T) -> Result<()> {
     println!("{}", serde_json::to_string(v)?);
     Ok(())
@@ -333,7 +382,15 @@ pub fn bench_loop(a: LoopBenchArgs) -> Result<()> {
         ticks: a.ticks,
         track: a.track,
         log: a.log,
+        beside: None,
     };
+    use race::bench::lockstep::{run_beside, Beside};
+    if a.view {
+        return print(&run_beside(&o, Beside::Viewer, a.rounds)?);
+    }
+    if a.slow_reader {
+        return print(&run_beside(&o, Beside::SlowReader, a.rounds)?);
+    }
     if a.record {
         print(&race::bench::lockstep::run_recording(&o)?)
     } else {

@@ -34,7 +34,26 @@ pub fn tournament(a: TournamentArgs) -> Result<()> {
     let summary = tournament::run_tournament(&c, &text, &o)?;
     tournament::report::print_standings(&summary);
     println!("report: {}", out.join("index.html").display());
-    Ok(())
+    failed_races(&summary)
+}
+
+/// An error naming the races that failed for a reason other than a car's
+/// driving (the report is written first).
+fn failed_races(s: &tournament::Summary) -> Result<()> {
+    if s.failed.is_empty() {
+        return Ok(());
+    }
+    let lines: Vec<String> = s
+        .failed
+        .iter()
+        .map(|f| format!("{}: {}", f.race, f.reason))
+        .collect();
+    anyhow::bail!(
+        "{} of {} races failed:\n  {}",
+        s.failed.len(),
+        s.races.len(),
+        lines.join("\n  ")
+    )
 }
 
 #[derive(Args)]
@@ -50,21 +69,42 @@ pub struct ReproduceArgs {
     pub jobs: Option<usize>,
     #[arg(long)]
     pub quiet: bool,
+    /// Time-trial tracks, built-in names or map files (default
+    /// icra2025,paddock_grand: the paper's evaluation track first).
+    #[arg(long, value_delimiter = ',')]
+    pub tracks: Option<Vec<String>>,
+    /// Head-to-head tracks (default paddock_grand; `none` for no
+    /// head-to-head).
+    #[arg(long, value_delimiter = ',')]
+    pub h2h_tracks: Option<Vec<String>>,
+    /// What a collision does in the evaluation races (default respawn: the
+    /// car is put back on the centerline at rest and drives on).
+    #[arg(long, value_parser = crate::common::choice::<arena::CollisionPolicy>())]
+    pub collision: Option<arena::CollisionPolicy>,
 }
 
 pub fn reproduce(a: ReproduceArgs) -> Result<()> {
-    let o = ReproduceOptions {
-        exe: exe()?,
-        out: a.out.unwrap_or_else(|| run_dir("-reproduce")),
-        quick: a.quick,
-        jobs: a.jobs.unwrap_or_else(cores),
-        quiet: a.quiet,
-    };
+    let mut o = ReproduceOptions::new(
+        exe()?,
+        a.out.unwrap_or_else(|| run_dir("-reproduce")),
+        a.quick,
+        a.jobs.unwrap_or_else(cores),
+        a.quiet,
+    );
+    if let Some(t) = a.tracks {
+        o.tracks = t;
+    }
+    if let Some(t) = a.h2h_tracks {
+        o.h2h_tracks = t.into_iter().filter(|t| t != "none").collect();
+    }
+    if let Some(c) = a.collision {
+        o.collision = c;
+    }
     let summary = tournament::reproduce::run(&o)?;
     tournament::report::print_standings(&summary);
     println!(
         "report: {}",
         o.out.canonicalize()?.join("index.html").display()
     );
-    Ok(())
+    failed_races(&summary)
 }

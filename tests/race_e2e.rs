@@ -84,6 +84,38 @@ fn the_default_race_finishes_with_every_lap_counted() {
         "{stdout}"
     );
     assert!(out.join("race.mcap").metadata().unwrap().len() > 1000);
+    // The log holds each lap event once, scans at 10 Hz and odometry at
+    // 25 Hz of the 100 Hz race, and every drive command.
+    let path = out.join("race.mcap");
+    let bytes = wire::log::read(&path).unwrap();
+    let (mut laps, mut scans, mut odoms, mut drives) = (0, 0, 0, 0);
+    for m in wire::log::messages(&path, &bytes).unwrap() {
+        let m = m.unwrap();
+        match m.channel.topic.as_str() {
+            "/events" => {
+                let ev: wire::json::RaceEvent = serde_json::from_slice(&m.data).unwrap();
+                laps += matches!(ev, wire::json::RaceEvent::Lap { .. }) as usize;
+            }
+            "/car1/scan" => scans += 1,
+            "/car1/odom" => odoms += 1,
+            "/car1/drive" => drives += 1,
+            _ => {}
+        }
+    }
+    assert_eq!(laps, 9, "each lap event once");
+    let ticks = (cars[0]["total_time"].as_f64().unwrap() * 100.0).round() as i64;
+    assert!(
+        (drives as i64 - ticks).abs() <= 1,
+        "{drives} drives, {ticks} ticks"
+    );
+    assert!(
+        (scans as i64 - ticks / 10).abs() <= 1,
+        "{scans} scans, {ticks} ticks"
+    );
+    assert!(
+        (odoms as i64 - ticks / 4).abs() <= 1,
+        "{odoms} odometry, {ticks} ticks"
+    );
 }
 
 #[test]
@@ -179,13 +211,22 @@ fn killing_an_agent_retires_its_car_and_the_race_still_ends() {
     assert_eq!(car(&r, "car1")["finished"], true);
 }
 
+/// A client session to the arena on `port`: it waits for the arena to
+/// listen and retries every 50 ms (a one-lap race is over in 2 s).
 fn client(port: u16) -> zenoh::Config {
     let mut c = zenoh::Config::default();
-    c.insert_json5("mode", "\"peer\"").unwrap();
-    c.insert_json5("scouting/multicast/enabled", "false")
-        .unwrap();
-    c.insert_json5("connect/endpoints", &format!("[\"tcp/127.0.0.1:{port}\"]"))
-        .unwrap();
+    for (k, v) in [
+        ("mode", "\"peer\"".to_string()),
+        ("scouting/multicast/enabled", "false".into()),
+        ("connect/endpoints", format!("[\"tcp/127.0.0.1:{port}\"]")),
+        ("connect/timeout_ms", "-1".into()),
+        (
+            "connect/retry",
+            "{period_init_ms: 50, period_max_ms: 200}".into(),
+        ),
+    ] {
+        c.insert_json5(k, &v).unwrap();
+    }
     c
 }
 
@@ -288,10 +329,11 @@ fn garbage_and_nan_drive_commands_are_counted_and_ignored_and_the_log_decodes() 
     let v: Value = serde_json::from_slice(&o.stdout).unwrap();
     let counts = &v["counts"];
     let ticks = (c["total_time"].as_f64().unwrap() * 100.0).round() as u64;
-    for topic in ["/car1/scan", "/car1/odom"] {
+    // The default log rates: scans at 10 Hz, odometry at 25 Hz of the 100 Hz race.
+    for (topic, every) in [("/car1/scan", 10), ("/car1/odom", 4)] {
         let n = counts[topic].as_u64().unwrap();
         assert!(
-            n.abs_diff(ticks) <= 1,
+            n.abs_diff(ticks / every) <= 1,
             "{topic}: {n} messages for {ticks} ticks"
         );
     }

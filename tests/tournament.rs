@@ -127,6 +127,11 @@ fn reproduce_quick_writes_a_report_that_renders_in_chromium() {
         "{}",
         String::from_utf8_lossy(&out.stderr)
     );
+    // Logs a tournament can afford: the whole run (data, models, 21 race
+    // logs, report) within 100 MB.
+    let size = dir_size(&dir);
+    eprintln!("reproduce --quick: {:.1} MB on disk", size as f64 / 1e6);
+    assert!(size < 100_000_000, "{size} bytes");
     let r: Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("results.json")).unwrap()).unwrap();
     let names: Vec<&str> = r["entrants"]
@@ -170,14 +175,24 @@ fn reproduce_quick_writes_a_report_that_renders_in_chromium() {
         .find(|e| e["name"] == "PI-AttNP+CBF")
         .unwrap();
     assert!(cbf["time_trial"]["cbf_changed"].is_number(), "{cbf}");
-    assert_eq!(r["paper"]["racing"].as_array().unwrap().len(), 5);
+    // The paper's five rows on each time-trial track: icra2025 (the paper's) and paddock_grand.
+    let racing = r["paper"]["racing"].as_array().unwrap();
+    assert_eq!(racing.len(), 10);
+    assert_eq!(racing[0]["track"], "icra2025");
     assert_eq!(r["paper"]["training"].as_array().unwrap().len(), 3);
     let html = std::fs::read_to_string(dir.join("index.html")).unwrap();
     assert!(html.contains("<table>") && html.matches("<svg").count() >= 4);
     assert!(
-        html.contains("Driven lines: paddock_grand"),
-        "the driven-line map is in the report"
+        html.contains("paddock view races/"),
+        "each race's replay command"
     );
+    for t in ["icra2025", "paddock_grand"] {
+        assert!(
+            html.contains(&format!("Driven lines: {t}"))
+                && html.contains(&format!("Lap times: {t}")),
+            "the driven-line map and the lap plot of {t} are in the report"
+        );
+    }
     assert!(
         !html.contains("<script src") && !html.contains("<link"),
         "self-contained: no external resources"
@@ -213,10 +228,102 @@ fn reproduce_quick_writes_a_report_that_renders_in_chromium() {
         png.len()
     );
     // Page errors show as console messages; the machine's missing D-Bus is not the page's.
-    let log = String::from_utf8_lossy(&o.stderr);
-    let page_errors: Vec<&str> = log
-        .lines()
-        .filter(|l| l.contains("CONSOLE") || l.contains("Uncaught") || l.contains("SyntaxError"))
-        .collect();
-    assert!(page_errors.is_empty(), "{page_errors:?}");
+    let page_errors = |o: &std::process::Output| -> Vec<String> {
+        String::from_utf8_lossy(&o.stderr)
+            .lines()
+            .filter(|l| {
+                l.contains("CONSOLE") || l.contains("Uncaught") || l.contains("SyntaxError")
+            })
+            .map(String::from)
+            .collect()
+    };
+    assert!(page_errors(&o).is_empty(), "{:?}", page_errors(&o));
+    // The layout at 1280 px, measured by Chromium: a copy of the page with a
+    // script that lists every element wider than the page (outside a
+    // scrolling box) into the DOM that --dump-dom prints.
+    let probe = dir.join("layout.html");
+    std::fs::write(
+        &probe,
+        html.replace(
+            "</body>",
+            &format!("<script>{LAYOUT_PROBE}</script></body>"),
+        ),
+    )
+    .unwrap();
+    let o = Command::new(chrome)
+        .args([
+            "--headless",
+            "--no-sandbox",
+            "--disable-gpu",
+            "--no-first-run",
+            "--enable-logging=stderr",
+            "--v=0",
+            "--window-size=1280,2000",
+            "--dump-dom",
+        ])
+        .arg(format!("--user-data-dir={}", dir.join("chrome").display()))
+        .arg(format!("file://{}", probe.display()))
+        .output()
+        .unwrap();
+    assert!(page_errors(&o).is_empty(), "{:?}", page_errors(&o));
+    let dom = String::from_utf8_lossy(&o.stdout);
+    let json = dom
+        .split("<pre id=\"layout\">")
+        .nth(1)
+        .and_then(|r| r.split("</pre>").next())
+        .unwrap_or_else(|| {
+            panic!(
+                "no layout result in the DOM: {}",
+                &dom[..dom.len().min(500)]
+            )
+        });
+    let layout: Value = serde_json::from_str(&json.replace("&quot;", "\"")).unwrap();
+    eprintln!("layout at 1280 px: {layout}");
+    assert!(layout["width"].as_f64().unwrap() > 1200.0, "{layout}");
+    assert!(
+        layout["scroll_width"].as_f64() <= layout["width"].as_f64(),
+        "the page scrolls sideways: {layout}"
+    );
+    assert_eq!(layout["too_wide"], serde_json::json!([]), "{layout}");
+    assert!(layout["tables"].as_u64().unwrap() >= 1, "{layout}");
 }
+
+/// Bytes of every file under `dir`.
+fn dir_size(dir: &std::path::Path) -> u64 {
+    std::fs::read_dir(dir)
+        .unwrap()
+        .map(|e| {
+            let e = e.unwrap();
+            let m = e.metadata().unwrap();
+            if m.is_dir() {
+                dir_size(&e.path())
+            } else {
+                m.len()
+            }
+        })
+        .sum()
+}
+
+/// Lists the elements whose right edge is past the page's, except those
+/// inside a box that scrolls (tables scroll inside their div).
+const LAYOUT_PROBE: &str = r#"
+const width = document.documentElement.clientWidth;
+const tooWide = [];
+for (const el of document.body.querySelectorAll('*')) {
+  let p = el.parentElement, scrolls = false;
+  while (p && p !== document.body) {
+    const o = getComputedStyle(p).overflowX;
+    if (o === 'auto' || o === 'scroll' || o === 'hidden') { scrolls = true; break; }
+    p = p.parentElement;
+  }
+  const r = el.getBoundingClientRect();
+  if (!scrolls && r.right > width + 0.5) tooWide.push(el.tagName + ' ' + Math.round(r.right));
+}
+const out = document.createElement('pre');
+out.id = 'layout';
+out.textContent = JSON.stringify({
+  width, scroll_width: document.documentElement.scrollWidth, too_wide: tooWide,
+  tables: document.querySelectorAll('table').length,
+});
+document.body.appendChild(out);
+"#;

@@ -12,7 +12,8 @@ use crate::ftg::{Ftg, FtgConfig, SpeedConfig};
 use crate::learned::{CbfFiltered, LearnedPolicy};
 use crate::models::{Model, ModelKind};
 use crate::Policy;
-use anyhow::{bail, Context, Result};
+use anyhow::{bail, Result};
+use bounds::Invalid;
 use serde::{Deserialize, Serialize};
 use std::path::PathBuf;
 
@@ -85,24 +86,71 @@ pub struct PolicyParams {
 
 impl PolicyParams {
     /// Parses `--params` JSON.
-    pub fn from_json(text: &str) -> Result<Self> {
-        serde_json::from_str(text).with_context(|| format!("--params {text}"))
+    pub fn from_json(text: &str) -> Result<Self, Invalid> {
+        serde_json::from_str(text).map_err(|e| Invalid::config(format!("--params {text}: {e}")))
     }
 
-    /// The CBF configuration, when the CBF is on.
-    pub fn cbf_config(&self) -> Result<Option<CbfConfig>> {
+    /// The CBF configuration, when the CBF is on, checked.
+    pub fn cbf_config(&self) -> Result<Option<CbfConfig>, Invalid> {
         if !self.cbf && self.cbf_params.is_none() {
             return Ok(None);
         }
         let config: CbfConfig = match &self.cbf_params {
-            Some(v) => serde_json::from_value(v.clone()).context("cbf_params")?,
+            Some(v) => serde_json::from_value(v.clone())
+                .map_err(|e| Invalid::config(format!("cbf_params: {e}")))?,
             None => CbfConfig::default(),
         };
-        anyhow::ensure!(
-            config.d_safe.is_finite() && config.alpha > 0.0 && config.wheelbase > 0.0,
-            "cbf_params: need d_safe finite, alpha > 0, wheelbase > 0"
-        );
+        config.validate(&bounds::Fields::new("cbf_params"))?;
         Ok(Some(config))
+    }
+
+    /// FTG's configuration from the parameters, checked.
+    pub fn ftg_config(&self) -> Result<FtgConfig, Invalid> {
+        let mut config: FtgConfig =
+            serde_json::from_value(serde_json::Value::Object(self.rest.clone()))
+                .map_err(|e| Invalid::config(format!("FTG parameters: {e}")))?;
+        if let Some(s) = self.speed {
+            config.speed = s;
+        }
+        config.validate(&bounds::Fields::new(""))?;
+        Ok(config)
+    }
+
+    /// Whether these parameters make a `kind` policy: every field in its
+    /// range, no unknown key, the weights files there (`following`: the
+    /// weights may come from a trainer). What [`build`] checks before it
+    /// loads anything.
+    pub fn validate(&self, kind: Kind, following: bool) -> Result<(), Invalid> {
+        if let Some(s) = &self.speed {
+            s.validate(&bounds::Fields::new("speed"))?;
+        }
+        self.cbf_config()?;
+        if kind.model().is_none() {
+            return self.ftg_config().map(|_| ());
+        }
+        if !self.rest.is_empty() {
+            let keys: Vec<&String> = self.rest.keys().collect();
+            return Err(Invalid::config(format!(
+                "unknown keys {keys:?} for a {kind} agent (weights, prior_weights, cbf, cbf_params, sample_z, speed)"
+            )));
+        }
+        if self.weights.is_none() && !following {
+            return Err(Invalid::config(format!(
+                "a {kind} agent needs weights (params.weights, or --weights): a .safetensors of ours or a published .pth"
+            )));
+        }
+        for (field, p) in [
+            ("weights", &self.weights),
+            ("prior_weights", &self.prior_weights),
+        ] {
+            if let Some(p) = p.as_ref().filter(|p| !p.is_file()) {
+                return Err(Invalid::config(format!(
+                    "{field}: {}: no such file",
+                    p.display()
+                )));
+            }
+        }
+        Ok(())
     }
 }
 
@@ -121,28 +169,18 @@ pub fn build_policy(kind: Kind, params: &PolicyParams) -> Result<Box<dyn Policy>
 
 /// [`build_policy`], the learned policy optionally following a trainer's weights.
 pub fn build(kind: Kind, p: &PolicyParams, follow: Option<Follow>) -> Result<Box<dyn Policy>> {
+    if kind.model().is_none() && follow.is_some() {
+        bail!("--follow-weights needs a learned agent (pinp, attnp or resmlp), not ftg");
+    }
+    p.validate(kind, follow.is_some())?;
     let mut speed = p.speed.unwrap_or_default();
     let policy: Box<dyn Policy> = match kind.model() {
-        None if follow.is_some() => {
-            bail!("--follow-weights needs a learned agent (pinp, attnp or resmlp), not ftg")
-        }
         None => {
-            let mut config: FtgConfig =
-                serde_json::from_value(serde_json::Value::Object(p.rest.clone()))
-                    .context("--params: FTG parameters")?;
-            if let Some(s) = p.speed {
-                config.speed = s;
-            }
+            let config = p.ftg_config()?;
             speed = config.speed;
             Box::new(Ftg::new(config))
         }
-        Some(model_kind) => {
-            if !p.rest.is_empty() {
-                let keys: Vec<&String> = p.rest.keys().collect();
-                bail!("--params: unknown keys {keys:?} for a {kind} agent");
-            }
-            learned(model_kind, p, speed, follow)?
-        }
+        Some(model_kind) => learned(model_kind, p, speed, follow)?,
     };
     Ok(match p.cbf_config()? {
         Some(config) => Box::new(CbfFiltered::new(policy, config, speed)),
@@ -164,9 +202,7 @@ fn learned(
             eprintln!("{}: starting on step {}", f.name, info.step);
             (m, info.step)
         }
-        (None, None) => {
-            bail!("a {kind} agent needs --weights (a .safetensors of ours or a published .pth)")
-        }
+        (None, None) => unreachable!("validate: a learned agent has weights or follows"),
     };
     let prior = p
         .prior_weights
@@ -204,6 +240,23 @@ mod tests {
             .err()
             .unwrap();
         assert!(e.to_string().contains("--weights"), "{e}");
+        assert!(PolicyParams::from_json(r#"{"max_range": 1e400}"#).is_err());
+        let p = PolicyParams::from_json(r#"{"bubble": 100000}"#).unwrap();
+        let e = build_policy(Kind::Ftg, &p).err().unwrap();
+        assert_eq!(
+            e.to_string(),
+            "bubble = 100000: expected an integer in [0, 8192]"
+        );
+        let e = PolicyParams::from_json(r#"{"cbf_params": {"alpha": -1}}"#)
+            .unwrap()
+            .cbf_config()
+            .unwrap_err();
+        assert!(e.to_string().starts_with("cbf_params.alpha = -1"), "{e}");
+        let e = PolicyParams::from_json(r#"{"weights": "no/such.pth"}"#)
+            .unwrap()
+            .validate(Kind::Attnp, false)
+            .unwrap_err();
+        assert!(e.to_string().contains("no/such.pth: no such file"), "{e}");
         let e = build_policy(
             Kind::Resmlp,
             &PolicyParams::from_json(r#"{"weights": "w.pth", "bubble": 3}"#).unwrap(),

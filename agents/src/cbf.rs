@@ -95,6 +95,30 @@ impl Default for CbfConfig {
     }
 }
 
+impl CbfConfig {
+    /// | field | range |
+    /// |---|---|
+    /// | d_safe | [0, 5] m |
+    /// | alpha | (0, 1000] |
+    /// | wheelbase | (0, 2] m |
+    /// | max_steer | (0, 1.57] rad |
+    /// | max_range | (0, 200] m |
+    /// | front_offset, side_offset | [0, 2] m |
+    /// | eps | [0, 1] |
+    /// | sectors | [1, 360] |
+    pub fn validate(&self, f: &bounds::Fields) -> Result<(), bounds::Invalid> {
+        f.float("d_safe", self.d_safe, 0.0, 5.0)?;
+        f.positive("alpha", self.alpha, 1000.0)?;
+        f.positive("wheelbase", self.wheelbase, 2.0)?;
+        f.positive("max_steer", self.max_steer, 1.57)?;
+        f.positive("max_range", self.max_range as f64, 200.0)?;
+        f.float("front_offset", self.front_offset, 0.0, 2.0)?;
+        f.float("side_offset", self.side_offset, 0.0, 2.0)?;
+        f.float("eps", self.eps, 0.0, 1.0)?;
+        f.int("sectors", self.sectors, 1, 360)
+    }
+}
+
 /// One constraint `a delta + b >= 0`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Constraint {

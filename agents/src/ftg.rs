@@ -135,6 +135,54 @@ pub struct FtgOutput {
     pub gap: (usize, usize),
 }
 
+impl SpeedConfig {
+    /// Thresholds in [0, 90] degrees, speeds in [-20, 50] m/s.
+    pub fn validate(&self, f: &bounds::Fields) -> Result<(), bounds::Invalid> {
+        f.float("high_deg", self.high_deg, 0.0, 90.0)?;
+        f.float("low_deg", self.low_deg, 0.0, 90.0)?;
+        for (k, v) in [
+            ("slow", self.slow),
+            ("medium", self.medium),
+            ("fast", self.fast),
+        ] {
+            f.float(k, v, -20.0, 50.0)?;
+        }
+        Ok(())
+    }
+}
+
+impl FtgConfig {
+    /// | field | range |
+    /// |---|---|
+    /// | max_range | (0, 200] m |
+    /// | crop_start < crop_end | [0, 8192] beams |
+    /// | smooth_window | [1, 1000] |
+    /// | bubble | [0, 8192] |
+    /// | best_window | [1, 8192] |
+    /// | centre | [0, 8192] |
+    /// | angle_step | (0, 1] rad |
+    /// | max_steer | (0, 1.57] rad |
+    /// | speed | [`SpeedConfig::validate`] |
+    pub fn validate(&self, f: &bounds::Fields) -> Result<(), bounds::Invalid> {
+        f.positive("max_range", self.max_range as f64, 200.0)?;
+        f.int("crop_start", self.crop_start, 0, 8191)?;
+        f.int("crop_end", self.crop_end, 1, 8192)?;
+        f.ordered(
+            "crop_start",
+            self.crop_start as f64,
+            "crop_end",
+            self.crop_end as f64,
+        )?;
+        f.int("smooth_window", self.smooth_window, 1, 1000)?;
+        f.int("bubble", self.bubble, 0, 8192)?;
+        f.int("best_window", self.best_window, 1, 8192)?;
+        f.float("centre", self.centre, 0.0, 8192.0)?;
+        f.positive("angle_step", self.angle_step, 1.0)?;
+        f.positive("max_steer", self.max_steer, 1.57)?;
+        self.speed.validate(&f.nested("speed"))
+    }
+}
+
 impl FtgOutput {
     /// The command it decided.
     pub fn drive(&self) -> wire::Drive {

@@ -53,6 +53,42 @@ pub struct AgentOptions {
 }
 
 impl AgentOptions {
+    /// The race and car are key chunks; record batch [1, 10000], buffer
+    /// [1, 1e8], flush timeout [0, 3600] s; follow wait [0, 86400] s; the
+    /// policy's parameters ([`PolicyParams::validate`]).
+    pub fn validate(&self) -> Result<(), bounds::Invalid> {
+        let f = bounds::Fields::new("");
+        for (field, v) in [("race", &self.race), ("car", &self.car)] {
+            if !wire::keys::valid_name(v) {
+                return Err(f.invalid(field, format!("{v:?}"), "a name of [A-Za-z0-9_.-]"));
+            }
+        }
+        if let Some(r) = &self.record {
+            f.int("record_batch", r.batch, 1, 10_000)?;
+            f.int("record_buffer", r.buffer, 1, 100_000_000)?;
+            f.float(
+                "record_flush_timeout",
+                r.flush_timeout.as_secs_f64(),
+                0.0,
+                3600.0,
+            )?;
+            if !wire::keys::valid_name(&r.host) {
+                return Err(f.invalid("host", format!("{:?}", r.host), "a name of [A-Za-z0-9_.-]"));
+            }
+        }
+        if let Some(w) = &self.follow {
+            f.float("follow_wait", w.wait.as_secs_f64(), 0.0, 86_400.0)?;
+            if !wire::keys::valid_name(&w.name) {
+                return Err(f.invalid(
+                    "follow_weights",
+                    format!("{:?}", w.name),
+                    "a name of [A-Za-z0-9_.-]",
+                ));
+            }
+        }
+        self.params.validate(self.kind, self.follow.is_some())
+    }
+
     /// The second session's endpoints, when recording or following.
     fn trainer_endpoints(&self) -> Option<Endpoints> {
         if self.record.is_none() && self.follow.is_none() {
@@ -71,36 +107,21 @@ impl AgentOptions {
 
 /// Builds the policy and drives until the race ends or `stop` is set.
 pub fn run_agent(o: &AgentOptions, stop: Arc<AtomicBool>) -> Result<AgentStats> {
-    anyhow::ensure!(
-        wire::keys::valid_name(&o.race) && wire::keys::valid_name(&o.car),
-        "--race and --car must be non-empty names of [A-Za-z0-9_.-]"
-    );
+    o.validate()?;
     let wide = o
         .trainer_endpoints()
         .map(|e| wire::session::open(&e))
         .transpose()?;
     let follow = match (&o.follow, &wide) {
-        (Some(f), Some(session)) => {
-            anyhow::ensure!(
-                wire::keys::valid_name(&f.name),
-                "--follow-weights {:?}: use [A-Za-z0-9_.-]",
-                f.name
-            );
-            Some(Follow {
-                session,
-                name: &f.name,
-                wait: f.wait,
-            })
-        }
+        (Some(f), Some(session)) => Some(Follow {
+            session,
+            name: &f.name,
+            wait: f.wait,
+        }),
         _ => None,
     };
     let mut policy = build(o.kind, &o.params, follow)?;
     if let (Some(r), Some(session)) = (&o.record, &wide) {
-        anyhow::ensure!(
-            wire::keys::valid_name(&r.host),
-            "--host {:?}: use [A-Za-z0-9_.-]",
-            r.host
-        );
         let mut rc = RecordConfig::new(format!("{}/{}/{}", r.host, o.race, o.car));
         rc.batch = r.batch;
         rc.buffer_samples = r.buffer.max(r.batch);

@@ -125,8 +125,10 @@ impl AgentState {
     }
 }
 
-/// Runs `policy` for car `car` of race `race` until the race ends, `stop` is
-/// set, or no scan arrives for `idle_timeout`. The policy runs in the Zenoh
+/// Runs `policy` for car `car` of race `race` until the race ends, its
+/// arena goes (its liveliness token `paddock/<race>/arena` is dropped, as
+/// when the arena is killed), `stop` is set, or no scan arrives for
+/// `idle_timeout`. The policy runs in the Zenoh
 /// subscriber's callback: a scan is answered without a thread hand-off.
 pub fn run(
     endpoints: &Endpoints,
@@ -196,12 +198,25 @@ pub fn run(
         .declare_token(keys::agent_token(race, car))
         .wait()
         .map_err(zerr)?;
+    // The arena's token: when it goes (the arena ended or died), so do we.
+    let arena = session
+        .liveliness()
+        .declare_subscriber(keys::arena_token(race))
+        .history(true)
+        .wait()
+        .map_err(zerr)?;
     while !stop.load(Ordering::Relaxed) {
         if let Some(ev) = events
             .recv_timeout(Duration::from_millis(50))
             .map_err(zerr)?
         {
             if race_ended(&ev.payload().to_bytes(), car) {
+                break;
+            }
+        }
+        if let Ok(Some(s)) = arena.try_recv() {
+            if s.kind() == SampleKind::Delete {
+                tracing::info!("the arena of race {race} is gone: stopping");
                 break;
             }
         }

@@ -46,6 +46,33 @@ impl Centerline {
                 points.pop();
             }
         }
+        let limits = crate::limits::Limits::get();
+        if points.len() > limits.centerline_points {
+            return Err(LoadError::invalid(
+                path,
+                format!(
+                    "centerline has {} points, more than the limit of {} (PADDOCK_MAX_CENTERLINE_POINTS)",
+                    points.len(),
+                    limits.centerline_points
+                ),
+            ));
+        }
+        for p in &points {
+            for (what, v) in [("x_m", p.x), ("y_m", p.y)] {
+                limits
+                    .check_coordinate(what, v)
+                    .map_err(|m| LoadError::field(path, what, m))?;
+            }
+            for (what, v) in [("w_tr_right_m", p.w_right), ("w_tr_left_m", p.w_left)] {
+                if !(v > 0.0 && v <= 50.0) {
+                    return Err(LoadError::field(
+                        path,
+                        what,
+                        format!("width must be in (0, 50] m, got {v}"),
+                    ));
+                }
+            }
+        }
         if points.len() < 3 {
             return Err(LoadError::invalid(
                 path,
@@ -248,6 +275,32 @@ impl Centerline {
         }
     }
 
+    /// The same loop re-anchored at a start pose `[x, y, yaw]`: its first
+    /// point (the start/finish line) is the start's projection, and its
+    /// direction the one the start heading points along (reversed, with the
+    /// widths swapped, when the heading is against the point order).
+    pub fn starting_at(&self, path: &Path, [x, y, yaw]: [f64; 3]) -> Result<Self, LoadError> {
+        let p = self.project(x, y);
+        let (_, _, heading, at) = self.sample(p.s);
+        let n = self.points.len();
+        let i = p.segment;
+        let mut pts = vec![at];
+        if (heading - yaw).cos() >= 0.0 {
+            pts.extend((1..=n).map(|k| self.points[(i + k) % n]));
+        } else {
+            pts.extend((0..n).map(|k| {
+                let q = self.points[(i + n - k) % n];
+                CenterPoint {
+                    w_left: q.w_right,
+                    w_right: q.w_left,
+                    ..q
+                }
+            }));
+        }
+        pts.dedup_by(|b, a| (b.x - a.x).hypot(b.y - a.y) < 1e-9);
+        Self::new(path, pts)
+    }
+
     /// Signed shortest arc-length difference `to - from`, in (-length/2, length/2].
     pub fn delta(&self, from: f64, to: f64) -> f64 {
         let mut d = (to - from).rem_euclid(self.length);
@@ -291,6 +344,22 @@ mod tests {
                 && (y - 5.0).abs() < 1e-12
                 && (h - std::f64::consts::FRAC_PI_2).abs() < 1e-12
         );
+    }
+
+    #[test]
+    fn a_start_pose_reanchors_and_may_reverse_the_loop() {
+        let c = square();
+        let a = c.starting_at(Path::new("sq"), [10.3, 4.0, 1.5]).unwrap();
+        assert_eq!((a.points[0].x, a.points[0].y), (10.0, 4.0));
+        assert_eq!((a.points[1].x, a.points[1].y), (10.0, 10.0));
+        assert!((a.length() - 40.0).abs() < 1e-9);
+        let mut c2 = c.clone();
+        c2.points[1].w_left = 2.0;
+        let c2 = Centerline::new(Path::new("sq"), c2.points).unwrap();
+        let b = c2.starting_at(Path::new("sq"), [10.0, 4.0, -1.6]).unwrap();
+        assert_eq!((b.points[1].x, b.points[1].y), (10.0, 0.0));
+        assert_eq!((b.points[1].w_right, b.points[1].w_left), (2.0, 1.0));
+        assert!((b.length() - 40.0).abs() < 1e-9);
     }
 
     #[test]

@@ -55,7 +55,7 @@ pub fn generate(name: &str, seed: u64, length: f64) -> Result<(Track, GeneratedS
                 })
                 .collect();
             let cl = Centerline::new(Path::new(name), cl_points).map_err(|e| e.to_string())?;
-            return Ok((Track::from_centerline(name, cl), stats));
+            return Ok((Track::from_centerline(name, cl)?, stats));
         }
     }
     Err(format!(

@@ -3,12 +3,14 @@
 //!
 //! - [`map`]: occupancy grids (ROS map_server yaml + image) and the exact ray caster;
 //! - [`centerline`]: the centerline, arc length and projection;
+//! - [`extract`]: the centerline of a map that has none (its corridor's medial axis);
 //! - [`track`]: a map plus its centerline, loading by either file, the start grid;
 //! - [`builtin`]: the tracks Paddock ships, and naming a track by name or file;
 //! - [`vehicle`]: the F1TENTH single-track dynamics as f1tenth_gym steps them;
 //! - [`lidar`]: the 2-D LiDAR scan (walls and other cars);
 //! - [`collision`]: footprints against walls and cars;
 //! - [`race`]: a whole race in-process (laps, collisions, results);
+//! - [`limits`]: how large a map or centerline may be;
 //! - [`generate`]: procedural tracks;
 //! - [`pursuit`]: a scripted centerline follower for demos and benchmarks.
 
@@ -16,15 +18,17 @@ pub mod builtin;
 pub mod centerline;
 pub mod collision;
 pub mod error;
+pub mod extract;
 pub mod generate;
 pub mod lidar;
+pub mod limits;
 pub mod map;
 pub mod pursuit;
 pub mod race;
 pub mod track;
 pub mod vehicle;
 
-pub use builtin::resolve_track;
+pub use builtin::{resolve_track, resolve_track_at};
 pub use error::LoadError;
 pub use lidar::{Lidar, LidarConfig};
 pub use map::OccupancyMap;

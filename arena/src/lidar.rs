@@ -47,6 +47,21 @@ impl LidarConfig {
     pub fn angle_min(&self) -> f64 {
         -self.fov / 2.0
     }
+
+    /// | field | range |
+    /// |---|---|
+    /// | beams | [1, 8192] |
+    /// | fov | (0, 2 pi] rad |
+    /// | max_range | (0, 200] m |
+    /// | noise_std | [0, 10] m |
+    /// | mount_offset | [-2, 2] m |
+    pub fn validate(&self, f: &bounds::Fields) -> Result<(), bounds::Invalid> {
+        f.int("beams", self.beams, 1, 8192)?;
+        f.positive("fov", self.fov, std::f64::consts::TAU)?;
+        f.positive("max_range", self.max_range, 200.0)?;
+        f.float("noise_std", self.noise_std, 0.0, 10.0)?;
+        f.float("mount_offset", self.mount_offset, -2.0, 2.0)
+    }
 }
 
 /// A LiDAR with its beam directions precomputed.

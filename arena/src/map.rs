@@ -49,6 +49,11 @@ pub struct OccupancyMap {
     pub info: MapInfo,
     /// Row-major, row 0 at the bottom (y = origin), true = wall.
     walls: Vec<bool>,
+    /// The image's grey level of each cell (255 = free, after `negate`),
+    /// same layout; empty for a map rasterised from a centerline. Maps mark
+    /// unknown space with a darker grey that f1tenth_gym drives on as free;
+    /// centerline extraction keeps to the start's own shade.
+    shade: Vec<u8>,
     /// Distance field over the padded grid (one wall cell all around).
     field: TiledField,
     cos_o: f64,
@@ -122,11 +127,11 @@ impl MapYaml {
             "resolution",
             get("resolution").ok_or_else(|| missing("resolution"))?,
         )?;
-        if resolution <= 0.0 {
+        if !(resolution > 0.0 && resolution <= 10.0) {
             return Err(LoadError::field(
                 path,
                 "resolution",
-                format!("must be > 0, got {resolution}"),
+                format!("must be in (0, 10] m a pixel, got {resolution}"),
             ));
         }
         let origin_v = get("origin").ok_or_else(|| missing("origin"))?;
@@ -217,6 +222,23 @@ impl OccupancyMap {
         yaml: &MapYaml,
         bytes: &[u8],
     ) -> Result<Self, LoadError> {
+        let limits = crate::limits::Limits::get();
+        // The size from the image's header, before anything is decoded.
+        let (w, h) = image::ImageReader::new(std::io::Cursor::new(bytes))
+            .with_guessed_format()
+            .ok()
+            .and_then(|r| r.into_dimensions().ok())
+            .ok_or_else(|| {
+                LoadError::field(yaml_path, "image", format!("cannot decode {}", yaml.image))
+            })?;
+        limits
+            .check_pixels(w as u64, h as u64)
+            .map_err(|m| LoadError::field(yaml_path, "image", m))?;
+        for (k, v) in [("origin x", yaml.origin[0]), ("origin y", yaml.origin[1])] {
+            limits
+                .check_coordinate(k, v)
+                .map_err(|m| LoadError::field(yaml_path, "origin", m))?;
+        }
         let img = image::load_from_memory(bytes)
             .map_err(|e| {
                 LoadError::field(
@@ -231,11 +253,14 @@ impl OccupancyMap {
             return Err(LoadError::field(yaml_path, "image", "image is empty"));
         }
         let mut walls = vec![false; w * h];
+        let mut shade = vec![0u8; w * h];
         for (col, row, px) in img.enumerate_pixels() {
             let value = if yaml.negate { 255 - px.0[0] } else { px.0[0] };
             // Row 0 of the image is the top: flip so that row 0 is y = origin.
             let y = h - 1 - row as usize;
+            // f1tenth_gym's rule.
             walls[y * w + col as usize] = value <= 128;
+            shade[y * w + col as usize] = value;
         }
         let info = MapInfo {
             width: w,
@@ -243,7 +268,9 @@ impl OccupancyMap {
             resolution: yaml.resolution,
             origin: yaml.origin,
         };
-        Ok(Self::from_walls(info, walls))
+        let mut map = Self::from_walls(info, walls);
+        map.shade = shade;
+        Ok(map)
     }
 
     /// Builds a map from a wall grid (row 0 at the bottom).
@@ -254,6 +281,7 @@ impl OccupancyMap {
         Self {
             info,
             walls,
+            shade: Vec::new(),
             field,
             cos_o,
             sin_o,
@@ -263,6 +291,12 @@ impl OccupancyMap {
     /// Wall cells, row-major with row 0 at the bottom.
     pub fn walls(&self) -> &[bool] {
         &self.walls
+    }
+
+    /// Grey level of each cell (see the field), row-major; empty for a
+    /// rasterised map.
+    pub fn shade(&self) -> &[u8] {
+        &self.shade
     }
 
     /// Whether cell (col, row) is a wall; outside the map counts as wall.
@@ -756,22 +790,7 @@ fn build_field(info: &MapInfo, walls: &[bool]) -> TiledField {
             }
         }
     }
-    let mut buf = DtBuffers::new(pw.max(ph));
-    // Columns, then rows.
-    for x in 0..pw {
-        for y in 0..ph {
-            buf.input[y] = f[y * pw + x];
-        }
-        buf.transform(ph);
-        for y in 0..ph {
-            f[y * pw + x] = buf.output[y];
-        }
-    }
-    for y in 0..ph {
-        buf.input[..pw].copy_from_slice(&f[y * pw..(y + 1) * pw]);
-        buf.transform(pw);
-        f[y * pw..(y + 1) * pw].copy_from_slice(&buf.output[..pw]);
-    }
+    distance_transform(&mut f, pw, ph);
     let tiles_x = pw / TILE;
     let mut field = TiledField {
         width: pw,
@@ -791,6 +810,35 @@ fn build_field(info: &MapInfo, walls: &[bool]) -> TiledField {
         }
     }
     field
+}
+
+/// Squared Euclidean distance (in cells²) from each cell centre to the
+/// nearest wall cell centre, for a row-major grid (exact,
+/// Felzenszwalb-Huttenlocher). A grid with no wall gives 1e12 everywhere.
+pub(crate) fn squared_distance_to_walls(width: usize, height: usize, walls: &[bool]) -> Vec<f32> {
+    let mut f: Vec<f32> = walls.iter().map(|&w| if w { 0.0 } else { 1e12 }).collect();
+    distance_transform(&mut f, width, height);
+    f
+}
+
+/// The 2-D squared distance transform of a row-major grid in place
+/// (0 at the sites, a large value elsewhere): columns, then rows.
+fn distance_transform(f: &mut [f32], width: usize, height: usize) {
+    let mut buf = DtBuffers::new(width.max(height));
+    for x in 0..width {
+        for y in 0..height {
+            buf.input[y] = f[y * width + x];
+        }
+        buf.transform(height);
+        for y in 0..height {
+            f[y * width + x] = buf.output[y];
+        }
+    }
+    for y in 0..height {
+        buf.input[..width].copy_from_slice(&f[y * width..(y + 1) * width]);
+        buf.transform(width);
+        f[y * width..(y + 1) * width].copy_from_slice(&buf.output[..width]);
+    }
 }
 
 struct DtBuffers {

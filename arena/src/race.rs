@@ -57,7 +57,15 @@ pub struct RaceSettings {
     pub seed: u64,
     pub collision: CollisionPolicy,
     pub lidar: LidarConfig,
+    /// Retire a car once it has driven this far (m) backwards along the
+    /// centerline from the farthest point it reached (None: never).
+    pub wrong_way_retire_m: Option<f64>,
 }
+
+/// Metres driven backwards from its farthest point after which a car is
+/// going the wrong way (an [`Event::WrongWay`]; respawns move a car back
+/// less than this).
+pub const WRONG_WAY_M: f64 = 10.0;
 
 impl Default for RaceSettings {
     fn default() -> Self {
@@ -69,6 +77,7 @@ impl Default for RaceSettings {
             seed: 0,
             collision: CollisionPolicy::Respawn,
             lidar: LidarConfig::default(),
+            wrong_way_retire_m: None,
         }
     }
 }
@@ -161,6 +170,13 @@ pub enum Event {
         reason: String,
         time: f64,
     },
+    /// The car has driven [`WRONG_WAY_M`] backwards from the farthest
+    /// point it reached (once, until it is back within a metre of it).
+    WrongWay {
+        car: usize,
+        distance: f64,
+        time: f64,
+    },
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -189,6 +205,10 @@ pub struct CarResult {
     /// Distance covered along the centerline (m), from the start slot.
     pub progress: f64,
     pub rejected_commands: u32,
+    /// Why the car retired (None if it did not).
+    pub retire_reason: Option<String>,
+    /// The farthest it drove backwards from its farthest point (m).
+    pub wrong_way_m: f64,
 }
 
 struct CarRuntime {
@@ -201,6 +221,12 @@ struct CarRuntime {
     /// Signed distance along the centerline since the line (negative on the grid).
     progress: f64,
     start_progress: f64,
+    /// The farthest progress reached, the largest backwards distance from
+    /// it, and whether a wrong-way event is out for this time.
+    best_progress: f64,
+    wrong_way_m: f64,
+    wrong_way: bool,
+    retire_reason: Option<String>,
     laps: u32,
     lap_start: f64,
     lap_times: Vec<f64>,
@@ -271,6 +297,10 @@ impl Race {
                     proj,
                     progress,
                     start_progress: progress,
+                    best_progress: progress,
+                    wrong_way_m: 0.0,
+                    wrong_way: false,
+                    retire_reason: None,
                     laps: 0,
                     lap_start: 0.0,
                     lap_times: Vec::new(),
@@ -333,6 +363,10 @@ impl Race {
     pub fn state(&self, car: usize) -> State {
         self.cars[car].vehicle.state
     }
+    /// The command in force for a car (the last valid one, clamped).
+    pub fn command(&self, car: usize) -> Command {
+        self.cars[car].last_cmd
+    }
     pub fn laps(&self, car: usize) -> u32 {
         self.cars[car].laps
     }
@@ -355,6 +389,7 @@ impl Race {
         if self.cars[car].status == CarStatus::Racing {
             self.cars[car].status = CarStatus::Retired;
             self.cars[car].end_time = Some(self.time);
+            self.cars[car].retire_reason = Some(reason.to_string());
             self.events.push(Event::Retire {
                 car,
                 reason: reason.to_string(),
@@ -412,6 +447,7 @@ impl Race {
             }
         }
         self.update_progress();
+        self.check_wrong_way();
         self.collide();
         self.count_laps();
         if self.time >= self.settings.time_limit - 1e-9 {
@@ -438,6 +474,32 @@ impl Race {
             let proj = cl.project_near(s.x, s.y, car.proj.segment, 8, 3.0);
             car.progress += cl.delta(car.proj.s, proj.s);
             car.proj = proj;
+        }
+    }
+
+    /// Wrong-way events, and the retirement rule when set.
+    fn check_wrong_way(&mut self) {
+        for i in 0..self.cars.len() {
+            let car = &mut self.cars[i];
+            if car.status != CarStatus::Racing {
+                continue;
+            }
+            car.best_progress = car.best_progress.max(car.progress);
+            let back = car.best_progress - car.progress;
+            car.wrong_way_m = car.wrong_way_m.max(back);
+            if back >= WRONG_WAY_M && !car.wrong_way {
+                car.wrong_way = true;
+                self.events.push(Event::WrongWay {
+                    car: i,
+                    distance: back,
+                    time: self.time,
+                });
+            } else if back < 1.0 {
+                car.wrong_way = false;
+            }
+            if self.settings.wrong_way_retire_m.is_some_and(|m| back >= m) {
+                self.retire(i, &format!("wrong way ({back:.0} m backwards)"));
+            }
         }
     }
 
@@ -689,6 +751,8 @@ impl Race {
                     abs_mean_steer_rate: (c.rate_sum / n).abs(),
                     progress: c.progress - c.start_progress,
                     rejected_commands: c.rejected,
+                    retire_reason: c.retire_reason.clone(),
+                    wrong_way_m: c.wrong_way_m,
                 }
             })
             .collect()

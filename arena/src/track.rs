@@ -34,8 +34,39 @@ pub struct GridSlot {
 impl Track {
     /// Loads a track from a map yaml or a centerline csv.
     pub fn load(path: &Path) -> Result<Self, LoadError> {
+        Self::load_at(path, None)
+    }
+
+    /// Loads a track, its start/finish line and direction at `start`
+    /// (`[x, y, yaw]`) when given. A map with no centerline beside it gets
+    /// one extracted from its corridor through `start`, or through
+    /// x = 0, y = 0, yaw = 0 as f1tenth_gym_ros starts (see [`crate::extract`]).
+    pub fn load_at(path: &Path, start: Option<[f64; 3]>) -> Result<Self, LoadError> {
         let (map_path, cl_path) = companion_paths(path)?;
-        Self::load_pair(map_path.as_deref(), &cl_path)
+        let mut track = match cl_path {
+            Some(cl) => Self::load_pair(map_path.as_deref(), &cl)?,
+            None => {
+                let map_path = map_path.expect("a map when there is no centerline");
+                let map = OccupancyMap::load(&map_path)?;
+                let centerline =
+                    crate::extract::extract(&map, start.unwrap_or([0.0, 0.0, 0.0]), &map_path)?;
+                return Ok(Self {
+                    name: track_name(&map_path),
+                    map,
+                    centerline,
+                });
+            }
+        };
+        if let Some(start) = start {
+            track.start_at(start)?;
+        }
+        Ok(track)
+    }
+
+    /// Moves the start/finish line (and the direction of racing) to `start`.
+    pub fn start_at(&mut self, start: [f64; 3]) -> Result<(), LoadError> {
+        self.centerline = self.centerline.starting_at(Path::new(&self.name), start)?;
+        Ok(())
     }
 
     /// Loads a track from an explicit centerline and an optional map yaml.
@@ -43,7 +74,8 @@ impl Track {
         let centerline = Centerline::load(centerline_path)?;
         let map = match map_path {
             Some(p) => OccupancyMap::load(p)?,
-            None => rasterize(&centerline, RASTER_RESOLUTION),
+            None => rasterize(&centerline, RASTER_RESOLUTION)
+                .map_err(|m| LoadError::invalid(centerline_path, m))?,
         };
         let name = track_name(map_path.unwrap_or(centerline_path));
         Ok(Self {
@@ -73,13 +105,13 @@ impl Track {
     }
 
     /// A track from a centerline alone, walls rasterised from its widths.
-    pub fn from_centerline(name: &str, centerline: Centerline) -> Self {
-        let map = rasterize(&centerline, RASTER_RESOLUTION);
-        Self {
+    pub fn from_centerline(name: &str, centerline: Centerline) -> Result<Self, String> {
+        let map = rasterize(&centerline, RASTER_RESOLUTION)?;
+        Ok(Self {
             name: name.to_string(),
             map,
             centerline,
-        }
+        })
     }
 
     /// The start grid for `cars` cars: staggered behind the line, two abreast
@@ -145,8 +177,9 @@ fn track_name(path: &Path) -> String {
         .to_string()
 }
 
-/// The (map, centerline) paths of the track that `path` names.
-fn companion_paths(path: &Path) -> Result<(Option<PathBuf>, PathBuf), LoadError> {
+/// The (map, centerline) paths of the track that `path` names; no
+/// centerline for a map without `X_centerline.csv` beside it.
+fn companion_paths(path: &Path) -> Result<(Option<PathBuf>, Option<PathBuf>), LoadError> {
     let file = path
         .file_name()
         .and_then(|s| s.to_str())
@@ -157,40 +190,39 @@ fn companion_paths(path: &Path) -> Result<(Option<PathBuf>, PathBuf), LoadError>
         let stem = file.rsplit_once('.').map(|p| p.0).unwrap_or(file);
         let base = stem.strip_suffix("_map").unwrap_or(stem);
         let cl = dir.join(format!("{base}_centerline.csv"));
-        if !cl.exists() {
-            return Err(LoadError::invalid(
-                path,
-                format!(
-                    "no centerline: expected {} beside the map (or name one explicitly)",
-                    cl.display()
-                ),
-            ));
-        }
-        Ok((Some(path.to_path_buf()), cl))
+        Ok((Some(path.to_path_buf()), cl.exists().then_some(cl)))
     } else if lower.ends_with(".csv") {
         let stem = file.rsplit_once('.').map(|p| p.0).unwrap_or(file);
         let base = stem.strip_suffix("_centerline").unwrap_or(stem);
         let map = dir.join(format!("{base}_map.yaml"));
-        Ok((map.exists().then_some(map), path.to_path_buf()))
+        Ok((map.exists().then_some(map), Some(path.to_path_buf())))
     } else if path.is_dir() {
-        // A folder holding one track in the three-file format.
+        // A folder holding one track: NAME_map.yaml (f1tenth_racetracks) or
+        // NAME.yaml (f1tenth_gym_ros maps).
         let name = path
             .file_name()
             .and_then(|s| s.to_str())
             .unwrap_or_default();
-        companion_paths(&path.join(format!("{name}_map.yaml")))
+        let plain = path.join(format!("{name}.yaml"));
+        let map = path.join(format!("{name}_map.yaml"));
+        companion_paths(if !map.exists() && plain.exists() {
+            &plain
+        } else {
+            &map
+        })
     } else {
         Err(LoadError::invalid(
             path,
-            "expected a map yaml (X_map.yaml) or a centerline csv (X_centerline.csv)",
+            "expected a map yaml (X_map.yaml or X.yaml) or a centerline csv (X_centerline.csv)",
         ))
     }
 }
 
 /// Rasterises the corridor of a centerline: a cell is free when it lies
 /// within the interpolated left/right width of the nearest point of some
-/// segment (round joints at the points); everything else is wall.
-pub fn rasterize(cl: &Centerline, resolution: f64) -> OccupancyMap {
+/// segment (round joints at the points); everything else is wall. Refused
+/// past the map-pixel limit ([`crate::limits`]).
+pub fn rasterize(cl: &Centerline, resolution: f64) -> Result<OccupancyMap, String> {
     let max_w = cl
         .points
         .iter()
@@ -207,6 +239,7 @@ pub fn rasterize(cl: &Centerline, resolution: f64) -> OccupancyMap {
     let (ox, oy) = (x0 - margin, y0 - margin);
     let width = ((x1 - x0 + 2.0 * margin) / resolution).ceil() as usize;
     let height = ((y1 - y0 + 2.0 * margin) / resolution).ceil() as usize;
+    crate::limits::Limits::get().check_pixels(width as u64, height as u64)?;
     let mut walls = vec![true; width * height];
     let n = cl.points.len();
     for i in 0..n {
@@ -239,7 +272,7 @@ pub fn rasterize(cl: &Centerline, resolution: f64) -> OccupancyMap {
             }
         }
     }
-    OccupancyMap::from_walls(
+    Ok(OccupancyMap::from_walls(
         MapInfo {
             width,
             height,
@@ -247,5 +280,5 @@ pub fn rasterize(cl: &Centerline, resolution: f64) -> OccupancyMap {
             origin: [ox, oy, 0.0],
         },
         walls,
-    )
+    ))
 }

@@ -81,6 +81,47 @@ impl VehicleParams {
     pub fn wheelbase(&self) -> f64 {
         self.lf + self.lr
     }
+
+    /// Every field in its range (a 1:10 car's: masses of grams to 100 kg,
+    /// lengths to a few metres, speeds to 100 m/s).
+    ///
+    /// | field | range |
+    /// |---|---|
+    /// | mu | (0, 10] |
+    /// | c_sf, c_sr | (0, 100] |
+    /// | lf, lr, h | lf, lr (0, 2]; h [0, 2] m |
+    /// | m | (0, 100] kg |
+    /// | i | (0, 100] kg m^2 |
+    /// | s_min < s_max | [-1.57, 1.57] rad |
+    /// | sv_min < sv_max | [-100, 100] rad/s |
+    /// | v_switch, a_max | (0, 100] |
+    /// | v_min < v_max | [-100, 100] m/s |
+    /// | width | (0, 2] m; length (0, 4] m |
+    /// | steer_delay_steps | [0, 100] |
+    pub fn validate(&self, f: &bounds::Fields) -> Result<(), bounds::Invalid> {
+        f.positive("mu", self.mu, 10.0)?;
+        f.positive("c_sf", self.c_sf, 100.0)?;
+        f.positive("c_sr", self.c_sr, 100.0)?;
+        f.positive("lf", self.lf, 2.0)?;
+        f.positive("lr", self.lr, 2.0)?;
+        f.float("h", self.h, 0.0, 2.0)?;
+        f.positive("m", self.m, 100.0)?;
+        f.positive("i", self.i, 100.0)?;
+        f.float("s_min", self.s_min, -1.57, 1.57)?;
+        f.float("s_max", self.s_max, -1.57, 1.57)?;
+        f.ordered("s_min", self.s_min, "s_max", self.s_max)?;
+        f.float("sv_min", self.sv_min, -100.0, 100.0)?;
+        f.float("sv_max", self.sv_max, -100.0, 100.0)?;
+        f.ordered("sv_min", self.sv_min, "sv_max", self.sv_max)?;
+        f.positive("v_switch", self.v_switch, 100.0)?;
+        f.positive("a_max", self.a_max, 100.0)?;
+        f.float("v_min", self.v_min, -100.0, 100.0)?;
+        f.float("v_max", self.v_max, -100.0, 100.0)?;
+        f.ordered("v_min", self.v_min, "v_max", self.v_max)?;
+        f.positive("width", self.width, 2.0)?;
+        f.positive("length", self.length, 4.0)?;
+        f.int("steer_delay_steps", self.steer_delay_steps, 0, 100)
+    }
 }
 
 /// Numerical integrator of one physics step.

@@ -88,18 +88,74 @@ fn a_centerline_of_two_points_is_refused() {
     );
 }
 
+/// A map yaml `t.yaml` for the image `t.png` beside it, origin at -5, -5.
+fn map_yaml(d: &Path) -> std::path::PathBuf {
+    let p = d.join("t.yaml");
+    std::fs::write(&p, "image: t.png\nresolution: 0.05\norigin: [-5, -5, 0]\n").unwrap();
+    p
+}
+
+/// One line, naming the map and what is wrong.
+fn one_line_naming(msg: &str, file: &str, what: &str) {
+    assert!(!msg.contains('\n'), "one line: {msg}");
+    assert!(msg.contains(file) && msg.contains(what), "{msg}");
+}
+
 #[test]
-fn a_map_without_its_centerline_says_which_file_is_missing() {
-    let tmp = testkit::tmpdir("no-centerline");
+fn a_map_without_a_closed_corridor_round_the_start_is_one_clear_error() {
+    let tmp = testkit::tmpdir("no-loop");
     let d = tmp.path();
-    write_png(&d.join("t_map.png"), 10, 10, 255);
-    std::fs::write(
-        d.join("t_map.yaml"),
-        "image: t_map.png\nresolution: 0.05\norigin: [0, 0, 0]\n",
-    )
-    .unwrap();
-    let msg = err(&d.join("t_map.yaml"));
-    assert!(msg.contains("t_centerline.csv"), "{msg}");
+    // All free: nothing bounds a loop.
+    write_png(&d.join("t.png"), 200, 200, 255);
+    one_line_naming(&err(&map_yaml(d)), "t.yaml", "no closed corridor");
+    // A straight corridor with closed ends: a dead end both ways.
+    let mut img = image::GrayImage::from_pixel(200, 200, image::Luma([0u8]));
+    for x in 20..180 {
+        for y in 90..110 {
+            img.put_pixel(x, y, image::Luma([255]));
+        }
+    }
+    img.save(d.join("t.png")).unwrap();
+    one_line_naming(&err(&map_yaml(d)), "t.yaml", "no closed corridor");
+}
+
+#[test]
+fn a_start_in_a_wall_or_off_the_map_and_an_empty_image_are_one_clear_error_each() {
+    let tmp = testkit::tmpdir("bad-start");
+    let d = tmp.path();
+    write_png(&d.join("t.png"), 200, 200, 0);
+    one_line_naming(
+        &err(&map_yaml(d)),
+        "t.yaml",
+        "start pose (0, 0, 0) is inside a wall",
+    );
+    let msg = Track::load_at(&map_yaml(d), Some([50.0, 0.0, 0.0]))
+        .map(|_| ())
+        .unwrap_err()
+        .to_string();
+    one_line_naming(&msg, "t.yaml", "is off the map");
+    std::fs::write(d.join("t.png"), b"").unwrap();
+    one_line_naming(&err(&map_yaml(d)), "t.yaml", "cannot decode t.png");
+}
+
+#[test]
+fn the_shipped_icra2025_centerline_is_what_the_extractor_gives() {
+    let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../configs/tracks/icra2025");
+    let map = arena::OccupancyMap::load(&dir.join("icra2025_map.yaml")).unwrap();
+    let extracted =
+        arena::extract::extract(&map, [0.0, 0.0, 0.0], &dir.join("icra2025_map.yaml")).unwrap();
+    let shipped = std::fs::read_to_string(dir.join("icra2025_centerline.csv")).unwrap();
+    assert_eq!(
+        shipped,
+        extracted.to_csv(),
+        "re-run the command in configs/tracks/icra2025/README.md"
+    );
+    let t = arena::resolve_track("icra2025").unwrap();
+    assert!(
+        (t.centerline.length() - 116.1).abs() < 0.5,
+        "{}",
+        t.centerline.length()
+    );
 }
 
 #[test]

@@ -347,3 +347,95 @@ fn four_cars_start_two_abreast_clear_of_walls_and_each_other() {
     let lat = |s: &arena::track::GridSlot| t.centerline.project(s.x, s.y).lateral;
     assert!(lat(&grid[0]) * lat(&grid[1]) < 0.0);
 }
+
+/// A wide ring (radius 10 m, 8 m wide): room to turn round.
+fn wide_ring() -> Arc<Track> {
+    let pts = (0..120)
+        .map(|i| {
+            let a = i as f64 / 120.0 * std::f64::consts::TAU;
+            arena::centerline::CenterPoint {
+                x: 10.0 * a.cos(),
+                y: 10.0 * a.sin(),
+                w_right: 4.0,
+                w_left: 4.0,
+            }
+        })
+        .collect();
+    let cl = arena::centerline::Centerline::new(std::path::Path::new("wide"), pts).unwrap();
+    Arc::new(Track::from_centerline("wide", cl).unwrap())
+}
+
+#[test]
+fn driving_the_wrong_way_is_an_event_and_retires_the_car_past_the_set_distance() {
+    let t = wide_ring();
+    let settings = RaceSettings {
+        laps: 1,
+        time_limit: 120.0,
+        wrong_way_retire_m: Some(30.0),
+        ..Default::default()
+    };
+    let mut race = Race::new(t.clone(), settings, vec![CarSpec::new("a")]).unwrap();
+    // Follow the loop the other way round.
+    let p0 = t.centerline.points[0];
+    let (_, _, heading, _) = t.centerline.sample(0.0);
+    let back = t
+        .centerline
+        .starting_at(
+            std::path::Path::new("wide"),
+            [p0.x, p0.y, heading + std::f64::consts::PI],
+        )
+        .unwrap();
+    let driver = PurePursuit {
+        max_speed: 2.0,
+        ..Default::default()
+    };
+    let mut wrong_way = vec![];
+    let mut retired = None;
+    while !race.is_over() {
+        let st = race.state(0);
+        let s = back.project(st.x, st.y).s;
+        let cmd = driver.command(&back, &VehicleParams::default(), &st, s);
+        for ev in race.step(&[cmd]) {
+            match ev {
+                Event::WrongWay { distance, .. } => wrong_way.push(distance),
+                Event::Retire { reason, .. } => retired = Some(reason),
+                _ => {}
+            }
+        }
+    }
+    assert_eq!(
+        wrong_way.len(),
+        1,
+        "one event while it keeps going: {wrong_way:?}"
+    );
+    assert!((10.0..10.5).contains(&wrong_way[0]), "{wrong_way:?}");
+    let reason = retired.expect("retired");
+    assert!(reason.starts_with("wrong way"), "{reason}");
+    let r = &race.results()[0];
+    assert!(r.retired && r.retire_reason.as_deref() == Some(reason.as_str()));
+    assert!(r.wrong_way_m >= 30.0 && r.wrong_way_m < 31.0, "{r:?}");
+    assert!(r.progress < -25.0, "{r:?}");
+}
+
+#[test]
+fn a_forward_lap_never_counts_as_the_wrong_way() {
+    let t = wide_ring();
+    let settings = RaceSettings {
+        laps: 2,
+        wrong_way_retire_m: Some(10.0),
+        ..Default::default()
+    };
+    let mut race = Race::new(t.clone(), settings, vec![CarSpec::new("a")]).unwrap();
+    let driver = PurePursuit::default();
+    while !race.is_over() {
+        let cmd = pursuit_command(&race, 0, &driver);
+        for ev in race.step(&[cmd]) {
+            assert!(
+                !matches!(ev, Event::WrongWay { .. } | Event::Retire { .. }),
+                "{ev:?}"
+            );
+        }
+    }
+    let r = &race.results()[0];
+    assert!(r.finished && r.wrong_way_m < 1.0, "{r:?}");
+}

@@ -44,6 +44,9 @@ pub struct ArenaOptions {
     pub stop: Arc<AtomicBool>,
     /// Write race.mcap (benchmarks turn it off to time the loop alone).
     pub log: bool,
+    /// Asked while waiting for the agents: a reason to give up at once (an
+    /// agent process that could not start).
+    pub startup_check: Option<Arc<dyn Fn() -> Option<String> + Send + Sync>>,
 }
 
 /// Per-car bookkeeping of the process (the simulator keeps the rest).
@@ -74,11 +77,17 @@ impl CarLink {
 
 type Subscribed = Subscriber<zenoh::handlers::FifoChannelHandler<Sample>>;
 
-/// The arena's Zenoh publishers and subscribers.
+/// The arena's Zenoh publishers and subscribers. Every publisher drops
+/// rather than blocks when a link's queue is full: a reader that is slow or
+/// stalled (a spectator, a far logger, anything subscribing
+/// `paddock/<race>/**`) loses samples, never the race's pace. The agents'
+/// own links stay empty enough that nothing they need is dropped; a scan
+/// that were would show as a missed deadline, counted.
 pub struct Io {
     scans: Vec<Publisher<'static>>,
     odoms: Vec<Publisher<'static>>,
     status: Publisher<'static>,
+    poses: Publisher<'static>,
     events: Publisher<'static>,
     drives: Subscribed,
     tokens: Subscribed,
@@ -92,16 +101,16 @@ impl Io {
             session
                 .declare_publisher(key)
                 .encoding(Encoding::APPLICATION_CDR.with_schema(ty))
-                .congestion_control(CongestionControl::Block)
+                .congestion_control(CongestionControl::Drop)
                 .express(true)
                 .wait()
                 .map_err(zerr)
         };
-        let json_publisher = |key: String, cc: CongestionControl| {
+        let json_publisher = |key: String| {
             session
                 .declare_publisher(key)
                 .encoding(Encoding::APPLICATION_JSON)
-                .congestion_control(cc)
+                .congestion_control(CongestionControl::Drop)
                 .wait()
                 .map_err(zerr)
         };
@@ -114,8 +123,9 @@ impl Io {
                 .iter()
                 .map(|n| cdr_publisher(keys::odom(race, n), msgs::ODOMETRY))
                 .collect::<Result<_>>()?,
-            status: json_publisher(keys::status(race), CongestionControl::Drop)?,
-            events: json_publisher(keys::events(race), CongestionControl::Block)?,
+            status: json_publisher(keys::status(race))?,
+            poses: json_publisher(keys::poses(race))?,
+            events: json_publisher(keys::events(race))?,
             drives: session
                 .declare_subscriber(keys::drives(race))
                 .wait()
@@ -152,10 +162,15 @@ impl Io {
         }
     }
 
-    /// Publishes and logs an event.
+    /// Publishes and logs an event of the arena's own (start, end).
     fn event(&self, sim: &mut Sim, json: &str) -> Result<()> {
-        self.events.put(json.to_string()).wait().map_err(zerr)?;
+        self.publish_event(json)?;
         sim.log_event(json.as_bytes())
+    }
+
+    /// Publishes an event of a tick (the tick has logged it).
+    fn publish_event(&self, json: &str) -> Result<()> {
+        self.events.put(json.to_string()).wait().map_err(zerr)
     }
 }
 
@@ -166,16 +181,19 @@ pub fn wait_for_agents(
     sim: &mut Sim,
     links: &mut [CarLink],
     cfg: &RaceConfig,
-    stop: &AtomicBool,
-) {
+    opts: &ArenaOptions,
+) -> Result<()> {
     let start = Instant::now();
     let timeout = Duration::from_secs_f64(cfg.start_timeout_s);
     while links.iter().any(|l| !l.alive)
         && start.elapsed() < timeout
-        && !stop.load(Ordering::Relaxed)
+        && !opts.stop.load(Ordering::Relaxed)
     {
         if let Ok(Some(s)) = io.tokens.recv_timeout(Duration::from_millis(50)) {
             io.token(&s, sim, links);
+        }
+        if let Some(why) = opts.startup_check.as_ref().and_then(|c| c()) {
+            anyhow::bail!("the race could not start: {why}");
         }
     }
     for (i, l) in links.iter().enumerate() {
@@ -183,6 +201,7 @@ pub fn wait_for_agents(
             sim.retire(i, "agent never joined");
         }
     }
+    Ok(())
 }
 
 /// Publishes (and logs) every racing car's odometry then scan; returns when
@@ -297,6 +316,7 @@ struct Loop {
     round_trips: Vec<f64>,
     wall_start: Instant,
     last_status: Instant,
+    last_poses: Instant,
 }
 
 impl Loop {
@@ -325,7 +345,12 @@ impl Loop {
         self.duel.tick(&sim.race, events.iter().map(|(e, _)| e));
         for (ev, json) in &events {
             progress.event(ev, &sim.names);
-            io.event(sim, json)?;
+            io.publish_event(json)?;
+        }
+        if self.last_poses.elapsed() >= Duration::from_millis(33) {
+            self.last_poses = Instant::now();
+            let json = serde_json::to_vec(&crate::results::poses(&sim.race, &sim.names))?;
+            io.poses.put(json).wait().map_err(zerr)?;
         }
         if self.last_status.elapsed() >= Duration::from_millis(100) {
             self.last_status = Instant::now();
@@ -347,13 +372,82 @@ impl Loop {
     }
 }
 
+/// The race's config checked and its track loaded: what can be wrong
+/// before anything starts.
+pub struct Prepared {
+    pub config: RaceConfig,
+    pub track: Arc<arena::Track>,
+}
+
+impl Prepared {
+    pub fn new(cfg: &RaceConfig) -> Result<Self> {
+        cfg.validate()?;
+        let track = cfg.load_track()?;
+        Ok(Self {
+            config: cfg.clone(),
+            track: Arc::new(track),
+        })
+    }
+}
+
+/// Answers `paddock/<race>/map` with the track's map, for viewers: a PNG in
+/// map_server's layout (0 wall, 255 free, top row first) sent as replies of
+/// at most [`wire::json::MapPart::MAX_BYTES`] each (the arena's low-latency
+/// session does not fragment), each with a [`wire::json::MapPart`] attachment.
+fn serve_map(
+    session: &zenoh::Session,
+    race: &str,
+    track: &arena::Track,
+) -> Result<zenoh::query::Queryable<()>> {
+    let info = track.map.info;
+    let (w, h) = (info.width, info.height);
+    let walls = track.map.walls();
+    let img = image::GrayImage::from_fn(w as u32, h as u32, |x, y| {
+        let row = h - 1 - y as usize;
+        image::Luma([if walls[row * w + x as usize] { 0 } else { 255 }])
+    });
+    let mut png = Vec::new();
+    img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
+        .context("encoding the map")?;
+    let parts: Vec<Vec<u8>> = png
+        .chunks(wire::json::MapPart::MAX_BYTES)
+        .map(<[u8]>::to_vec)
+        .collect();
+    let n = parts.len();
+    let attachments: Vec<Vec<u8>> = (0..n)
+        .map(|part| {
+            serde_json::to_vec(&wire::json::MapPart {
+                part,
+                parts: n,
+                track: track.name.clone(),
+                width: w,
+                height: h,
+                resolution: info.resolution,
+                origin: info.origin,
+            })
+        })
+        .collect::<Result<_, _>>()?;
+    session
+        .declare_queryable(keys::map(race))
+        .callback(move |q| {
+            for (bytes, att) in parts.iter().zip(&attachments) {
+                let _ = q
+                    .reply(q.key_expr().clone(), bytes.clone())
+                    .encoding(Encoding::IMAGE_PNG)
+                    .attachment(att.clone())
+                    .wait();
+            }
+        })
+        .wait()
+        .map_err(zerr)
+}
+
 /// Runs one race to its end. Returns the results (also written to
 /// `out/results.json`).
-pub fn run(cfg: &RaceConfig, opts: &ArenaOptions) -> Result<RaceResults> {
-    cfg.validate()?;
+pub fn run(p: &Prepared, opts: &ArenaOptions) -> Result<RaceResults> {
+    let (cfg, track) = (&p.config, p.track.clone());
     std::fs::create_dir_all(&opts.out)
         .with_context(|| format!("{}: cannot create", opts.out.display()))?;
-    let track = Arc::new(arena::resolve_track(&cfg.track)?);
     let log = if opts.log {
         RaceLog::create(&opts.out.join("race.mcap"))?
     } else {
@@ -362,6 +456,12 @@ pub fn run(cfg: &RaceConfig, opts: &ArenaOptions) -> Result<RaceResults> {
     let mut sim = Sim::new(cfg, track, log)?;
     let session = open(&opts.endpoints)?;
     let io = Io::declare(&session, &cfg.name, &sim.names)?;
+    let map = serve_map(&session, &cfg.name, &sim.track)?;
+    let alive = session
+        .liveliness()
+        .declare_token(keys::arena_token(&cfg.name))
+        .wait()
+        .map_err(zerr)?;
     let progress = RaceProgress::new(opts.progress, &sim.names, cfg.laps);
     progress.message(&format!(
         "waiting for {} agents on {}",
@@ -374,8 +474,9 @@ pub fn run(cfg: &RaceConfig, opts: &ArenaOptions) -> Result<RaceResults> {
         round_trips: Vec::new(),
         wall_start: Instant::now(),
         last_status: Instant::now() - Duration::from_secs(1),
+        last_poses: Instant::now() - Duration::from_secs(1),
     };
-    wait_for_agents(&io, &mut sim, &mut lp.links, cfg, &opts.stop);
+    wait_for_agents(&io, &mut sim, &mut lp.links, cfg, opts)?;
     let start = RaceEvent::Start {
         time: 0.0,
         race: cfg.name.clone(),
@@ -393,7 +494,13 @@ pub fn run(cfg: &RaceConfig, opts: &ArenaOptions) -> Result<RaceResults> {
     }
     let loop_seconds = lp.wall_start.elapsed().as_secs_f64();
     progress.finish();
-    finish(cfg, opts, &io, sim, lp, loop_seconds)
+    let results = finish(cfg, opts, &io, sim, lp, loop_seconds);
+    // Closing the session puts a close message on every link, and Zenoh
+    // waits for room in a link's queue: a reader that stopped reading would
+    // hold the race's end. So it closes on a thread of its own (the
+    // results and the log are written; the agents have the end event).
+    std::thread::spawn(move || drop((io, map, alive, session)));
+    results
 }
 
 /// Publishes the end, writes results.json and finishes the log.
@@ -500,8 +607,9 @@ mod tests {
             progress: false,
             stop: Arc::new(AtomicBool::new(false)),
             log: true,
+            startup_check: None,
         };
-        let r = run(&cfg, &opts).unwrap();
+        let r = run(&Prepared::new(&cfg).unwrap(), &opts).unwrap();
         let stats = agent.join().unwrap().unwrap();
         let car = r.car("car1").unwrap();
         assert!(car.finished && car.laps_completed == 1, "{car:?}");

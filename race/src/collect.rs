@@ -7,7 +7,7 @@ use crate::config::{CarConfig, Driver, RaceConfig};
 use crate::log::RaceLog;
 use crate::sim::Sim;
 use agents::ftg::{Ftg, FtgConfig};
-use anyhow::{bail, Context, Result};
+use anyhow::{Context, Result};
 use arena::Command;
 use serde::{Deserialize, Serialize};
 use std::path::{Path, PathBuf};
@@ -24,6 +24,17 @@ pub struct CollectConfig {
     pub seed: u64,
     /// Sim seconds after which a run stops even if the laps are not done.
     pub time_limit: f64,
+}
+
+impl CollectConfig {
+    /// tracks 1 to 100, laps [1, 10000], cars [1, 64], time_limit (0, 1e6] s.
+    pub fn validate(&self) -> Result<(), bounds::Invalid> {
+        let f = bounds::Fields::new("");
+        f.int("tracks", self.tracks.len(), 1, 100)?;
+        f.int("laps", self.laps, 1, 10_000)?;
+        f.int("cars", self.cars, 1, crate::config::MAX_CARS)?;
+        f.positive("time_limit", self.time_limit, 1e6)
+    }
 }
 
 /// What one track's run gave (a row of `collect.json`).
@@ -54,6 +65,8 @@ pub fn collect_track(spec: &str, c: &CollectConfig, index: usize) -> Result<Coll
         laps: c.laps,
         time_limit: c.time_limit,
         seed: c.seed.wrapping_add(index as u64),
+        // Training data: every scan FTG saw.
+        log: crate::config::LogConfig::FULL,
         cars: (1..=c.cars)
             .map(|i| CarConfig::new(format!("car{i}"), Driver::Ftg))
             .collect(),
@@ -95,9 +108,7 @@ pub fn collect_track(spec: &str, c: &CollectConfig, index: usize) -> Result<Coll
 
 /// Collects on every track; writes `collect.json`.
 pub fn collect(c: &CollectConfig, quiet: bool) -> Result<Vec<Collected>> {
-    if c.laps == 0 || c.cars == 0 {
-        bail!("--laps and --cars must be at least 1");
-    }
+    c.validate()?;
     std::fs::create_dir_all(&c.out)
         .with_context(|| format!("{}: cannot create", c.out.display()))?;
     let mut all = Vec::new();

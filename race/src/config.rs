@@ -1,7 +1,7 @@
 //! Race configs (TOML, documented in `configs/races/default.toml`).
 
-use anyhow::{bail, Context, Result};
 use arena::{CollisionPolicy, Integrator, LidarConfig, VehicleParams};
+use bounds::{Fields, Invalid};
 use serde::{Deserialize, Serialize};
 use std::path::Path;
 
@@ -93,6 +93,31 @@ pub struct CarConfig {
     pub vehicle: toml::Table,
 }
 
+/// A car's agent parameters as the agent will read them.
+pub fn car_params(c: &CarConfig) -> Result<agents::PolicyParams, Invalid> {
+    finite_floats(&Fields::new(format!("cars: {}: params", c.name)), &c.params)?;
+    agents::PolicyParams::deserialize(toml::Value::Table(c.params.clone())).map_err(|e| {
+        Invalid::config(format!(
+            "cars: {}: params: {}",
+            c.name,
+            one_line(&e.to_string())
+        ))
+    })
+}
+
+/// Every float in a table (and its tables) is finite: JSON, which the
+/// agents read their parameters as, has no NaN or infinity.
+fn finite_floats(f: &Fields, t: &toml::Table) -> Result<(), Invalid> {
+    for (k, v) in t {
+        match v {
+            toml::Value::Float(x) => f.finite(k, *x)?,
+            toml::Value::Table(inner) => finite_floats(&f.nested(k), inner)?,
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
 impl CarConfig {
     pub fn new(name: impl Into<String>, agent: Driver) -> Self {
         Self {
@@ -111,6 +136,11 @@ pub struct RaceConfig {
     pub name: String,
     /// Built-in track name, map yaml, centerline csv or track folder.
     pub track: String,
+    /// Start pose `[x, y, yaw]`: where the start/finish line is and which
+    /// way the cars race. A map without a centerline has one extracted
+    /// through it (default `[0, 0, 0]`, as f1tenth_gym_ros starts).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub start: Option<[f64; 3]>,
     pub laps: u32,
     pub time_limit: f64,
     pub mode: Mode,
@@ -118,6 +148,11 @@ pub struct RaceConfig {
     pub integrator: Integrator,
     pub seed: u64,
     pub collision: CollisionPolicy,
+    /// Retire a car that has driven this far (m) backwards from the
+    /// farthest point it reached (unset: never; a wrong-way event and
+    /// `wrong_way_m` in the results either way).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub wrong_way_retire_m: Option<f64>,
     /// Lockstep: wall time to wait for each car's command a tick.
     pub deadline_ms: f64,
     /// Consecutive missed deadlines after which a car retires.
@@ -125,9 +160,62 @@ pub struct RaceConfig {
     /// Wall seconds to wait for every agent before the start.
     pub start_timeout_s: f64,
     pub lidar: LidarConfig,
+    /// What `race.mcap` keeps.
+    pub log: LogConfig,
     /// Vehicle overrides for every car.
     pub vehicle: toml::Table,
     pub cars: Vec<CarConfig>,
+}
+
+/// How much of a race `race.mcap` keeps. Scans are 85 % of a full-rate
+/// log (1,080 noisy floats, 100 times a second: about 23 MB a car-minute);
+/// at the default rates a log is about 2.5 MB a car-minute and still has
+/// every drive command, event and status sample.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct LogConfig {
+    /// Scans logged per sim second (every tick when at least the race's rate).
+    pub scan_hz: f64,
+    /// Odometry logged per sim second.
+    pub odom_hz: f64,
+    /// Every scan and odometry of every tick (what `paddock collect` keeps).
+    pub full: bool,
+}
+
+impl Default for LogConfig {
+    fn default() -> Self {
+        Self {
+            scan_hz: 10.0,
+            odom_hz: 25.0,
+            full: false,
+        }
+    }
+}
+
+impl LogConfig {
+    pub const FULL: Self = Self {
+        scan_hz: 10_000.0,
+        odom_hz: 10_000.0,
+        full: true,
+    };
+
+    /// | field | range |
+    /// |---|---|
+    /// | scan_hz, odom_hz | (0, 10000] |
+    pub fn validate(&self, f: &Fields) -> Result<(), Invalid> {
+        f.positive("scan_hz", self.scan_hz, 10_000.0)?;
+        f.positive("odom_hz", self.odom_hz, 10_000.0)?;
+        Ok(())
+    }
+
+    /// Ticks between two logged (scan, odometry) at `rate_hz` ticks a second.
+    pub fn every(&self, rate_hz: f64) -> (u64, u64) {
+        if self.full {
+            return (1, 1);
+        }
+        let every = |hz: f64| ((rate_hz / hz).round() as u64).max(1);
+        (every(self.scan_hz), every(self.odom_hz))
+    }
 }
 
 impl Default for RaceConfig {
@@ -135,6 +223,7 @@ impl Default for RaceConfig {
         Self {
             name: "paddock".into(),
             track: arena::builtin::DEFAULT_TRACK.into(),
+            start: None,
             laps: 3,
             time_limit: 600.0,
             mode: Mode::Lockstep,
@@ -142,10 +231,12 @@ impl Default for RaceConfig {
             integrator: Integrator::Rk4,
             seed: 0,
             collision: CollisionPolicy::Respawn,
+            wrong_way_retire_m: None,
             deadline_ms: 100.0,
             max_missed: 100,
             start_timeout_s: 30.0,
             lidar: LidarConfig::default(),
+            log: LogConfig::default(),
             vehicle: toml::Table::new(),
             cars: (1..=3)
                 .map(|i| CarConfig::new(format!("car{i}"), Driver::Ftg))
@@ -154,54 +245,109 @@ impl Default for RaceConfig {
     }
 }
 
+/// The most cars a race takes.
+pub const MAX_CARS: usize = 64;
+
+/// Reads a TOML config into its struct; errors name the file.
+pub fn load_toml<T: serde::de::DeserializeOwned>(path: &Path, what: &str) -> Result<T, Invalid> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| Invalid::config(format!("cannot read: {e}")).in_file(path))?;
+    toml::from_str(&text).map_err(|e| {
+        Invalid::config(format!("invalid {what}: {}", one_line(&e.to_string()))).in_file(path)
+    })
+}
+
+/// A start pose: finite, within the track extent limit.
+pub fn check_start(f: &Fields, [x, y, yaw]: [f64; 3]) -> Result<(), Invalid> {
+    let extent = arena::limits::Limits::get().extent_m;
+    f.float("start[0] (x)", x, -extent, extent)?;
+    f.float("start[1] (y)", y, -extent, extent)?;
+    f.float("start[2] (yaw)", yaw, -100.0, 100.0)?;
+    Ok(())
+}
+
+/// A multi-line parser message as one line.
+pub fn one_line(s: &str) -> String {
+    s.split_whitespace().collect::<Vec<_>>().join(" ")
+}
+
+/// A name that is one chunk of a key expression.
+pub fn check_name(f: &Fields, field: &str, name: &str) -> Result<(), Invalid> {
+    if wire::keys::valid_name(name) {
+        Ok(())
+    } else {
+        Err(f.invalid(
+            field,
+            format!("{name:?}"),
+            "a name of letters, digits, '_', '-', '.'",
+        ))
+    }
+}
+
 impl RaceConfig {
-    pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("{}: cannot read", path.display()))?;
-        let c: Self = toml::from_str(&text)
-            .with_context(|| format!("{}: invalid race config", path.display()))?;
-        c.validate()
-            .with_context(|| format!("{}", path.display()))?;
+    /// The race's track, with its start pose applied.
+    pub fn load_track(&self) -> Result<arena::Track, Invalid> {
+        arena::resolve_track_at(&self.track, self.start)
+            .map_err(|e| Invalid::config(format!("track: {e}")))
+    }
+
+    /// Reads and checks a race config.
+    pub fn load(path: &Path) -> Result<Self, Invalid> {
+        let c: Self = load_toml(path, "race config")?;
+        c.validate().map_err(|e| e.in_file(path))?;
         Ok(c)
     }
 
-    pub fn validate(&self) -> Result<()> {
-        if !wire::keys::valid_name(&self.name) {
-            bail!("name {:?}: use letters, digits, '_', '-', '.'", self.name);
+    /// Every field in its range (documented in `configs/races/default.toml`):
+    ///
+    /// | field | range |
+    /// |---|---|
+    /// | laps | [1, 10000] |
+    /// | time_limit | (0, 1e6] s |
+    /// | rate_hz | [1, 10000] |
+    /// | deadline_ms | (0, 60000] |
+    /// | max_missed | [1, 1000000] |
+    /// | start_timeout_s | [0, 3600] |
+    /// | cars | 1 to 64, unique names |
+    /// | lidar, vehicle, cars.vehicle | [`arena::LidarConfig::validate`], [`arena::VehicleParams::validate`] |
+    /// | cars.params | [`agents::PolicyParams::validate`] |
+    pub fn validate(&self) -> Result<(), Invalid> {
+        let f = Fields::new("");
+        check_name(&f, "name", &self.name)?;
+        if let Some(start) = self.start {
+            check_start(&f, start)?;
         }
-        if self.cars.is_empty() {
-            bail!("cars: at least one car is needed");
+        f.int("laps", self.laps, 1, 10_000)?;
+        f.positive("time_limit", self.time_limit, 1e6)?;
+        f.float("rate_hz", self.rate_hz, 1.0, 10_000.0)?;
+        f.positive("deadline_ms", self.deadline_ms, 60_000.0)?;
+        if let Some(m) = self.wrong_way_retire_m {
+            f.float("wrong_way_retire_m", m, 1.0, 1e6)?;
         }
-        if self.laps == 0 {
-            bail!("laps: must be at least 1");
-        }
-        if !(self.rate_hz.is_finite() && self.rate_hz > 0.0) {
-            bail!("rate_hz: must be > 0");
-        }
-        if !(self.deadline_ms.is_finite() && self.deadline_ms > 0.0) {
-            bail!("deadline_ms: must be > 0");
-        }
+        f.int("max_missed", self.max_missed, 1, 1_000_000)?;
+        f.float("start_timeout_s", self.start_timeout_s, 0.0, 3600.0)?;
+        self.lidar.validate(&f.nested("lidar"))?;
+        self.log.validate(&f.nested("log"))?;
+        f.int("cars", self.cars.len(), 1, MAX_CARS)
+            .map_err(|_| f.invalid("cars", self.cars.len(), format!("1 to {MAX_CARS} cars")))?;
         let mut names = std::collections::HashSet::new();
-        for c in &self.cars {
-            if !wire::keys::valid_name(&c.name) {
-                bail!(
-                    "cars: name {:?}: use letters, digits, '_', '-', '.'",
-                    c.name
-                );
-            }
+        for (i, c) in self.cars.iter().enumerate() {
+            let at = format!("cars[{i}]");
+            check_name(&f.nested(&at), "name", &c.name)?;
             if !names.insert(&c.name) {
-                bail!("cars: name {:?} is used twice", c.name);
+                return Err(f.invalid(
+                    &format!("{at}.name"),
+                    format!("{:?}", c.name),
+                    "a name no other car has",
+                ));
             }
-            if !matches!(c.agent, Driver::Ftg | Driver::External)
-                && !c.params.contains_key("weights")
-            {
-                bail!(
-                    "cars: {}: a {} agent needs params.weights (a .safetensors of ours or a published .pth)",
-                    c.name,
-                    c.agent
-                );
+            self.vehicle_params(c)?
+                .validate(&f.nested(&format!("{at}.vehicle")))?;
+            if let Some(kind) = c.agent.kind() {
+                car_params(c)?
+                    .validate(kind, false)
+                    .map_err(|e| e.under(&format!("{at}.params")))?;
             }
-            self.vehicle_params(c)?;
         }
         Ok(())
     }
@@ -212,13 +358,19 @@ impl RaceConfig {
     }
 
     /// The car's vehicle parameters: defaults, then race, then car overrides.
-    pub fn vehicle_params(&self, car: &CarConfig) -> Result<VehicleParams> {
-        let mut table = toml::Table::try_from(VehicleParams::default())?;
+    pub fn vehicle_params(&self, car: &CarConfig) -> Result<VehicleParams, Invalid> {
+        let mut table = toml::Table::try_from(VehicleParams::default())
+            .map_err(|e| Invalid::config(e.to_string()))?;
         for (k, v) in self.vehicle.iter().chain(car.vehicle.iter()) {
             table.insert(k.clone(), v.clone());
         }
-        VehicleParams::deserialize(table)
-            .with_context(|| format!("vehicle overrides of car {}", car.name))
+        VehicleParams::deserialize(table).map_err(|e| {
+            Invalid::config(format!(
+                "vehicle overrides of car {}: {}",
+                car.name,
+                one_line(&e.to_string())
+            ))
+        })
     }
 
     /// The settings of the simulator's race.
@@ -231,11 +383,12 @@ impl RaceConfig {
             seed: self.seed,
             collision: self.collision,
             lidar: self.lidar,
+            wrong_way_retire_m: self.wrong_way_retire_m,
         }
     }
 
     /// The simulator's cars.
-    pub fn car_specs(&self) -> Result<Vec<arena::CarSpec>> {
+    pub fn car_specs(&self) -> Result<Vec<arena::CarSpec>, Invalid> {
         self.cars
             .iter()
             .map(|c| {
@@ -265,12 +418,31 @@ mod tests {
                 .and_then(|c| c.validate().map_err(|e| format!("{e:#}")))
                 .unwrap_err()
         };
-        assert!(bad("laps = 0").contains("laps"));
+        assert_eq!(
+            bad("laps = 0"),
+            "laps = 0: expected an integer in [1, 10000]"
+        );
         assert!(bad("mode = \"warp\"").contains("lockstep"));
         let e = bad("[[cars]]\nname = \"a\"\nagent = \"pinp\"");
-        assert!(e.contains("params.weights"), "{e}");
+        assert!(
+            e.contains("cars[0].params: a pinp agent needs weights (params.weights"),
+            "{e}"
+        );
+        assert_eq!(
+            bad("rate_hz = 1e12"),
+            "rate_hz = 1000000000000: expected a number in [1, 10000]"
+        );
+        assert!(bad("start_timeout_s = -1").starts_with("start_timeout_s = -1"));
+        assert!(bad("start_timeout_s = nan").starts_with("start_timeout_s = NaN"));
+        assert!(
+            bad("deadline_ms = 1e30").starts_with("deadline_ms = 1000000000000000000000000000000")
+        );
+        assert!(bad("[lidar]\nbeams = 0").starts_with("lidar.beams = 0"));
+        assert!(bad("[vehicle]\nm = 0").starts_with("cars[0].vehicle.m = 0"));
+        let e = bad("[[cars]]\nname = \"a\"\nagent = \"ftg\"\nparams = { bubble = -3 }");
+        assert!(e.contains("cars[0].params: FTG parameters"), "{e}");
         let e =
             bad("[[cars]]\nname = \"a\"\nagent = \"ftg\"\n[[cars]]\nname = \"a\"\nagent = \"ftg\"");
-        assert!(e.contains("twice"), "{e}");
+        assert!(e.contains("a name no other car has"), "{e}");
     }
 }

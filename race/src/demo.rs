@@ -2,7 +2,7 @@
 //! (no Zenoh, no agents), with the same `results.json` as `paddock race`.
 
 use crate::duel::Duel;
-use anyhow::{bail, Result};
+use anyhow::Result;
 use arena::pursuit::PurePursuit;
 use arena::{CarSpec, Command, Race, RaceSettings, VehicleParams};
 use std::sync::Arc;
@@ -37,9 +37,9 @@ pub fn demo_race(
     seed: u64,
     mut on_lap: impl FnMut(&str, u32, f64, f64),
 ) -> Result<(Race, RaceResults)> {
-    if cars == 0 || laps == 0 {
-        bail!("--cars and --laps must be at least 1");
-    }
+    let f = bounds::Fields::new("");
+    f.int("cars", cars, 1, crate::config::MAX_CARS)?;
+    f.int("laps", laps, 1, 10_000)?;
     let track = Arc::new(arena::resolve_track(track)?);
     let settings = RaceSettings {
         laps,

@@ -13,7 +13,7 @@ use anyhow::{Context, Result};
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
 use std::sync::atomic::AtomicBool;
-use std::sync::Arc;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use wire::json::{AgentStats, RaceResults};
 use wire::session::{loopback_endpoint, Endpoints, DEFAULT_TRAINER};
@@ -36,16 +36,88 @@ pub struct LocalOptions {
     pub stop: Arc<AtomicBool>,
 }
 
-/// Child processes, killed when dropped.
-pub struct Children(Vec<(String, Child)>);
+/// Makes `cmd`'s process end when this thread's process does: on Linux,
+/// the kernel sends it SIGTERM when its parent dies (even by kill -9), and
+/// Paddock's processes end cleanly on SIGTERM. Call it on every child:
+/// agents, gateway routers, races of a tournament, command entrants.
+pub fn die_with_parent(cmd: &mut Command) -> &mut Command {
+    #[cfg(target_os = "linux")]
+    {
+        use std::os::unix::process::CommandExt;
+        let parent = std::process::id() as libc::pid_t;
+        // SAFETY: prctl, getppid, getpid and kill are async-signal-safe; the
+        // closure reads only a copied integer.
+        unsafe {
+            cmd.pre_exec(move || {
+                if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGTERM) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                // The parent may have died before prctl: then go now.
+                if libc::getppid() != parent {
+                    libc::kill(libc::getpid(), libc::SIGTERM);
+                }
+                Ok(())
+            });
+        }
+    }
+    cmd
+}
+
+/// A child process and the last line it wrote to stderr.
+struct Entry {
+    name: String,
+    child: Child,
+    last_line: Arc<Mutex<String>>,
+}
+
+/// Child processes, killed when dropped. A child's stderr, when piped, is
+/// passed on to ours line by line, its last line kept for error messages.
+pub struct Children(Vec<Entry>);
 
 impl Children {
     pub fn new() -> Self {
         Self(Vec::new())
     }
 
-    pub fn push(&mut self, name: &str, child: Child) {
-        self.0.push((name.to_string(), child));
+    pub fn push(&mut self, name: &str, mut child: Child) {
+        let last_line = Arc::new(Mutex::new(String::new()));
+        if let Some(err) = child.stderr.take() {
+            let last = last_line.clone();
+            std::thread::spawn(move || {
+                for line in
+                    std::io::BufRead::lines(std::io::BufReader::new(err)).map_while(Result::ok)
+                {
+                    eprintln!("{line}");
+                    if !line.trim().is_empty() {
+                        *last.lock().unwrap_or_else(|e| e.into_inner()) = line;
+                    }
+                }
+            });
+        }
+        self.0.push(Entry {
+            name: name.to_string(),
+            child,
+            last_line,
+        });
+    }
+
+    /// The first child that has exited unsuccessfully, said in one line.
+    pub fn failure(&mut self) -> Option<String> {
+        for e in &mut self.0 {
+            if let Ok(Some(status)) = e.child.try_wait() {
+                if !status.success() {
+                    // Its last words may still be on their way.
+                    std::thread::sleep(Duration::from_millis(100));
+                    let last = e
+                        .last_line
+                        .lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .clone();
+                    return Some(format!("the agent of {} exited ({status}): {last}", e.name));
+                }
+            }
+        }
+        None
     }
 
     /// Waits (up to `limit` in all) for every child to end and returns what
@@ -53,16 +125,16 @@ impl Children {
     pub fn collect_stats(&mut self, limit: Duration) -> Vec<(String, Option<AgentStats>)> {
         let start = Instant::now();
         let mut out = Vec::new();
-        for (name, child) in &mut self.0 {
-            while child.try_wait().ok().flatten().is_none() && start.elapsed() < limit {
+        for e in &mut self.0 {
+            while e.child.try_wait().ok().flatten().is_none() && start.elapsed() < limit {
                 std::thread::sleep(Duration::from_millis(20));
             }
-            let _ = child.kill();
+            let _ = e.child.kill();
             let mut text = String::new();
-            if let Some(mut so) = child.stdout.take() {
+            if let Some(mut so) = e.child.stdout.take() {
                 let _ = std::io::Read::read_to_string(&mut so, &mut text);
             }
-            out.push((name.clone(), AgentStats::from_output(&text)));
+            out.push((e.name.clone(), AgentStats::from_output(&text)));
         }
         out
     }
@@ -76,9 +148,9 @@ impl Default for Children {
 
 impl Drop for Children {
     fn drop(&mut self) {
-        for (_, c) in &mut self.0 {
-            let _ = c.kill();
-            let _ = c.wait();
+        for e in &mut self.0 {
+            let _ = e.child.kill();
+            let _ = e.child.wait();
         }
     }
 }
@@ -87,6 +159,7 @@ impl Drop for Children {
 fn gateway(exe: &Path, connect: &[String]) -> Result<(String, Child)> {
     let gw = loopback_endpoint()?;
     let mut cmd = Command::new(exe);
+    die_with_parent(&mut cmd);
     cmd.args(["router", "--listen", &gw]);
     for e in connect {
         cmd.args(["--connect", e]);
@@ -109,6 +182,7 @@ fn agent_command(
     wide: &[String],
 ) -> Result<Command> {
     let mut cmd = Command::new(&o.exe);
+    die_with_parent(&mut cmd);
     cmd.args([
         "agent",
         kind.name(),
@@ -136,6 +210,7 @@ fn agent_command(
 /// Runs the race with its agents; writes `out/results.json` (with each
 /// agent's own stats) and `out/race.mcap`.
 pub fn run_local(cfg: &RaceConfig, o: &LocalOptions) -> Result<RaceResults> {
+    let prepared = arena::Prepared::new(cfg)?;
     std::fs::create_dir_all(&o.out)
         .with_context(|| format!("{}: cannot create", o.out.display()))?;
     let port = match o.port {
@@ -162,29 +237,41 @@ pub fn run_local(cfg: &RaceConfig, o: &LocalOptions) -> Result<RaceResults> {
         };
         let child = agent_command(cfg, car, kind, &endpoint, o, &wide)?
             .stdout(Stdio::piped())
-            .stderr(Stdio::inherit())
+            .stderr(Stdio::piped())
             .spawn()
             .with_context(|| format!("starting the agent of {}", car.name))?;
         children.push(&car.name, child);
     }
     let mut listen = vec![endpoint];
     listen.extend(o.listen.iter().cloned());
+    // An agent that cannot start (its parameters, its weights) fails the
+    // race at once, with its error, instead of the start timeout.
+    let children = Arc::new(Mutex::new(children));
+    let watched = children.clone();
     let opts = ArenaOptions {
         endpoints: Endpoints::new(listen, wide),
         out: o.out.clone(),
         progress: !o.quiet,
         stop: o.stop.clone(),
         log: true,
+        startup_check: Some(Arc::new(move || {
+            watched.lock().unwrap_or_else(|e| e.into_inner()).failure()
+        })),
     };
-    let mut results = arena::run(cfg, &opts)?;
+    let mut results = arena::run(&prepared, &opts)?;
     // Each agent's own report (compute per tick, CBF changes) joins its car.
     // Recording agents wait for the trainer's last acknowledgements.
     let limit = Duration::from_secs(if o.record { 45 } else { 5 });
-    for (car, stats) in children.collect_stats(limit) {
+    let stats = children
+        .lock()
+        .unwrap_or_else(|e| e.into_inner())
+        .collect_stats(limit);
+    for (car, stats) in stats {
         if let Some(c) = results.car_mut(&car) {
             c.agent_stats = stats;
         }
     }
+    drop(opts);
     drop(children);
     drop(gateways);
     results.save(&o.out.join("results.json"))?;

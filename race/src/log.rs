@@ -1,4 +1,5 @@
-//! `race.mcap`: every scan, odometry and drive on ros2msg/cdr channels
+//! `race.mcap`: scans and odometry (at the rates of the race's `[log]`,
+//! every tick with `full`) and every drive on ros2msg/cdr channels
 //! (`/<car>/scan`, `/<car>/odom`, `/<car>/drive`) carrying the full message
 //! definitions, the map once as `nav_msgs/msg/OccupancyGrid` on `/map`,
 //! status and events as JSON on `/status` and `/events`. Chunked, zstd,

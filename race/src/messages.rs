@@ -95,6 +95,15 @@ pub fn race_event(ev: &Event, names: &[String]) -> RaceEvent {
             reason: reason.clone(),
             time: *time,
         },
+        Event::WrongWay {
+            car,
+            distance,
+            time,
+        } => RaceEvent::WrongWay {
+            car: names[*car].clone(),
+            distance: *distance,
+            time: *time,
+        },
     }
 }
 

@@ -57,6 +57,14 @@ impl RaceProgress {
             Event::Retire { car, reason, time } => {
                 b.println(format!("{time:>8.2} s  {} retired: {reason}", names[*car]))
             }
+            Event::WrongWay {
+                car,
+                distance,
+                time,
+            } => b.println(format!(
+                "{time:>8.2} s  {} is going the wrong way ({distance:.0} m backwards)",
+                names[*car]
+            )),
             Event::Collision { .. } => {}
         }
     }

@@ -27,6 +27,8 @@ pub fn car_results(race: &Race, agents: &[&str], missed: &[u64], duel: &Duel) ->
             progress_m: r.progress,
             overtakes: duel.overtakes[i],
             car_contacts: duel.contacts[i],
+            retire_reason: r.retire_reason,
+            wrong_way_m: r.wrong_way_m,
             agent_stats: None,
         })
         .collect()
@@ -46,7 +48,15 @@ pub fn status(race: &Race, missed: &[u64], wall_seconds: f64) -> RaceStatus {
             .results()
             .into_iter()
             .zip(missed)
-            .map(|(r, &m)| CarStatus {
+            .enumerate()
+            .map(|(i, (r, &m))| CarStatus {
+                command: {
+                    let c = race.command(i);
+                    wire::Drive {
+                        steer: c.steer,
+                        speed: c.speed,
+                    }
+                },
                 car: r.car,
                 laps: r.laps,
                 lap_times: r.lap_times,
@@ -57,6 +67,30 @@ pub fn status(race: &Race, missed: &[u64], wall_seconds: f64) -> RaceStatus {
                 retired: r.retired,
                 missed_deadlines: m,
                 rejected_commands: r.rejected_commands,
+            })
+            .collect(),
+    }
+}
+
+/// Every racing car's pose and command (`paddock/<race>/poses`).
+pub fn poses(race: &Race, names: &[String]) -> wire::json::Poses {
+    wire::json::Poses {
+        time: race.time(),
+        cars: names
+            .iter()
+            .enumerate()
+            .filter(|&(i, _)| race.status(i) == arena::race::CarStatus::Racing)
+            .map(|(i, n)| {
+                let (o, c) = (race.odometry(i), race.command(i));
+                let pose = wire::json::CarPose {
+                    x: o.x,
+                    y: o.y,
+                    yaw: o.yaw,
+                    v: o.v,
+                    steer: c.steer,
+                    speed: c.speed,
+                };
+                (n.clone(), pose)
             })
             .collect(),
     }

@@ -3,7 +3,7 @@
 //! it.
 //!
 //! A tick: for each racing car, its odometry then its scan at the tick's
-//! stamp (tick x dt, exact nanoseconds), logged; the cars' commands (the
+//! stamp (tick x dt, exact nanoseconds), logged at the log's rates; the cars' commands (the
 //! caller gets them), their drive messages logged; one physics step; the
 //! step's events named, logged, and handed back as JSON for publishing.
 
@@ -24,6 +24,8 @@ pub struct Sim {
     lidar: arena::LidarConfig,
     dt_ns: u64,
     log: RaceLog,
+    /// Ticks between logged scans, and between logged odometry.
+    log_every: (u64, u64),
 }
 
 /// One car's observation of a tick, encoded.
@@ -45,6 +47,7 @@ impl Sim {
             lidar: cfg.lidar,
             dt_ns: cfg.dt_ns(),
             log,
+            log_every: cfg.log.every(cfg.rate_hz),
         })
     }
 
@@ -65,15 +68,20 @@ impl Sim {
         self.dt_ns
     }
 
-    /// Car `i`'s odometry and scan at this tick, logged.
+    /// Car `i`'s odometry and scan at this tick, logged at the log's rates.
     pub fn observe(&mut self, i: usize) -> Result<Observed> {
         let stamp = self.stamp();
         let t_ns = stamp.as_nanos();
+        let tick = self.race.ticks();
         let odom = odom_message(&self.race, i, stamp).encode();
-        self.log.odom(&self.names[i], t_ns, &odom)?;
+        if tick.is_multiple_of(self.log_every.1) {
+            self.log.odom(&self.names[i], t_ns, &odom)?;
+        }
         let scan = scan_message(&self.race, &self.lidar, i, stamp, self.dt_ns);
         let scan_cdr = scan.encode();
-        self.log.scan(&self.names[i], t_ns, &scan_cdr)?;
+        if tick.is_multiple_of(self.log_every.0) {
+            self.log.scan(&self.names[i], t_ns, &scan_cdr)?;
+        }
         Ok(Observed {
             odom,
             scan,

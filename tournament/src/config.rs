@@ -1,7 +1,8 @@
 //! Tournament configs (TOML, documented in `configs/tournaments/example.toml`).
 
-use anyhow::{bail, Context, Result};
+use bounds::{Fields, Invalid};
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
 /// Who an entrant is.
@@ -142,6 +143,16 @@ pub struct TournamentConfig {
     /// Seconds a race waits for its agents to join.
     #[serde(default = "default_start_timeout")]
     pub start_timeout_s: f64,
+    /// What a collision does in every race (default: respawn).
+    #[serde(default)]
+    pub collision: arena::CollisionPolicy,
+    /// What every race's `race.mcap` keeps (a race config's `[log]`).
+    #[serde(default)]
+    pub log: race::config::LogConfig,
+    /// Start poses `[x, y, yaw]` by track (as written in `tracks`): where
+    /// the start/finish line is and which way the cars race there.
+    #[serde(default)]
+    pub starts: BTreeMap<String, [f64; 3]>,
 }
 
 fn default_name() -> String {
@@ -152,6 +163,15 @@ fn default_time_limit() -> f64 {
 }
 fn default_start_timeout() -> f64 {
     20.0
+}
+
+/// Whether `program` names a file, or one on the PATH.
+fn program_exists(program: &str) -> bool {
+    if program.contains('/') {
+        return Path::new(program).is_file();
+    }
+    std::env::var_os("PATH")
+        .is_some_and(|paths| std::env::split_paths(&paths).any(|d| d.join(program).is_file()))
 }
 
 /// A car name from a display name: [A-Za-z0-9_.-] only.
@@ -174,41 +194,106 @@ pub fn car_name(name: &str) -> String {
 }
 
 impl TournamentConfig {
-    pub fn load(path: &Path) -> Result<Self> {
-        let text = std::fs::read_to_string(path)
-            .with_context(|| format!("{}: cannot read", path.display()))?;
-        let c: Self = toml::from_str(&text)
-            .with_context(|| format!("{}: invalid tournament config", path.display()))?;
-        c.validate()
-            .with_context(|| format!("{}", path.display()))?;
+    /// Reads and checks a tournament config, and what it names: every
+    /// track loads, every command entrant's program is there.
+    pub fn load(path: &Path) -> Result<Self, Invalid> {
+        let c: Self = race::config::load_toml(path, "tournament config")?;
+        c.validate().map_err(|e| e.in_file(path))?;
+        c.check_files().map_err(|e| e.in_file(path))?;
         Ok(c)
     }
 
-    pub fn validate(&self) -> Result<()> {
-        if self.entrants.is_empty() || self.tracks.is_empty() {
-            bail!("a tournament needs at least one entrant and one track");
+    /// Every track loads and every command entrant's program exists.
+    pub fn check_files(&self) -> Result<(), Invalid> {
+        for (i, t) in self.tracks.iter().enumerate() {
+            arena::resolve_track_at(t, self.starts.get(t).copied())
+                .map_err(|e| Invalid::config(format!("tracks[{i}]: {e}")))?;
         }
+        for (i, e) in self.entrants.iter().enumerate() {
+            if let Some(program) = e.command.first() {
+                if !program_exists(program) {
+                    return Err(Invalid::config(format!(
+                        "entrants[{i}]: {}: command {program:?}: no such program",
+                        e.name
+                    )));
+                }
+            }
+        }
+        Ok(())
+    }
+
+    /// Every field in its range (documented in `configs/tournaments/example.toml`):
+    ///
+    /// | field | range |
+    /// |---|---|
+    /// | tracks | 1 to 100 |
+    /// | entrants | 1 to 64, distinct car names |
+    /// | time_limit | (0, 1e6] s |
+    /// | start_timeout_s | [0, 3600] s |
+    /// | noise_std | [0, 10] m |
+    /// | time_trial.laps, head_to_head.laps | [1, 10000] |
+    /// | head_to_head.rounds | [0, 1000] |
+    /// | entrants.params | [`agents::PolicyParams::validate`] |
+    pub fn validate(&self) -> Result<(), Invalid> {
+        let f = Fields::new("");
+        if self.entrants.is_empty() || self.tracks.is_empty() {
+            return Err(Invalid::config(
+                "a tournament needs at least one entrant and one track",
+            ));
+        }
+        f.int("tracks", self.tracks.len(), 1, 100)?;
+        f.int("entrants", self.entrants.len(), 1, race::config::MAX_CARS)?;
         if self.time_trial.is_none() && self.head_to_head.is_none() {
-            bail!("no events: add [time_trial] and/or [head_to_head]");
+            return Err(Invalid::config(
+                "no events: add [time_trial] and/or [head_to_head]",
+            ));
+        }
+        f.positive("time_limit", self.time_limit, 1e6)?;
+        f.float("start_timeout_s", self.start_timeout_s, 0.0, 3600.0)?;
+        self.log.validate(&f.nested("log"))?;
+        for (t, &start) in &self.starts {
+            if !self.tracks.contains(t) {
+                return Err(f.invalid(
+                    &format!("starts.{t:?}"),
+                    format!("{start:?}"),
+                    "a start for a track that is in `tracks`",
+                ));
+            }
+            race::config::check_start(&f.nested(&format!("starts.{t:?}")), start)?;
+        }
+        if let Some(n) = self.noise_std {
+            f.float("noise_std", n, 0.0, 10.0)?;
+        }
+        if let Some(t) = &self.time_trial {
+            f.int("time_trial.laps", t.laps, 1, 10_000)?;
+        }
+        if let Some(h) = &self.head_to_head {
+            f.int("head_to_head.laps", h.laps, 1, 10_000)?;
+            f.int("head_to_head.rounds", h.rounds, 0, 1000)?;
         }
         let mut names = std::collections::HashSet::new();
-        for e in &self.entrants {
+        for (i, e) in self.entrants.iter().enumerate() {
             if !names.insert(e.car()) {
-                bail!(
+                return Err(Invalid::config(format!(
                     "entrants: {:?} is used twice (car names must differ)",
                     e.name
-                );
+                )));
             }
-            match e.agent {
-                EntrantAgent::Command if e.command.is_empty() => bail!(
-                    "entrants: {}: agent = \"command\" needs command = [...]",
+            let at = format!("entrants[{i}]");
+            if e.agent == EntrantAgent::Command && e.command.is_empty() {
+                return Err(Invalid::config(format!(
+                    "{at}: {}: agent = \"command\" needs command = [...]",
                     e.name
-                ),
-                EntrantAgent::Command | EntrantAgent::Ftg => {}
-                a if !e.params.contains_key("weights") => {
-                    bail!("entrants: {}: a {a} entrant needs params.weights", e.name)
-                }
-                _ => {}
+                )));
+            }
+            if let Some(kind) = e.agent.driver().kind() {
+                let car = race::CarConfig {
+                    params: e.params.clone(),
+                    ..race::CarConfig::new(e.car(), e.agent.driver())
+                };
+                race::config::car_params(&car)?
+                    .validate(kind, false)
+                    .map_err(|err| err.under(&format!("{at}.params")))?;
             }
         }
         Ok(())
@@ -249,5 +334,30 @@ mod tests {
             bad("tracks = [\"t\"]\n[[entrants]]\nname = \"a\"\nagent = \"ftg\"")
                 .contains("no events")
         );
+    }
+
+    #[test]
+    fn a_time_limit_out_of_range_is_refused_before_any_race() {
+        let bad = |t: &str| {
+            toml::from_str::<TournamentConfig>(t)
+                .unwrap()
+                .validate()
+                .unwrap_err()
+                .to_string()
+        };
+        let cfg = |v: &str| {
+            format!("tracks = [\"t\"]\ntime_limit = {v}\n[time_trial]\n[[entrants]]\nname = \"a\"\nagent = \"ftg\"")
+        };
+        for v in ["-1000", "-5", "0", "nan", "inf", "1e30"] {
+            let e = bad(&cfg(v));
+            assert!(
+                e.contains("time_limit") && e.contains("(0, 1000000]"),
+                "{v}: {e}"
+            );
+        }
+        toml::from_str::<TournamentConfig>(&cfg("120"))
+            .unwrap()
+            .validate()
+            .unwrap();
     }
 }

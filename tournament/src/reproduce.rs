@@ -4,10 +4,12 @@
 //! 1. FTG drives the built-in training tracks (`paddock collect`);
 //! 2. AttNP, PI-AttNP and Res-MLP train on that data (`paddock train`,
 //!    2000 steps, batch 100, Adam 1e-3), two at a time;
-//! 3. a tournament on `paddock_grand`, which none of them trained on: time
-//!    trials of FTG, PI-AttNP, PI-AttNP+CBF, AttNP and Res-MLP (5 laps each),
-//!    the paper's published weights too when `../shared` has them, and a
-//!    head-to-head field of the five;
+//! 3. a tournament on tracks none of them trained on: time trials of FTG,
+//!    PI-AttNP, PI-AttNP+CBF, AttNP and Res-MLP (5 laps each, as the paper)
+//!    on `icra2025`, the paper's own evaluation track, and on
+//!    `paddock_grand` (or the `--tracks` given), the paper's published
+//!    weights too when `../shared` has them, and a head-to-head field of the
+//!    five on `paddock_grand` (or `--h2h-tracks`);
 //! 4. the report, with the paper's tables beside ours.
 //!
 //! The PI-AttNP trains with the `ftg` control prior, the one the published
@@ -25,7 +27,24 @@ use std::time::Instant;
 use trainer::offline::{Summary as TrainSummary, TrainConfig};
 
 pub const TRAIN_TRACKS: [&str; 3] = ["paddock_ring", "paddock_esses", "paddock_hairpins"];
-pub const TEST_TRACK: &str = "paddock_grand";
+/// The time-trial tracks: the paper's evaluation track first.
+pub const TEST_TRACKS: [&str; 2] = ["icra2025", "paddock_grand"];
+/// The head-to-head tracks: five cars abreast need more than icra2025's 0.9 m.
+pub const H2H_TRACKS: [&str; 1] = ["paddock_grand"];
+/// The collision rule of the evaluation races: a car that touches a wall is
+/// put back on the centerline at rest and drives on. With `stop` (at rest
+/// where it touched, as f1tenth_gym), two of our controllers never lap
+/// icra2025: one is pinned at a hairpin, one turns round and drives the
+/// wrong way (docs/tournament.md, "The paper's track").
+pub const COLLISION: arena::CollisionPolicy = arena::CollisionPolicy::Respawn;
+/// The evaluation races' logs: scans at 5 Hz (the driven lines and the
+/// collisions come from odometry and events), so that the whole run stays
+/// under 500 MB; the collected training data keeps every scan.
+const LOG: race::config::LogConfig = race::config::LogConfig {
+    scan_hz: 5.0,
+    odom_hz: 25.0,
+    full: false,
+};
 
 #[derive(Debug, Clone)]
 pub struct ReproduceOptions {
@@ -36,6 +55,27 @@ pub struct ReproduceOptions {
     pub quick: bool,
     pub jobs: usize,
     pub quiet: bool,
+    /// Time-trial tracks (built-in names or map files).
+    pub tracks: Vec<String>,
+    /// Head-to-head tracks.
+    pub h2h_tracks: Vec<String>,
+    pub collision: arena::CollisionPolicy,
+}
+
+impl ReproduceOptions {
+    /// The defaults: [`TEST_TRACKS`], [`H2H_TRACKS`], [`COLLISION`].
+    pub fn new(exe: PathBuf, out: PathBuf, quick: bool, jobs: usize, quiet: bool) -> Self {
+        Self {
+            exe,
+            out,
+            quick,
+            jobs,
+            quiet,
+            tracks: TEST_TRACKS.map(String::from).to_vec(),
+            h2h_tracks: H2H_TRACKS.map(String::from).to_vec(),
+            collision: COLLISION,
+        }
+    }
 }
 
 /// The pipeline's sizes.
@@ -190,22 +230,26 @@ fn race_all(o: &ReproduceOptions, plan: &Plan, say: &dyn Fn(&str)) -> Result<Sum
         }
         .into(),
         seed: 0,
-        tracks: vec![TEST_TRACK.into()],
+        tracks: o.tracks.clone(),
         entrants,
         time_trial: Some(TimeTrial { laps: plan.tt_laps }),
         head_to_head: None,
         time_limit: 200.0 * plan.tt_laps as f64,
         noise_std: None,
         start_timeout_s: 30.0,
+        collision: o.collision,
+        log: LOG,
+        starts: Default::default(),
     };
     cfg.validate()?;
     if cfg.entrants.len() > paper_entrants {
         say("the paper's published weights are here: they race too");
     }
     say(&format!(
-        "time trials: {} entrants, {} laps of {TEST_TRACK}",
+        "time trials: {} entrants, {} laps of {}",
         cfg.entrants.len(),
-        plan.tt_laps
+        plan.tt_laps,
+        o.tracks.join(", ")
     ));
     // Races land in out/races/, where the report reads the logs.
     let run = RunOptions {
@@ -216,6 +260,7 @@ fn race_all(o: &ReproduceOptions, plan: &Plan, say: &dyn Fn(&str)) -> Result<Sum
     };
     let (mut races, mut rows) = run_races(&cfg, &run);
     let h2h = TournamentConfig {
+        tracks: o.h2h_tracks.clone(),
         entrants: cfg.entrants[..paper_entrants].to_vec(),
         time_trial: None,
         head_to_head: Some(HeadToHead {
@@ -227,14 +272,27 @@ fn race_all(o: &ReproduceOptions, plan: &Plan, say: &dyn Fn(&str)) -> Result<Sum
         ..cfg.clone()
     };
     say(&format!(
-        "head-to-head: a field of {paper_entrants}, {} round(s) of {} lap(s)",
-        plan.rounds, plan.h2h_laps
+        "head-to-head: a field of {paper_entrants}, {} round(s) of {} lap(s) on {}",
+        plan.rounds,
+        plan.h2h_laps,
+        o.h2h_tracks.join(", ")
     ));
-    let (r2, rows2) = run_races(&h2h, &run);
-    races.extend(r2);
-    rows.extend(rows2);
+    if !o.h2h_tracks.is_empty() {
+        h2h.validate()?;
+        let (r2, rows2) = run_races(&h2h, &run);
+        races.extend(r2);
+        rows.extend(rows2);
+    }
+    let mut tracks = cfg.tracks.clone();
+    tracks.extend(
+        h2h.tracks
+            .iter()
+            .filter(|t| !cfg.tracks.contains(t))
+            .cloned(),
+    );
     let full = TournamentConfig {
         head_to_head: h2h.head_to_head.clone(),
+        tracks,
         ..cfg
     };
     Ok(crate::summary::summarise(&full, &races, &rows))
@@ -279,11 +337,11 @@ pub fn run(o: &ReproduceOptions) -> Result<Summary> {
         trainer::offline::print_summary(&trained);
     }
     let mut summary = race_all(o, &plan, &say)?;
-    summary.paper = Some(paper_tables(&summary, &trained)?);
+    summary.paper = Some(paper_tables(&summary, &trained, &o.tracks)?);
     summary.training = trained;
     summary.collected = collected;
     summary.provenance = Provenance::here(
-        &describe(o.quick, &plan),
+        &describe(o, &plan),
         0,
         started.elapsed().as_secs_f64(),
         o.jobs,
@@ -293,25 +351,38 @@ pub fn run(o: &ReproduceOptions) -> Result<Summary> {
     Ok(summary)
 }
 
-fn describe(quick: bool, p: &Plan) -> String {
+fn describe(o: &ReproduceOptions, p: &Plan) -> String {
     format!(
-        "paddock reproduce{}\ncollect: {} laps on {}\ntrain: {} steps, batch 100, Adam 1e-3, seed 0; PI-AttNP control prior ftg\ntime trials: {} laps of {TEST_TRACK}\nhead-to-head: field, {} round(s), {} lap(s)\n",
-        if quick { " --quick" } else { "" },
+        "paddock reproduce{}\ncollect: {} laps on {}\ntrain: {} steps, batch 100, Adam 1e-3, seed 0; PI-AttNP control prior ftg\ntime trials: {} laps of {} (collision: {})\nhead-to-head: field, {} round(s), {} lap(s) on {}\n",
+        if o.quick { " --quick" } else { "" },
         p.collect_laps,
         TRAIN_TRACKS.join(", "),
         p.steps,
         p.tt_laps,
+        o.tracks.join(", "),
+        o.collision,
         p.rounds,
-        p.h2h_laps
+        p.h2h_laps,
+        o.h2h_tracks.join(", ")
     )
 }
 
 /// The paper's three tables with our figures beside them.
-fn paper_tables(summary: &Summary, trained: &[TrainSummary]) -> Result<PaperTables> {
+fn paper_tables(
+    summary: &Summary,
+    trained: &[TrainSummary],
+    tracks: &[String],
+) -> Result<PaperTables> {
     let tt = |n: &str| {
         summary
             .entrant(n)
             .map(|e| e.time_trial.clone())
+            .unwrap_or_default()
+    };
+    let tt_on = |n: &str, t: &str| {
+        summary
+            .entrant(n)
+            .and_then(|e| e.time_trial_per_track.get(t).cloned())
             .unwrap_or_default()
     };
     let obs = race::bench::policy::simulated_observations(
@@ -352,22 +423,25 @@ fn paper_tables(summary: &Summary, trained: &[TrainSummary]) -> Result<PaperTabl
         }
     })
     .collect();
-    let racing = PAPER_RACING
+    // The paper's table beside ours on each time-trial track.
+    let racing = tracks
         .iter()
-        .map(|&(n, ttf, collisions, rate)| {
-            let m = tt(n);
-            RacingRow {
-                name: n.into(),
-                track: TEST_TRACK.into(),
-                paper_ttf: ttf,
-                paper_collisions: collisions,
-                paper_steer_rate: rate,
-                ours_lap: m.lap_time_mean_s,
-                ours_collisions: m.collisions_per_run,
-                ours_steer_rate: m.steer_rate_abs_of_mean_rad_s,
-                ours_steer_rate_abs: m.steer_rate_mean_of_abs_rad_s,
-                ours_completion: m.completion_rate,
-            }
+        .flat_map(|t| {
+            PAPER_RACING.iter().map(move |&(n, ttf, collisions, rate)| {
+                let m = tt_on(n, t);
+                RacingRow {
+                    name: n.into(),
+                    track: t.clone(),
+                    paper_ttf: ttf,
+                    paper_collisions: collisions,
+                    paper_steer_rate: rate,
+                    ours_lap: m.lap_time_mean_s,
+                    ours_collisions: m.collisions_per_run,
+                    ours_steer_rate: m.steer_rate_abs_of_mean_rad_s,
+                    ours_steer_rate_abs: m.steer_rate_mean_of_abs_rad_s,
+                    ours_completion: m.completion_rate,
+                }
+            })
         })
         .collect();
     Ok(PaperTables {

@@ -43,6 +43,9 @@ pub struct Row {
     pub finished: bool,
     pub dnf: bool,
     pub dnf_reason: Option<String>,
+    /// The race itself failed (it could not start or crashed), not the car.
+    #[serde(skip_serializing_if = "std::ops::Not::not")]
+    pub race_failed: bool,
     pub position: usize,
     pub collisions: u32,
     pub car_contacts: u32,
@@ -63,11 +66,7 @@ impl Row {
         self.finished = x.finished;
         self.dnf = !x.finished;
         if self.dnf {
-            self.dnf_reason = Some(if x.laps_completed == 0 && x.progress_m < 1.0 {
-                "never drove (crashed or never joined)".into()
-            } else {
-                "did not finish".into()
-            });
+            self.dnf_reason = Some(dnf_reason(x, self.laps));
         }
         self.position = if x.position == 0 { cars } else { x.position };
         self.collisions = x.collisions;
@@ -84,11 +83,41 @@ impl Row {
     }
 }
 
+/// What stopped a car that did not finish: never joined, wrong way, crash,
+/// its agent, or the time limit (and how far it got).
+pub fn dnf_reason(x: &CarResult, laps: u32) -> String {
+    let wrong_way = x.wrong_way_m >= arena::race::WRONG_WAY_M;
+    match x.retire_reason.as_deref() {
+        Some(r) if r.contains("never joined") => "never joined".into(),
+        Some(r) if r.starts_with("wrong way") => r.into(),
+        Some(r @ ("collision" | "no clear respawn point")) => format!("crash ({r})"),
+        Some(r) if r.contains("diverged") => format!("crash ({r})"),
+        Some(r) => format!("retired: {r}"),
+        None if wrong_way && x.progress_m < 0.0 => {
+            format!("wrong way (time limit, {:.0} m backwards)", -x.progress_m)
+        }
+        None if x.retired => "retired".into(),
+        None => format!(
+            "time limit ({} of {laps} laps, {:.0} m{})",
+            x.laps_completed,
+            x.progress_m,
+            if wrong_way {
+                ", drove the wrong way"
+            } else {
+                ""
+            }
+        ),
+    }
+}
+
 /// The race config of one scheduled race.
 pub fn race_config(c: &TournamentConfig, s: &Scheduled) -> Result<RaceConfig> {
     let mut rc = RaceConfig {
         name: crate::config::car_name(&format!("{}-{}", c.name, s.name)),
         track: s.track.clone(),
+        start: c.starts.get(&s.track).copied(),
+        collision: c.collision,
+        log: c.log,
         laps: s.laps,
         time_limit: c.time_limit,
         seed: c.seed,
@@ -136,7 +165,7 @@ fn start_commands(
             })
             .collect();
         let elog = std::fs::File::create(dir.join(format!("{}.log", en.car())))?;
-        match Command::new(&args[0])
+        match race::local::die_with_parent(&mut Command::new(&args[0]))
             .args(&args[1..])
             .stdout(Stdio::null())
             .stderr(elog)
@@ -160,7 +189,7 @@ pub fn run_race(c: &TournamentConfig, s: &Scheduled, o: &RunOptions) -> Result<R
     let port = wire::session::free_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let log = std::fs::File::create(dir.join("race.log"))?;
-    let mut race = Command::new(&o.exe)
+    let mut race = race::local::die_with_parent(&mut Command::new(&o.exe))
         .arg("race")
         .arg(&cfg_path)
         .args(["--quiet", "--port", &port.to_string(), "--out"])
@@ -217,7 +246,10 @@ pub fn rows_of(c: &TournamentConfig, s: &Scheduled, res: &Result<RaceResults>) -
                 ..Default::default()
             };
             match res {
-                Err(e) => row.dnf_reason = Some(format!("{e:#}")),
+                Err(e) => {
+                    row.dnf_reason = Some(format!("{e:#}"));
+                    row.race_failed = true;
+                }
                 Ok(r) => match r.car(&en.car()) {
                     Some(x) => row.fill(x, s.grid.len()),
                     None => row.dnf_reason = Some("not in the results".into()),
@@ -300,6 +332,9 @@ mod tests {
             time_limit: 100.0,
             noise_std: Some(0.01),
             start_timeout_s: 5.0,
+            collision: Default::default(),
+            log: Default::default(),
+            starts: Default::default(),
         };
         let s = Scheduled {
             name: "h".into(),
@@ -331,5 +366,37 @@ mod tests {
         let rows = rows_of(&c, &s, &Ok(results));
         assert_eq!(rows[0].dnf_reason.as_deref(), Some("not in the results"));
         assert!(rows[1].finished && !rows[1].dnf && rows[1].position == 1 && rows[1].grid == 2);
+    }
+
+    #[test]
+    fn dnf_reasons_tell_never_joined_wrong_way_crash_and_time_limit_apart() {
+        let car = |retire: Option<&str>, progress_m: f64, wrong_way_m: f64| CarResult {
+            retired: retire.is_some(),
+            retire_reason: retire.map(String::from),
+            progress_m,
+            wrong_way_m,
+            laps_completed: 1,
+            ..Default::default()
+        };
+        let r = |c: CarResult| dnf_reason(&c, 5);
+        assert_eq!(r(car(Some("agent never joined"), 0.0, 0.0)), "never joined");
+        assert_eq!(
+            r(car(Some("wrong way (50 m backwards)"), -40.0, 50.0)),
+            "wrong way (50 m backwards)"
+        );
+        assert_eq!(r(car(Some("collision"), 3.0, 0.0)), "crash (collision)");
+        assert_eq!(
+            r(car(None, -1000.0, 1050.0)),
+            "wrong way (time limit, 1000 m backwards)"
+        );
+        assert_eq!(r(car(None, 120.0, 0.0)), "time limit (1 of 5 laps, 120 m)");
+        assert_eq!(
+            r(car(None, 120.0, 30.0)),
+            "time limit (1 of 5 laps, 120 m, drove the wrong way)"
+        );
+        assert_eq!(
+            r(car(Some("missed 100 deadlines in a row"), 3.0, 0.0)),
+            "retired: missed 100 deadlines in a row"
+        );
     }
 }

@@ -96,6 +96,9 @@ mod tests {
             time_limit: 100.0,
             noise_std: None,
             start_timeout_s: 5.0,
+            collision: Default::default(),
+            log: Default::default(),
+            starts: Default::default(),
         }
     }
 

@@ -153,6 +153,13 @@ pub struct RacingRow {
     pub ours_completion: f64,
 }
 
+/// A race that failed for a reason other than a car's driving.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct FailedRace {
+    pub race: String,
+    pub reason: String,
+}
+
 /// A tournament's results.
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
 #[serde(default)]
@@ -163,6 +170,9 @@ pub struct Summary {
     pub entrants: Vec<EntrantSummary>,
     pub races: Vec<Scheduled>,
     pub rows: Vec<Row>,
+    /// Races that failed for a reason other than a car's driving: the
+    /// command line exits non-zero after writing the report.
+    pub failed: Vec<FailedRace>,
     pub provenance: Provenance,
     /// `paddock reproduce`: the paper's tables beside ours.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -276,6 +286,15 @@ pub fn summarise(c: &TournamentConfig, races: &[Scheduled], rows: &[Row]) -> Sum
         .iter()
         .map(|e| entrant_summary(c, e, rows, ratings[&e.name]))
         .collect();
+    let mut failed: Vec<FailedRace> = Vec::new();
+    for r in rows.iter().filter(|r| r.race_failed) {
+        if failed.iter().all(|f| f.race != r.race) {
+            failed.push(FailedRace {
+                race: r.race.clone(),
+                reason: r.dnf_reason.clone().unwrap_or_default(),
+            });
+        }
+    }
     Summary {
         name: c.name.clone(),
         tracks: c.tracks.clone(),
@@ -283,6 +302,7 @@ pub fn summarise(c: &TournamentConfig, races: &[Scheduled], rows: &[Row]) -> Sum
         entrants,
         races: races.to_vec(),
         rows: rows.to_vec(),
+        failed,
         ..Summary::default()
     }
 }

@@ -463,21 +463,43 @@ fn mark_gaps(s: &mut Samples) {
     }
 }
 
-/// The `.mcap` files a list of paths names (folders: every `.mcap` inside, sorted).
+/// The `.mcap` files a list of paths names (folders: every `.mcap` inside,
+/// sorted; a trainer's output folder: the shards in its `data/`).
 pub fn mcap_files(paths: &[PathBuf]) -> Result<Vec<PathBuf>> {
+    let in_folder = |p: &Path| -> Result<Vec<PathBuf>> {
+        let mut v: Vec<PathBuf> = std::fs::read_dir(p)
+            .with_context(|| format!("{}: cannot list", p.display()))?
+            .filter_map(|e| e.ok().map(|e| e.path()))
+            .filter(|f| f.extension().is_some_and(|e| e == "mcap"))
+            .collect();
+        v.sort();
+        Ok(v)
+    };
     let mut out = Vec::new();
     for p in paths {
         if p.is_dir() {
-            let mut v: Vec<PathBuf> = std::fs::read_dir(p)
-                .with_context(|| format!("{}: cannot list", p.display()))?
-                .filter_map(|e| e.ok().map(|e| e.path()))
-                .filter(|f| f.extension().is_some_and(|e| e == "mcap"))
-                .collect();
-            v.sort();
+            let mut v = in_folder(p)?;
+            let shards = p.join("data");
+            if v.is_empty() && shards.is_dir() {
+                // `paddock trainer --out DIR` keeps its shards in DIR/data.
+                v = in_folder(&shards)?;
+                if !v.is_empty() {
+                    tracing::info!(
+                        "{}: reading the shards in {}",
+                        p.display(),
+                        shards.display()
+                    );
+                }
+            }
             anyhow::ensure!(
                 !v.is_empty(),
-                "{}: no .mcap files in this folder",
-                p.display()
+                "{}: no .mcap files in this folder{}",
+                p.display(),
+                if shards.is_dir() {
+                    format!(" nor in {}", shards.display())
+                } else {
+                    " (a trainer's shards are in its --out folder's data/)".into()
+                }
             );
             out.extend(v);
         } else if p.exists() {
@@ -511,4 +533,29 @@ pub fn load(
         topics.drive
     );
     Ok((all, reports))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_trainer_folder_is_read_through_its_data_folder() {
+        let dir = tempfile::tempdir().unwrap();
+        let e = mcap_files(&[dir.path().to_path_buf()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("no .mcap files") && e.contains("data/"), "{e}");
+        std::fs::create_dir(dir.path().join("data")).unwrap();
+        let e = mcap_files(&[dir.path().to_path_buf()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("nor in") && e.contains("data"), "{e}");
+        for f in ["b.mcap", "a.mcap", "notes.txt"] {
+            std::fs::write(dir.path().join("data").join(f), b"").unwrap();
+        }
+        let files = mcap_files(&[dir.path().to_path_buf()]).unwrap();
+        let names: Vec<_> = files.iter().map(|f| f.file_name().unwrap()).collect();
+        assert_eq!(names, ["a.mcap", "b.mcap"]);
+    }
 }

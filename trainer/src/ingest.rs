@@ -18,7 +18,7 @@ use anyhow::{Context, Result};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-use wire::json::StreamStats;
+use wire::json::{DamagedShard, StreamStats};
 use wire::log::{McapWriter, Schema, WriterOptions};
 use wire::samples::{SampleBatch, SAMPLE_BATCH, SAMPLE_BATCH_DEF};
 
@@ -122,6 +122,8 @@ pub struct Dataset {
     pub undecodable: u64,
     pub samples: u64,
     pub shards_written: usize,
+    /// Shards found damaged at open, and what was done with them.
+    pub damaged: Vec<DamagedShard>,
 }
 
 /// What one batch did.
@@ -150,11 +152,14 @@ impl Dataset {
             undecodable: 0,
             samples: 0,
             shards_written: 0,
+            damaged: Vec::new(),
         };
         let mut old = Vec::new();
         for (i, path) in shards(dir)? {
             ds.shard = ds.shard.max(i + 1);
-            let (batches, _) = read_batches(&path)?;
+            let Some(batches) = ds.readable(&path)? else {
+                continue;
+            };
             for b in batches {
                 let st = ds.streams.entry(b.stream.clone()).or_default();
                 for [lo, hi] in st.all.missing(b.first_seq, b.end_seq()) {
@@ -170,6 +175,55 @@ impl Dataset {
 
     pub fn dir(&self) -> &Path {
         &self.dir
+    }
+
+    /// A shard's batches; a shard left unfinished (a kill) is repaired
+    /// first, one that is not MCAP at all is set aside as `<file>.damaged`;
+    /// both are noted in [`Dataset::damaged`].
+    fn readable(&mut self, path: &Path) -> Result<Option<Vec<SampleBatch>>> {
+        let bytes = wire::log::read(path)?;
+        if wire::log::is_finished(&bytes) {
+            return Ok(Some(read_batches(path)?.0));
+        }
+        let note = |action: &str, reason: String, kept: u64, lost: u64| DamagedShard {
+            file: path.to_path_buf(),
+            action: action.into(),
+            reason,
+            kept_batches: kept,
+            lost_bytes: lost,
+        };
+        let repaired = if wire::log::is_mcap(&bytes) {
+            wire::log::repair(path)
+        } else {
+            Err(anyhow::anyhow!("not an MCAP file ({} bytes)", bytes.len()))
+        };
+        let r = match repaired {
+            Ok(r) => r,
+            Err(e) => {
+                let aside = path.with_extension("mcap.damaged");
+                std::fs::rename(path, &aside)
+                    .with_context(|| format!("{}: cannot set it aside", path.display()))?;
+                let why = format!("{e:#}; moved to {}", aside.display());
+                tracing::warn!("{}: {why}", path.display());
+                self.damaged
+                    .push(note("set aside", why, 0, bytes.len() as u64));
+                return Ok(None);
+            }
+        };
+        let batches = read_batches(path)?.0;
+        let why = r
+            .cut
+            .clone()
+            .unwrap_or_else(|| "no summary (the writer was stopped)".into());
+        tracing::warn!(
+            "{}: repaired, {} batches kept: {why}",
+            path.display(),
+            batches.len()
+        );
+        let lost = r.bytes_in.saturating_sub(r.bytes_out.min(r.bytes_in));
+        self.damaged
+            .push(note("repaired", why, batches.len() as u64, lost));
+        Ok(Some(batches))
     }
 
     /// The shard being written (a new one when none is open).

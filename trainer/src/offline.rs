@@ -39,6 +39,17 @@ pub struct TrainConfig {
 }
 
 impl TrainConfig {
+    /// steps [1, 1e7], batch [1, 100000], lr (0, 1], val_split [0, 0.9],
+    /// eval_every [1, 1e7].
+    pub fn validate(&self) -> Result<(), bounds::Invalid> {
+        let f = bounds::Fields::new("");
+        f.int("steps", self.steps, 1, 10_000_000)?;
+        f.int("batch", self.batch, 1, 100_000)?;
+        f.positive("lr", self.lr, 1.0)?;
+        f.float("val_split", self.val_split, 0.0, 0.9)?;
+        f.int("eval_every", self.eval_every, 1, 10_000_000)
+    }
+
     /// The paper's settings: 2000 steps, batch 100, Adam 1e-3.
     pub fn new(model: ModelKind, data: Vec<PathBuf>, out: PathBuf) -> Self {
         Self {
@@ -201,11 +212,7 @@ pub fn run(c: &TrainConfig, bar: &ProgressBar) -> Result<Summary> {
         std::env::set_var("RAYON_NUM_THREADS", "1");
     }
     crate::flush_denormals();
-    anyhow::ensure!(
-        c.steps > 0 && c.batch > 0,
-        "--steps and --batch must be at least 1"
-    );
-    anyhow::ensure!(c.lr.is_finite() && c.lr > 0.0, "--lr must be > 0");
+    c.validate()?;
     std::fs::create_dir_all(&c.out)
         .with_context(|| format!("{}: cannot create", c.out.display()))?;
     let model = initial_model(c)?;

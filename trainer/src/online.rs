@@ -42,6 +42,38 @@ pub struct OnlineConfig {
 }
 
 impl OnlineConfig {
+    /// | field | range |
+    /// |---|---|
+    /// | name | a key chunk |
+    /// | every | [1, 1000000] samples |
+    /// | steps | [1, 1000] |
+    /// | batch | [1, 100000] |
+    /// | replay | [2, 100000000] samples |
+    /// | purge | [1, replay - 1] |
+    /// | lr | (0, 1] |
+    /// | max_steps | [1, 1e12] |
+    /// | checkpoint_every | [1, 1e7] |
+    pub fn validate(&self) -> Result<(), bounds::Invalid> {
+        let f = bounds::Fields::new("");
+        if !keys::valid_name(&self.name) {
+            return Err(f.invalid(
+                "name",
+                format!("{:?}", self.name),
+                "a name of [A-Za-z0-9_.-]",
+            ));
+        }
+        f.int("every", self.every, 1, 1_000_000)?;
+        f.int("steps", self.steps, 1, 1000)?;
+        f.int("batch", self.batch, 1, 100_000)?;
+        f.int("replay", self.replay, 2, 100_000_000)?;
+        f.int("purge", self.purge, 1, self.replay - 1)?;
+        f.positive("lr", self.lr, 1.0)?;
+        if let Some(m) = self.max_steps {
+            f.int("max_steps", m, 1, 1_000_000_000_000)?;
+        }
+        f.int("checkpoint_every", self.checkpoint_every, 1, 10_000_000)
+    }
+
     pub fn new(model: ModelConfig, out: PathBuf) -> Self {
         Self {
             name: model.kind.name().into(),

@@ -46,6 +46,17 @@ pub struct ServeConfig {
 }
 
 impl ServeConfig {
+    /// [`OnlineConfig::validate`], shard_samples [1, 1e9], idle_exit [0, 1e6] s.
+    pub fn validate(&self) -> Result<(), bounds::Invalid> {
+        self.online.validate()?;
+        let f = bounds::Fields::new("");
+        f.int("shard_samples", self.shard_samples, 1, 1_000_000_000)?;
+        if let Some(d) = self.idle_exit {
+            f.float("idle_exit", d.as_secs_f64(), 0.0, 1e6)?;
+        }
+        Ok(())
+    }
+
     pub fn new(model: ModelConfig, out: PathBuf) -> Self {
         Self {
             online: OnlineConfig::new(model, out),
@@ -231,6 +242,7 @@ fn status(cfg: &OnlineConfig, sh: &Shared, started: Instant, resumed: u64) -> Tr
     let ds = sh.dataset();
     let streams = ds.stream_stats();
     let (samples, shards, dir) = (ds.samples, ds.shards_written, ds.dir().to_path_buf());
+    let damaged = ds.damaged.clone();
     drop(ds);
     let ing = sh.ingest();
     TrainerStatus {
@@ -251,6 +263,7 @@ fn status(cfg: &OnlineConfig, sh: &Shared, started: Instant, resumed: u64) -> Tr
         training: sh.train.status().clone(),
         dataset: dir,
         shards,
+        damaged_shards: damaged,
     }
 }
 
@@ -292,15 +305,7 @@ fn spawn_training(
 /// Runs the trainer until `stop` is set (or `idle_exit`); returns the final status.
 pub fn run(sc: &ServeConfig, stop: Arc<AtomicBool>) -> Result<TrainerStatus> {
     let cfg = &sc.online;
-    anyhow::ensure!(
-        keys::valid_name(&cfg.name),
-        "--name {:?}: use [A-Za-z0-9_.-]",
-        cfg.name
-    );
-    anyhow::ensure!(
-        cfg.every > 0 && cfg.batch > 0 && cfg.replay > cfg.purge && cfg.purge > 0,
-        "need every, batch, purge > 0 and replay > purge"
-    );
+    sc.validate()?;
     std::fs::create_dir_all(cfg.out.join("checkpoints"))
         .with_context(|| format!("{}: cannot create", cfg.out.display()))?;
     let (mut dataset, old) = Dataset::open(&cfg.out.join("data"))?;

@@ -2,7 +2,9 @@
 //!
 //! | struct | where | written by | read by |
 //! |---|---|---|---|
+//! | [`Poses`] | `paddock/<race>/poses` | arena, 30 Hz | viewers |
 //! | [`RaceStatus`] | `paddock/<race>/status`, `/status` in `race.mcap` | arena, 10 Hz | spectators, viewers |
+//! | [`MapPart`] | attachment of each `paddock/<race>/map` reply | arena | viewers |
 //! | [`RaceEvent`] | `paddock/<race>/events`, `/events` in `race.mcap` | arena | agents, reports, viewers |
 //! | [`RaceResults`] | `results.json` of a race | arena, `paddock sim race` | tournaments, benches, tests |
 //! | [`AgentStats`] | the last line an agent prints | agent | the race that started it |
@@ -49,6 +51,32 @@ pub struct CarStatus {
     pub retired: bool,
     pub missed_deadlines: u64,
     pub rejected_commands: u32,
+    /// The drive command in force (steering angle rad, speed m/s).
+    #[serde(default)]
+    pub command: crate::Drive,
+}
+
+/// One car in [`Poses`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct CarPose {
+    pub x: f64,
+    pub y: f64,
+    pub yaw: f64,
+    /// Speed (m/s).
+    pub v: f64,
+    /// The drive command in force.
+    pub steer: f64,
+    pub speed: f64,
+}
+
+/// `paddock/<race>/poses`, 30 Hz of wall time (a lockstep race at
+/// thousands of ticks a second, decimated): every racing car's pose, for
+/// viewers, which then need no per-tick odometry.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Poses {
+    /// Sim seconds.
+    pub time: f64,
+    pub cars: BTreeMap<String, CarPose>,
 }
 
 /// `paddock/<race>/status`, 10 Hz of wall time.
@@ -59,6 +87,28 @@ pub struct RaceStatus {
     pub tick: u64,
     pub real_time_factor: f64,
     pub cars: Vec<CarStatus>,
+}
+
+/// The attachment of one reply to `paddock/<race>/map`: the replies'
+/// payloads, in `part` order, are the map as a PNG (0 wall, 255 free, the
+/// top row the highest y, as a map_server image).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct MapPart {
+    pub part: usize,
+    pub parts: usize,
+    pub track: String,
+    pub width: usize,
+    pub height: usize,
+    /// Metres per pixel.
+    pub resolution: f64,
+    /// World pose `[x, y, yaw]` of the bottom-left pixel's corner.
+    pub origin: [f64; 3],
+}
+
+impl MapPart {
+    /// The largest payload of one reply (Zenoh's low-latency transport
+    /// sends no message over 64 KiB).
+    pub const MAX_BYTES: usize = 48 * 1024;
 }
 
 /// One sample on `paddock/<race>/events`, tagged by `"event"`.
@@ -98,18 +148,40 @@ pub enum RaceEvent {
         reason: String,
         time: f64,
     },
+    /// The car has driven `distance` m backwards from the farthest point it
+    /// reached.
+    #[serde(rename = "wrong_way")]
+    WrongWay {
+        car: String,
+        distance: f64,
+        time: f64,
+    },
     /// The race is over: `all cars done`, `time limit` or `stopped`.
     End { time: f64, reason: String },
 }
 
 impl RaceEvent {
+    /// Sim seconds.
+    pub fn time(&self) -> f64 {
+        match self {
+            Self::Start { time, .. }
+            | Self::Lap { time, .. }
+            | Self::Collision { time, .. }
+            | Self::Finish { time, .. }
+            | Self::Retire { time, .. }
+            | Self::WrongWay { time, .. }
+            | Self::End { time, .. } => *time,
+        }
+    }
+
     /// The car the event is about (None for start and end).
     pub fn car(&self) -> Option<&str> {
         match self {
             Self::Lap { car, .. }
             | Self::Collision { car, .. }
             | Self::Finish { car, .. }
-            | Self::Retire { car, .. } => Some(car),
+            | Self::Retire { car, .. }
+            | Self::WrongWay { car, .. } => Some(car),
             Self::Start { .. } | Self::End { .. } => None,
         }
     }
@@ -153,6 +225,13 @@ pub struct CarResult {
     pub progress_m: f64,
     pub overtakes: u32,
     pub car_contacts: u32,
+    /// Why the car retired (`agent never joined`, `collision`, `wrong way
+    /// (...)`, ...), if it did.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub retire_reason: Option<String>,
+    /// The farthest it drove backwards from its farthest point (m).
+    #[serde(default)]
+    pub wrong_way_m: f64,
     /// What the car's agent process reported, when the race started it.
     pub agent_stats: Option<AgentStats>,
 }
@@ -355,6 +434,22 @@ pub struct TrainStatus {
     pub done: bool,
 }
 
+/// A dataset shard found damaged when the trainer started (a kill, a full
+/// disk, a copy cut short).
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct DamagedShard {
+    pub file: PathBuf,
+    /// `repaired`: rewritten with every message up to the damage;
+    /// `set aside`: unreadable, renamed to `<file>.damaged`.
+    pub action: String,
+    pub reason: String,
+    /// Sample batches kept from it.
+    pub kept_batches: u64,
+    /// Bytes of the file that could not be read.
+    pub lost_bytes: u64,
+}
+
 /// `paddock/trainer/status` (1 Hz) and `DIR/status.json`.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -379,6 +474,8 @@ pub struct TrainerStatus {
     pub training: TrainStatus,
     pub dataset: PathBuf,
     pub shards: usize,
+    /// Shards that were damaged at start, and what was done with them.
+    pub damaged_shards: Vec<DamagedShard>,
 }
 
 /// Reads a JSON file into its struct; errors name the file.

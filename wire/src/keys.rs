@@ -6,6 +6,9 @@
 //! | `paddock/<race>/<car>/odom` | arena | `nav_msgs/msg/Odometry`, CDR |
 //! | `paddock/<race>/<car>/drive` | agent | `ackermann_msgs/msg/AckermannDriveStamped`, CDR |
 //! | `paddock/<race>/<car>/agent` | agent | liveliness token while the agent runs |
+//! | `paddock/<race>/arena` | arena | liveliness token while the arena runs |
+//! | `paddock/<race>/map` | arena (queryable) | the track's map, a PNG in parts (see `json::MapPart`) |
+//! | `paddock/<race>/poses` | arena | JSON, 30 Hz: every car's pose and command |
 //! | `paddock/<race>/status` | arena | JSON, 10 Hz |
 //! | `paddock/<race>/events` | arena | JSON, one sample an event |
 //! | `paddock/samples/<host>/<race>/<car>` | recording agent | `paddock_msgs/msg/SampleBatch`, CDR |
@@ -34,6 +37,18 @@ pub fn agent_token(race: &str, car: &str) -> String {
 }
 pub fn agent_tokens(race: &str) -> String {
     format!("{ROOT}/{race}/*/agent")
+}
+/// The arena's liveliness token: agents leave when it goes.
+pub fn arena_token(race: &str) -> String {
+    format!("{ROOT}/{race}/arena")
+}
+/// The arena's map queryable.
+pub fn map(race: &str) -> String {
+    format!("{ROOT}/{race}/map")
+}
+/// Every car's pose, 30 Hz of wall time.
+pub fn poses(race: &str) -> String {
+    format!("{ROOT}/{race}/poses")
 }
 pub fn status(race: &str) -> String {
     format!("{ROOT}/{race}/status")

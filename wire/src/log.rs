@@ -71,9 +71,12 @@ impl McapWriter {
     pub fn create(path: &Path, options: WriterOptions) -> Result<Self> {
         let file =
             File::create(path).with_context(|| format!("{}: cannot create", path.display()))?;
+        // Chunks are built in memory and written whole: a killed writer
+        // leaves complete chunks only, which `repair` turns into a whole file.
         let opts = mcap::WriteOptions::new()
             .compression(Some(mcap::Compression::Zstd))
             .chunk_size(Some(options.chunk_size))
+            .disable_seeking(true)
             .profile("ros2");
         let writer =
             mcap::Writer::with_options(BufWriter::with_capacity(options.buffer, file), opts)
@@ -182,6 +185,84 @@ pub fn read(path: &Path) -> Result<Vec<u8>> {
     std::fs::read(path).with_context(|| format!("{}: cannot read", path.display()))
 }
 
+/// Whether bytes start as an MCAP file does (its magic and more).
+pub fn is_mcap(bytes: &[u8]) -> bool {
+    bytes.len() > mcap::MAGIC.len() && bytes.starts_with(mcap::MAGIC)
+}
+
+/// Whether MCAP bytes end as a finished file does (summary, footer, magic).
+pub fn is_finished(bytes: &[u8]) -> bool {
+    bytes.len() > 2 * mcap::MAGIC.len()
+        && bytes.starts_with(mcap::MAGIC)
+        && bytes.ends_with(mcap::MAGIC)
+}
+
+/// What [`repair`] did.
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize, serde::Deserialize)]
+pub struct Repaired {
+    pub messages: u64,
+    pub bytes_in: u64,
+    pub bytes_out: u64,
+    /// Why the reading stopped early (None: the file read to its end).
+    pub cut: Option<String>,
+}
+
+/// Rewrites an MCAP file that a killed writer left without its end (or cut
+/// short) as a finished one: every message up to the first damaged record,
+/// with its schema and channel, then the summary, footer and magic, so that
+/// every standard reader opens it. Written beside, then renamed over `path`.
+pub fn repair(path: &Path) -> Result<Repaired> {
+    let tmp = path.with_extension("mcap.repairing");
+    let r = rewrite(path, &tmp);
+    if r.is_err() {
+        let _ = std::fs::remove_file(&tmp);
+    }
+    r
+}
+
+fn rewrite(path: &Path, tmp: &Path) -> Result<Repaired> {
+    let bytes = read(path)?;
+    let mut out = McapWriter::create(
+        tmp,
+        WriterOptions {
+            flush_every: None,
+            ..WriterOptions::default()
+        },
+    )?;
+    let mut r = Repaired {
+        bytes_in: bytes.len() as u64,
+        ..Repaired::default()
+    };
+    for m in messages(path, &bytes)? {
+        let m = match m {
+            Ok(m) => m,
+            Err(e) => {
+                r.cut = Some(e.to_string());
+                break;
+            }
+        };
+        let schema = match (&m.channel.schema, m.channel.message_encoding.as_str()) {
+            (_, "json") => Schema::Json,
+            (Some(s), _) if s.encoding == "ros2msg" => Schema::Ros2 {
+                name: &s.name,
+                definition: std::str::from_utf8(&s.data).unwrap_or(""),
+            },
+            _ => continue,
+        };
+        out.write(&m.channel.topic, schema, m.log_time, &m.data)?;
+        r.messages += 1;
+    }
+    out.finish()?;
+    std::fs::rename(tmp, path).with_context(|| {
+        format!(
+            "{}: cannot replace it with the repaired file",
+            path.display()
+        )
+    })?;
+    r.bytes_out = std::fs::metadata(path)?.len();
+    Ok(r)
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -216,6 +297,14 @@ mod tests {
         );
         let e = messages(&path, b"not mcap").err().unwrap().to_string();
         assert!(e.contains("not an MCAP file"), "{e}");
+        // Repaired: the same messages, and now a finished file.
+        assert!(!is_finished(&bytes));
+        let r = repair(&path).unwrap();
+        assert_eq!((r.messages, r.cut.as_deref()), (2, None));
+        let fixed = read(&path).unwrap();
+        assert!(is_finished(&fixed));
+        let summary = mcap::Summary::read(&fixed).unwrap().expect("a summary");
+        assert_eq!(summary.stats.map(|s| s.message_count), Some(2));
         let _ = std::fs::remove_dir_all(&dir);
     }
 }

@@ -94,8 +94,14 @@ pub fn config(e: &Endpoints) -> Result<zenoh::Config> {
         set(&mut c, "transport/unicast/lowlatency", "true".into())?;
         set(&mut c, "transport/unicast/qos/enabled", "false".into())?;
     }
-    // Keep retrying a connect endpoint that is not up yet.
+    // Keep retrying a connect endpoint that is not up yet, soon: an agent
+    // started just before its arena joins within 100 ms of it listening.
     set(&mut c, "connect/timeout_ms", "-1".into())?;
+    set(
+        &mut c,
+        "connect/retry",
+        "{period_init_ms: 100, period_max_ms: 1000, period_increase_factor: 2}".into(),
+    )?;
     set(&mut c, "connect/exit_on_failure", "false".into())?;
     Ok(c)
 }

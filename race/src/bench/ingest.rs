@@ -141,10 +141,11 @@ fn held(tx: &zenoh::Session, streams: &[String]) -> Option<u64> {
 }
 
 pub fn run(o: &IngestOptions) -> Result<IngestBench> {
-    anyhow::ensure!(
-        o.streams > 0 && o.batch > 0 && o.samples >= o.streams as u64,
-        "need --streams, --batch >= 1 and --samples >= --streams"
-    );
+    let f = bounds::Fields::new("");
+    f.int("streams", o.streams, 1, 64)?;
+    f.int("batch", o.batch, 1, 10_000)?;
+    f.int("bins", o.bins, 1, 4096)?;
+    f.int("samples", o.samples, o.streams as u64, 100_000_000)?;
     let batches = batches(o);
     let total: u64 = batches.iter().map(|b| b.len() as u64).sum();
     let streams = stream_names(o);

@@ -4,12 +4,15 @@
 //! (the median of their medians), `ticks_per_second` the whole loop
 //! (physics, scans, publish, wait for every car). With `record`, a reference
 //! run first, then the same loop with every agent recording to a
-//! `paddock trainer` process that trains online, and the ratios.
+//! `paddock trainer` process that trains online, and the ratios. With a
+//! [`Beside`] (a `paddock view` process with headless Chromium showing its
+//! page, or a subscriber that sleeps 50 ms per sample), runs with and
+//! without it, interleaved, and compares medians.
 
 use crate::arena::{self, ArenaOptions};
 use crate::config::{CarConfig, Driver, RaceConfig};
 use crate::local::Children;
-use anyhow::{bail, Result};
+use anyhow::Result;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
@@ -25,6 +28,181 @@ pub struct LoopOptions {
     pub track: String,
     /// Also write race.mcap.
     pub log: bool,
+    /// What else watches the race.
+    pub beside: Option<Beside>,
+}
+
+/// A third party watching the race.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Beside {
+    /// `paddock view` on the race, and headless Chromium showing its page.
+    Viewer,
+    /// A subscriber on `paddock/<race>/**` that sleeps 50 ms per sample.
+    SlowReader,
+}
+
+/// What watches a run: its processes, killed when dropped.
+enum Watcher {
+    Processes(#[allow(dead_code)] Children),
+}
+
+impl Beside {
+    fn start(self, exe: &Path, endpoint: &str, race: &str) -> Result<Watcher> {
+        match self {
+            Self::Viewer => {
+                let addr = format!("127.0.0.1:{}", wire::session::free_port()?);
+                let mut children = Children::new();
+                let mut view = Command::new(exe);
+                crate::local::die_with_parent(&mut view);
+                view.args([
+                    "view",
+                    "--connect",
+                    endpoint,
+                    "--race",
+                    race,
+                    "--listen",
+                    &addr,
+                ]);
+                children.push(
+                    "viewer",
+                    view.stdout(Stdio::null()).stderr(Stdio::null()).spawn()?,
+                );
+                if std::env::var_os("PADDOCK_BENCH_NO_BROWSER").is_some() {
+                    return Ok(Watcher::Processes(children));
+                }
+                let chrome = ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
+                    .into_iter()
+                    .find(|c| Path::new(c).exists())
+                    .ok_or_else(|| anyhow::anyhow!("bench loop --view needs chromium"))?;
+                let profile = super::scratch("loop-chromium");
+                let mut browser = Command::new(chrome);
+                crate::local::die_with_parent(&mut browser);
+                browser
+                    .args([
+                        "--headless",
+                        "--no-sandbox",
+                        "--disable-gpu",
+                        "--no-first-run",
+                    ])
+                    .args(["--remote-debugging-port=0", "--window-size=1280,900"])
+                    .arg(format!("--user-data-dir={}", profile.display()))
+                    .arg(format!("http://{addr}/"));
+                children.push(
+                    "chromium",
+                    browser
+                        .stdout(Stdio::null())
+                        .stderr(Stdio::null())
+                        .spawn()?,
+                );
+                Ok(Watcher::Processes(children))
+            }
+            // A process of its own: in this one, its sleeping callback would
+            // hold one of the Zenoh runtime's threads that the arena shares.
+            Self::SlowReader => {
+                let mut children = Children::new();
+                let mut reader = Command::new(exe);
+                crate::local::die_with_parent(&mut reader);
+                reader
+                    .args(["bench", "slow-reader", "--connect", endpoint])
+                    .args(["--key", &format!("paddock/{race}/**"), "--sleep-ms", "50"]);
+                children.push(
+                    "slow reader",
+                    reader.stdout(Stdio::null()).stderr(Stdio::null()).spawn()?,
+                );
+                std::thread::sleep(Duration::from_millis(300));
+                Ok(Watcher::Processes(children))
+            }
+        }
+    }
+}
+
+/// A subscriber on `key` that sleeps `sleep_ms` per sample, until `stop`.
+pub fn slow_reader(
+    connect: Vec<String>,
+    key: &str,
+    sleep_ms: u64,
+    stop: &std::sync::atomic::AtomicBool,
+) -> Result<()> {
+    use zenoh::Wait;
+    // Zenoh's default transport, as a spectator's: a low-latency link is
+    // written to by the publisher's own thread and would hold the arena.
+    let session = wire::session::open(&Endpoints::connecting(connect).for_bulk())?;
+    let sleep = Duration::from_millis(sleep_ms);
+    let _sub = session
+        .declare_subscriber(key.to_string())
+        .callback(move |_| std::thread::sleep(sleep))
+        .wait()
+        .map_err(wire::session::zerr)?;
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(100));
+    }
+    Ok(())
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct BesideLoopBench {
+    pub beside: Beside,
+    pub rounds: usize,
+    /// The medians of the rounds without and with.
+    pub reference: LoopBench,
+    pub with: LoopBench,
+    /// The median of the rounds' ratios (with / without).
+    pub ticks_per_second_ratio: f64,
+    pub round_trip_p50_ratio: f64,
+    pub round_trip_p99_ratio: f64,
+    /// Every round's ticks per second, without and with.
+    pub ticks_per_second: Vec<(f64, f64)>,
+}
+
+/// `rounds` runs without and with `beside`, interleaved; the medians.
+pub fn run_beside(o: &LoopOptions, beside: Beside, rounds: usize) -> Result<BesideLoopBench> {
+    bounds::Fields::new("").int("rounds", rounds, 1, 100)?;
+    let (mut without, mut with) = (Vec::new(), Vec::new());
+    for _ in 0..rounds {
+        without.push(run(
+            &LoopOptions {
+                beside: None,
+                ..o.clone()
+            },
+            None,
+        )?);
+        with.push(run(
+            &LoopOptions {
+                beside: Some(beside),
+                ..o.clone()
+            },
+            None,
+        )?);
+    }
+    let pairs = without
+        .iter()
+        .zip(&with)
+        .map(|(a, b)| (a.ticks_per_second, b.ticks_per_second))
+        .collect();
+    let median = |v: &mut Vec<LoopBench>| {
+        v.sort_by(|a, b| a.ticks_per_second.total_cmp(&b.ticks_per_second));
+        v[v.len() / 2].clone()
+    };
+    // Each round's pair ran back to back: the median of their ratios is
+    // what the machine's drift from round to round disturbs least.
+    let mut ratios: Vec<f64> = without
+        .iter()
+        .zip(&with)
+        .map(|(a, b)| b.ticks_per_second / a.ticks_per_second)
+        .collect();
+    let ratio = wire::stats::percentile(&mut ratios, 0.5);
+    let (reference, with) = (median(&mut without), median(&mut with));
+    Ok(BesideLoopBench {
+        beside,
+        rounds,
+        ticks_per_second_ratio: ratio,
+        round_trip_p50_ratio: with.round_trip_us_p50 / reference.round_trip_us_p50,
+        round_trip_p99_ratio: with.round_trip_us_p99 / reference.round_trip_us_p99,
+        ticks_per_second: pairs,
+        reference,
+        with,
+    })
 }
 
 #[derive(Debug, Clone, Serialize)]
@@ -54,9 +232,9 @@ pub struct RecordLoopBench {
 
 /// One lockstep run; with `record`, the agents record to that endpoint.
 pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
-    if o.agents == 0 || o.ticks == 0 {
-        bail!("--agents and --ticks must be at least 1");
-    }
+    let f = bounds::Fields::new("");
+    f.int("agents", o.agents, 1, crate::config::MAX_CARS)?;
+    f.int("ticks", o.ticks, 1, 100_000_000)?;
     let endpoint = loopback_endpoint()?;
     let cfg = RaceConfig {
         name: "benchloop".into(),
@@ -68,9 +246,15 @@ pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
             .collect(),
         ..RaceConfig::default()
     };
+    let prepared = arena::Prepared::new(&cfg)?;
+    let _watcher = match o.beside {
+        Some(b) => Some(b.start(&o.exe, &endpoint, &cfg.name)?),
+        None => None,
+    };
     let mut children = Children::new();
     for c in &cfg.cars {
         let mut cmd = Command::new(&o.exe);
+        crate::local::die_with_parent(&mut cmd);
         cmd.args(["agent", "ftg", "--race", &cfg.name, "--car", &c.name]);
         cmd.args(["--connect", &endpoint]);
         if let Some(ep) = record {
@@ -88,8 +272,9 @@ pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
         progress: false,
         stop: Default::default(),
         log: o.log,
+        startup_check: None,
     };
-    let results = arena::run(&cfg, &opts);
+    let results = arena::run(&prepared, &opts);
     // Agents stop at the race's end event and print their stats.
     let mut policy: Vec<f64> = children
         .collect_stats(Duration::from_secs(25))

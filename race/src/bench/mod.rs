@@ -20,6 +20,7 @@ use wire::json::TrainerStatus;
 /// writing to `dir`; `train`: online training on.
 fn spawn_trainer(exe: &Path, ep: &str, dir: &Path, train: bool) -> anyhow::Result<Child> {
     let mut cmd = Command::new(exe);
+    crate::local::die_with_parent(&mut cmd);
     cmd.args([
         "trainer", "--model", "pinp", "--listen", ep, "--quiet", "--out",
     ])

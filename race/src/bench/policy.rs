@@ -8,7 +8,7 @@ use crate::sim::Sim;
 use agents::cbf::{Cbf, CbfConfig, CbfSolver};
 use agents::ftg::Ftg;
 use agents::{Kind, PolicyParams};
-use anyhow::{bail, Result};
+use anyhow::Result;
 use serde::Serialize;
 use std::path::PathBuf;
 use std::sync::Arc;
@@ -92,9 +92,7 @@ pub fn cbf_alone(obs: &[(LaserScan, Odometry)], solver: CbfSolver) -> (f64, u64)
 /// Times `kind` with `params` (without weights, a freshly initialised
 /// model of the published size) over `ticks` simulated ticks of `track`.
 pub fn run(kind: Kind, mut params: PolicyParams, ticks: usize, track: &str) -> Result<PolicyBench> {
-    if ticks == 0 {
-        bail!("--ticks must be at least 1");
-    }
+    bounds::Fields::new("").int("ticks", ticks, 1, 10_000_000)?;
     let obs = simulated_observations(track, ticks)?;
     let mut fresh: Option<PathBuf> = None;
     let label = match (&params.weights, kind.model()) {

@@ -5,7 +5,7 @@
 //! tick's pose.
 
 use crate::demo::{demo_driver, scripted_commands};
-use anyhow::{bail, Result};
+use anyhow::Result;
 use arena::pursuit::PurePursuit;
 use arena::{CarSpec, Command, Lidar, LidarConfig, Race, RaceSettings};
 use serde::Serialize;
@@ -26,14 +26,15 @@ pub struct SimBench {
 }
 
 pub fn run(track: &str, cars: usize, steps: usize, beams: usize) -> Result<SimBench> {
-    if cars == 0 || steps == 0 || beams == 0 {
-        bail!("--cars, --steps and --beams must be at least 1");
-    }
-    let track = Arc::new(arena::resolve_track(track)?);
+    let f = bounds::Fields::new("");
+    f.int("cars", cars, 1, crate::config::MAX_CARS)?;
+    f.int("steps", steps, 1, 1_000_000_000)?;
     let lidar_cfg = LidarConfig {
         beams,
         ..LidarConfig::default()
     };
+    lidar_cfg.validate(&f)?;
+    let track = Arc::new(arena::resolve_track(track)?);
     let settings = RaceSettings {
         laps: 1000,
         time_limit: 1e9,

@@ -53,7 +53,7 @@ pub fn python(modules: &[&str]) -> Option<&'static str> {
         return Some("python3");
     }
     missing(&format!(
-        "python3 cannot import {modules:?} (pip install eclipse-zenoh numpy mcap mcap-ros2-support rosbags; .ci/run does)"
+        "python3 cannot import {modules:?} (pip install eclipse-zenoh numpy mcap mcap-ros2-support rosbags websocket-client; .ci/run does)"
     ))
 }
 

@@ -9,7 +9,7 @@ pub mod tables;
 use crate::schedule::Event;
 use crate::summary::Summary;
 use anyhow::Result;
-use plots::{bars_svg, lines_svg, track_svg, Bars};
+use plots::{hbars_svg, laps_svg, lines_svg, track_svg};
 use std::fmt::Write as _;
 use std::path::Path;
 use tables::{escape, Table};
@@ -36,37 +36,44 @@ fn bar_plots(s: &Summary) -> Result<Vec<Plot>> {
     let col = |f: &dyn Fn(&crate::summary::EntrantSummary) -> f64| -> Vec<f64> {
         s.entrants.iter().map(f).collect()
     };
-    let on =
-        |e: &crate::summary::EntrantSummary, t: &str, f: fn(&crate::metrics::Metrics) -> f64| {
-            e.time_trial_per_track.get(t).map(f).unwrap_or(f64::NAN)
-        };
-    let lap_series: Vec<(String, Vec<f64>, Vec<f64>)> = s
-        .tracks
-        .iter()
-        .map(|t| {
-            (
-                short_track(t),
-                col(&|e| on(e, t, |m| m.lap_time_mean_s)),
-                col(&|e| on(e, t, |m| m.lap_time_std_s)),
-            )
-        })
-        .collect();
-    let laps: Vec<Bars> = lap_series
-        .iter()
-        .map(|(t, v, e)| (t.as_str(), v.clone(), Some(e.clone())))
-        .collect();
     let plot = |title: &str, svg: String| Plot {
         title: title.into(),
         svg,
     };
-    Ok(vec![
-        plot(
-            "Lap time (time trials, mean ± std)",
-            bars_svg("lap time per entrant and track", "s", &names, &laps)?,
-        ),
+    // Every time-trial lap of each entrant, one plot per track (tracks'
+    // lap times differ by far more than entrants' do).
+    let mut plots = Vec::new();
+    for t in &s.tracks {
+        let laps: Vec<Vec<f64>> = s
+            .entrants
+            .iter()
+            .map(|e| {
+                s.rows
+                    .iter()
+                    .filter(|r| r.event == Event::TimeTrial && &r.track == t && r.entrant == e.name)
+                    .flat_map(|r| r.lap_times.iter().copied())
+                    .collect()
+            })
+            .collect();
+        if laps.iter().all(|l| l.is_empty()) && s.races_of(Event::TimeTrial, t).next().is_none() {
+            continue;
+        }
+        plots.push(plot(
+            &format!("Lap times: {} (time trials)", short_track(t)),
+            laps_svg(
+                &format!(
+                    "every time-trial lap on {}; bar: mean ± std",
+                    short_track(t)
+                ),
+                &names,
+                &laps,
+            )?,
+        ));
+    }
+    plots.extend([
         plot(
             "Collisions per run",
-            bars_svg(
+            hbars_svg(
                 "collisions per run",
                 "collisions",
                 &names,
@@ -74,28 +81,34 @@ fn bar_plots(s: &Summary) -> Result<Vec<Plot>> {
             )?,
         ),
         plot(
-            "Steering rate",
-            bars_svg(
-                "steering rate",
+            "Steering rate: abs(mean dδ/dt), the paper's figure",
+            hbars_svg(
+                "abs(mean dδ/dt) over all runs (the paper's table)",
                 "rad/s",
                 &names,
-                &[
-                    (
-                        "abs(mean dδ/dt) (paper's)",
-                        col(&|e| e.overall.steer_rate_abs_of_mean_rad_s),
-                        None,
-                    ),
-                    (
-                        "mean abs(dδ/dt)",
-                        col(&|e| e.overall.steer_rate_mean_of_abs_rad_s),
-                        None,
-                    ),
-                ],
+                &[(
+                    "abs(mean dδ/dt)",
+                    col(&|e| e.overall.steer_rate_abs_of_mean_rad_s),
+                    None,
+                )],
+            )?,
+        ),
+        plot(
+            "Steering rate: mean abs(dδ/dt)",
+            hbars_svg(
+                "mean abs(dδ/dt) over all runs (how much it steers)",
+                "rad/s",
+                &names,
+                &[(
+                    "mean abs(dδ/dt)",
+                    col(&|e| e.overall.steer_rate_mean_of_abs_rad_s),
+                    None,
+                )],
             )?,
         ),
         plot(
             "Compute per tick",
-            bars_svg(
+            hbars_svg(
                 "policy compute per tick",
                 "µs",
                 &names,
@@ -113,7 +126,8 @@ fn bar_plots(s: &Summary) -> Result<Vec<Plot>> {
                 ],
             )?,
         ),
-    ])
+    ]);
+    Ok(plots)
 }
 
 /// Each track with every entrant's driven line in its first time trial.
@@ -246,6 +260,16 @@ fn markdown(s: &Summary, tables: &[Table], dnf: &[String]) -> String {
         dnf.len(),
         dnf.join("\n")
     );
+    if !s.failed.is_empty() {
+        let _ = writeln!(
+            md,
+            "\n**{} race(s) failed** (not the cars' driving):\n",
+            s.failed.len()
+        );
+        for f in &s.failed {
+            let _ = writeln!(md, "- {}: {}", f.race, f.reason);
+        }
+    }
     let _ = write!(
         md,
         "\n## Provenance\n\n```json\n{}\n```\n",
@@ -291,6 +315,17 @@ fn html(s: &Summary, tables: &[Table], plots: &[Plot], dnf: &[String]) -> String
             p.svg
         );
     }
+    // Each race's replay in the browser (docs/view.md).
+    let replays: Vec<String> = s
+        .races
+        .iter()
+        .map(|r| format!("paddock view races/{}/race.mcap", r.name))
+        .collect();
+    let _ = write!(
+        h,
+        "<h2>Replays</h2><p>From this folder, each race in the browser:</p><pre>{}</pre>",
+        escape(&replays.join("\n"))
+    );
     let _ = write!(
         h,
         "<h2>DNF</h2><p>{} rows</p><pre>{}</pre><h2>Provenance</h2><pre>{}</pre></body></html>",

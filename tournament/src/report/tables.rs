@@ -44,17 +44,39 @@ const STANDINGS: [&str; 17] = [
     "Elo",
 ];
 
+/// Mean ± std lap time; per track when there are several (their laps
+/// differ far more than the entrants' do).
+fn lap_cell(e: &EntrantSummary) -> String {
+    let one = |m: &crate::metrics::Metrics| {
+        format!(
+            "{} ± {}",
+            fmt(m.lap_time_mean_s, 2),
+            fmt(m.lap_time_std_s, 2)
+        )
+    };
+    if e.time_trial_per_track.len() <= 1 {
+        return one(&e.time_trial);
+    }
+    e.time_trial_per_track
+        .iter()
+        .map(|(t, m)| {
+            let name = std::path::Path::new(t)
+                .file_stem()
+                .and_then(|s| s.to_str())
+                .unwrap_or(t);
+            format!("{name}: {}", one(m))
+        })
+        .collect::<Vec<_>>()
+        .join("; ")
+}
+
 fn standings_row(rank: usize, e: &EntrantSummary) -> Vec<String> {
-    let (tt, o, h) = (&e.time_trial, &e.overall, &e.head_to_head);
+    let (o, h) = (&e.overall, &e.head_to_head);
     vec![
         rank.to_string(),
         e.name.clone(),
         e.agent.clone(),
-        format!(
-            "{} ± {}",
-            fmt(tt.lap_time_mean_s, 2),
-            fmt(tt.lap_time_std_s, 2)
-        ),
+        lap_cell(e),
         fmt(o.collisions_per_run, 2),
         fmt(o.steer_rate_abs_of_mean_rad_s, 6),
         fmt(o.steer_rate_mean_of_abs_rad_s, 4),
