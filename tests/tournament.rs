@@ -201,21 +201,7 @@ fn reproduce_quick_writes_a_report_that_renders_in_chromium() {
         return;
     };
     let shot = dir.join("shot.png");
-    let o = Command::new(chrome)
-        .args([
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--disable-quic",
-            "--no-first-run",
-            "--disable-background-networking",
-            "--disable-component-update",
-            "--disable-sync",
-            "--enable-logging=stderr",
-            "--v=0",
-            "--window-size=1280,2000",
-        ])
-        .arg(format!("--user-data-dir={}", dir.join("chrome").display()))
+    let o = headless(chrome, &dir)
         .arg(format!("--screenshot={}", shot.display()))
         .arg(format!("file://{}", dir.join("index.html").display()))
         .output()
@@ -250,18 +236,8 @@ fn reproduce_quick_writes_a_report_that_renders_in_chromium() {
         ),
     )
     .unwrap();
-    let o = Command::new(chrome)
-        .args([
-            "--headless",
-            "--no-sandbox",
-            "--disable-gpu",
-            "--no-first-run",
-            "--enable-logging=stderr",
-            "--v=0",
-            "--window-size=1280,2000",
-            "--dump-dom",
-        ])
-        .arg(format!("--user-data-dir={}", dir.join("chrome").display()))
+    let o = headless(chrome, &dir)
+        .arg("--dump-dom")
         .arg(format!("file://{}", probe.display()))
         .output()
         .unwrap();
@@ -286,6 +262,27 @@ fn reproduce_quick_writes_a_report_that_renders_in_chromium() {
     );
     assert_eq!(layout["too_wide"], serde_json::json!([]), "{layout}");
     assert!(layout["tables"].as_u64().unwrap() >= 1, "{layout}");
+}
+
+/// Headless Chromium at 1280 px with its console on stderr and its profile
+/// in `dir/chrome`.
+fn headless(chrome: &str, dir: &std::path::Path) -> Command {
+    let mut c = Command::new(chrome);
+    c.args([
+        "--headless",
+        "--no-sandbox",
+        "--disable-gpu",
+        "--disable-quic",
+        "--no-first-run",
+        "--disable-background-networking",
+        "--disable-component-update",
+        "--disable-sync",
+        "--enable-logging=stderr",
+        "--v=0",
+        "--window-size=1280,2000",
+    ])
+    .arg(format!("--user-data-dir={}", dir.join("chrome").display()));
+    c
 }
 
 /// Bytes of every file under `dir`.

@@ -33,6 +33,44 @@ fn until<T>(limit: Duration, mut f: impl FnMut() -> Option<T>) -> Option<T> {
     None
 }
 
+/// A `paddock view` process on a free port with these arguments, killed
+/// when dropped.
+struct Viewer {
+    child: std::process::Child,
+    url: String,
+}
+
+impl Viewer {
+    fn start<S: AsRef<std::ffi::OsStr>>(args: &[S]) -> Self {
+        let addr = format!("127.0.0.1:{}", testkit::free_port());
+        let child = Command::new(testkit::paddock())
+            .args(["view", "--listen", &addr])
+            .args(args)
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        Self {
+            child,
+            url: format!("http://{addr}/"),
+        }
+    }
+
+    /// GET a path of it, waiting up to 20 s for it to answer.
+    fn get(&self, path: &str) -> Option<String> {
+        until(Duration::from_secs(20), || {
+            get(&format!("{}{path}", self.url))
+        })
+    }
+}
+
+impl Drop for Viewer {
+    fn drop(&mut self) {
+        self.child.kill().ok();
+        self.child.wait().ok();
+    }
+}
+
 /// The page at `url` in Chromium: two snapshots `interval` s apart after
 /// `before` ran, console errors, a screenshot.
 fn browse(url: &str, before: &str, shot: &Path) -> Value {
@@ -147,24 +185,14 @@ fn the_live_page_follows_a_realtime_race_and_its_replay_plays() {
     );
 
     // The replay of that race's log advances after play.
-    let port = testkit::free_port();
-    let addr = format!("127.0.0.1:{port}");
-    let mut viewer = Command::new(testkit::paddock())
-        .args(["view", "--listen", &addr])
-        .arg(out.join("race.mcap"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let url = format!("http://{addr}/");
-    until(Duration::from_secs(20), || get(&format!("{url}mode"))).expect("the replay page is up");
+    let viewer = Viewer::start(&[out.join("race.mcap")]);
+    viewer.get("mode").expect("the replay page is up");
     let replay = browse(
-        &url,
+        &viewer.url,
         "document.getElementById('play').click()",
         &tmp.path().join("replay.png"),
     );
-    viewer.kill().ok();
-    viewer.wait().ok();
+    drop(viewer);
     eprintln!("replay: {replay}");
     assert_eq!(replay["errors"], serde_json::json!([]), "console errors");
     let (a, b) = (&replay["snapshots"][0], &replay["snapshots"][1]);
@@ -177,20 +205,7 @@ fn the_live_page_follows_a_realtime_race_and_its_replay_plays() {
     // and says so.
     let bytes = std::fs::read(out.join("race.mcap")).unwrap();
     std::fs::write(tmp.path().join("cut.mcap"), &bytes[..bytes.len() / 2]).unwrap();
-    let port = testkit::free_port();
-    let addr = format!("127.0.0.1:{port}");
-    let mut viewer = Command::new(testkit::paddock())
-        .args(["view", "--listen", &addr])
-        .arg(tmp.path().join("cut.mcap"))
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let cut = until(Duration::from_secs(20), || {
-        get(&format!("http://{addr}/replay.json"))
-    });
-    viewer.kill().ok();
-    viewer.wait().ok();
+    let cut = Viewer::start(&[tmp.path().join("cut.mcap")]).get("replay.json");
     let cut: Value = serde_json::from_str(&cut.expect("the cut log replays")).unwrap();
     let note = cut["note"].as_str().unwrap_or_default();
     assert!(
@@ -256,19 +271,7 @@ fn bad_inputs_are_one_line_and_the_page_says_what_it_waits_for() {
         "{err}"
     );
     // A race nobody publishes: the page says what it waits for.
-    let port = testkit::free_port();
-    let addr = format!("127.0.0.1:{port}");
-    let mut viewer = Command::new(testkit::paddock())
-        .args(["view", "--race", "nobody", "--listen", &addr])
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .spawn()
-        .unwrap();
-    let state = until(Duration::from_secs(20), || {
-        get(&format!("http://{addr}/state"))
-    });
-    viewer.kill().ok();
-    viewer.wait().ok();
+    let state = Viewer::start(&["--race", "nobody"]).get("state");
     let state: Value = serde_json::from_str(&state.expect("the viewer answers")).unwrap();
     let waiting = state["waiting"].as_str().unwrap();
     assert!(

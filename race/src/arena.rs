@@ -397,8 +397,33 @@ impl Prepared {
 fn serve_map(
     session: &zenoh::Session,
     race: &str,
-    track: &arena::Track,
+    track: Arc<arena::Track>,
 ) -> Result<zenoh::query::Queryable<()>> {
+    // Encoded at the first query (on Zenoh's thread), not at every race's start.
+    let parts = std::sync::OnceLock::new();
+    session
+        .declare_queryable(keys::map(race))
+        .callback(move |q| {
+            let parts = parts.get_or_init(|| {
+                map_parts(&track).unwrap_or_else(|e| {
+                    tracing::warn!("the map of {}: {e:#}", track.name);
+                    Vec::new()
+                })
+            });
+            for (bytes, att) in parts {
+                let _ = q
+                    .reply(q.key_expr().clone(), bytes.clone())
+                    .encoding(Encoding::IMAGE_PNG)
+                    .attachment(att.clone())
+                    .wait();
+            }
+        })
+        .wait()
+        .map_err(zerr)
+}
+
+/// The map's PNG in parts, each with its attachment.
+fn map_parts(track: &arena::Track) -> Result<Vec<(Vec<u8>, Vec<u8>)>> {
     let info = track.map.info;
     let (w, h) = (info.width, info.height);
     let walls = track.map.walls();
@@ -409,14 +434,13 @@ fn serve_map(
     let mut png = Vec::new();
     img.write_to(&mut std::io::Cursor::new(&mut png), image::ImageFormat::Png)
         .context("encoding the map")?;
-    let parts: Vec<Vec<u8>> = png
-        .chunks(wire::json::MapPart::MAX_BYTES)
-        .map(<[u8]>::to_vec)
-        .collect();
-    let n = parts.len();
-    let attachments: Vec<Vec<u8>> = (0..n)
-        .map(|part| {
-            serde_json::to_vec(&wire::json::MapPart {
+    let chunks: Vec<&[u8]> = png.chunks(wire::json::MapPart::MAX_BYTES).collect();
+    let n = chunks.len();
+    chunks
+        .into_iter()
+        .enumerate()
+        .map(|(part, bytes)| {
+            let att = serde_json::to_vec(&wire::json::MapPart {
                 part,
                 parts: n,
                 track: track.name.clone(),
@@ -424,22 +448,10 @@ fn serve_map(
                 height: h,
                 resolution: info.resolution,
                 origin: info.origin,
-            })
+            })?;
+            Ok((bytes.to_vec(), att))
         })
-        .collect::<Result<_, _>>()?;
-    session
-        .declare_queryable(keys::map(race))
-        .callback(move |q| {
-            for (bytes, att) in parts.iter().zip(&attachments) {
-                let _ = q
-                    .reply(q.key_expr().clone(), bytes.clone())
-                    .encoding(Encoding::IMAGE_PNG)
-                    .attachment(att.clone())
-                    .wait();
-            }
-        })
-        .wait()
-        .map_err(zerr)
+        .collect()
 }
 
 /// Runs one race to its end. Returns the results (also written to
@@ -456,7 +468,7 @@ pub fn run(p: &Prepared, opts: &ArenaOptions) -> Result<RaceResults> {
     let mut sim = Sim::new(cfg, track, log)?;
     let session = open(&opts.endpoints)?;
     let io = Io::declare(&session, &cfg.name, &sim.names)?;
-    let map = serve_map(&session, &cfg.name, &sim.track)?;
+    let map = serve_map(&session, &cfg.name, sim.track.clone())?;
     let alive = session
         .liveliness()
         .declare_token(keys::arena_token(&cfg.name))

@@ -3,18 +3,13 @@
 
 use serde::Serialize;
 
-/// A car on the map.
+/// A car on the map: its pose and command as the arena publishes them
+/// (`x`, `y`, `yaw`, `v`, `steer`, `speed` in the JSON), and its trail.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct CarView {
     pub car: String,
-    pub x: f64,
-    pub y: f64,
-    pub yaw: f64,
-    /// Speed (m/s).
-    pub v: f64,
-    /// The last drive command: steering angle (rad) and speed (m/s).
-    pub steer: f64,
-    pub speed: f64,
+    #[serde(flatten)]
+    pub pose: wire::json::CarPose,
     /// Recent positions, oldest first.
     pub trail: Vec<[f64; 2]>,
 }

@@ -32,12 +32,7 @@ const SCAN_IDLE: Duration = Duration::from_secs(2);
 
 #[derive(Debug, Default)]
 struct CarLive {
-    x: f64,
-    y: f64,
-    yaw: f64,
-    v: f64,
-    steer: f64,
-    speed: f64,
+    pose: CarPose,
     trail: VecDeque<[f64; 2]>,
     trail_t: f64,
     scan: Option<(Instant, ScanView)>,
@@ -45,8 +40,7 @@ struct CarLive {
 
 impl CarLive {
     fn pose(&mut self, t: f64, q: &CarPose) {
-        (self.x, self.y, self.yaw, self.v) = (q.x, q.y, q.yaw, q.v);
-        (self.steer, self.speed) = (q.steer, q.speed);
+        self.pose = *q;
         if self.trail.is_empty() || t - self.trail_t >= TRAIL_STEP_S || t < self.trail_t {
             self.trail.push_back([q.x, q.y]);
             self.trail_t = t;
@@ -152,12 +146,7 @@ impl RaceView {
             .iter()
             .map(|(name, c)| CarView {
                 car: name.clone(),
-                x: c.x,
-                y: c.y,
-                yaw: c.yaw,
-                v: c.v,
-                steer: c.steer,
-                speed: c.speed,
+                pose: c.pose,
                 trail: c.trail.iter().copied().collect(),
             })
             .collect();

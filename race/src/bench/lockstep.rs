@@ -42,13 +42,9 @@ pub enum Beside {
     SlowReader,
 }
 
-/// What watches a run: its processes, killed when dropped.
-enum Watcher {
-    Processes(#[allow(dead_code)] Children),
-}
-
 impl Beside {
-    fn start(self, exe: &Path, endpoint: &str, race: &str) -> Result<Watcher> {
+    /// Its processes, killed when dropped.
+    fn start(self, exe: &Path, endpoint: &str, race: &str) -> Result<Children> {
         match self {
             Self::Viewer => {
                 let addr = format!("127.0.0.1:{}", wire::session::free_port()?);
@@ -69,7 +65,7 @@ impl Beside {
                     view.stdout(Stdio::null()).stderr(Stdio::null()).spawn()?,
                 );
                 if std::env::var_os("PADDOCK_BENCH_NO_BROWSER").is_some() {
-                    return Ok(Watcher::Processes(children));
+                    return Ok(children);
                 }
                 let chrome = ["/usr/bin/chromium", "/usr/bin/chromium-browser"]
                     .into_iter()
@@ -95,7 +91,7 @@ impl Beside {
                         .stderr(Stdio::null())
                         .spawn()?,
                 );
-                Ok(Watcher::Processes(children))
+                Ok(children)
             }
             // A process of its own: in this one, its sleeping callback would
             // hold one of the Zenoh runtime's threads that the arena shares.
@@ -111,7 +107,7 @@ impl Beside {
                     reader.stdout(Stdio::null()).stderr(Stdio::null()).spawn()?,
                 );
                 std::thread::sleep(Duration::from_millis(300));
-                Ok(Watcher::Processes(children))
+                Ok(children)
             }
         }
     }
