@@ -255,3 +255,44 @@ fn bad_input_gives_a_clear_error() {
         testkit::run(&["sim", "scan", "--map", &ring_yaml(), "--pose", "1,2"]);
     assert!(!success && stderr.contains("X,Y,YAW"), "{stderr}");
 }
+
+#[test]
+fn track_centerline_writes_the_extracted_loop_and_bad_starts_are_refused() {
+    let tmp = testkit::tmpdir("cli-centerline");
+    let out = tmp.path().join("icra2025_centerline.csv");
+    let map = testkit::root().join("configs/tracks/icra2025/icra2025_map.yaml");
+    let v: Value = serde_json::from_str(&ok(&[
+        "track",
+        "centerline",
+        map.to_str().unwrap(),
+        "--start",
+        "0,0,0",
+        "--out",
+        out.to_str().unwrap(),
+    ]))
+    .unwrap();
+    assert!(v["length_m"].as_f64().unwrap() > 100.0, "{v}");
+    let cl = arena::centerline::Centerline::load(&out).unwrap();
+    assert_eq!(cl.len() as u64, v["points"].as_u64().unwrap());
+    // A start outside the track (free, but no loop round it), and starts
+    // that are not X,Y,YAW.
+    let (success, _, err) = testkit::run(&[
+        "track",
+        "centerline",
+        map.to_str().unwrap(),
+        "--start",
+        "-1.9,-0.9,0",
+        "--out",
+        out.to_str().unwrap(),
+    ]);
+    assert!(
+        !success && err.contains("no closed corridor") && err.lines().count() == 1,
+        "{err}"
+    );
+    for bad in ["1,2", "a,b,c", "0,0,inf"] {
+        let (success, _, err) = testkit::run(&["race", "--start", bad, "--quiet"]);
+        assert!(!success && err.contains("--start"), "{bad}: {err}");
+    }
+    let (success, _, err) = testkit::run(&["race", "--view", "nowhere", "--quiet"]);
+    assert!(!success && err.contains("--listen \"nowhere\""), "{err}");
+}

@@ -444,5 +444,19 @@ mod tests {
         let e =
             bad("[[cars]]\nname = \"a\"\nagent = \"ftg\"\n[[cars]]\nname = \"a\"\nagent = \"ftg\"");
         assert!(e.contains("a name no other car has"), "{e}");
+        // The start pose, the log rates, the wrong-way rule.
+        assert!(bad("start = [1e9, 0.0, 0.0]").starts_with("start[0] (x) = 1000000000"));
+        assert!(bad("start = [0.0, nan, 0.0]").starts_with("start[1] (y) = NaN"));
+        assert!(bad("start = [0.0, 0.0]").contains("start"));
+        assert!(bad("[log]\nscan_hz = 0").starts_with("log.scan_hz = 0"));
+        assert!(bad("[log]\nodom_hz = -25").starts_with("log.odom_hz = -25"));
+        assert!(bad("[log]\nscan_hz = inf").starts_with("log.scan_hz = inf"));
+        assert!(bad("wrong_way_retire_m = 0.5").starts_with("wrong_way_retire_m = 0.5"));
+        let ok: RaceConfig =
+            toml::from_str("start = [1.0, 2.0, 3.1]\nwrong_way_retire_m = 50\n[log]\nfull = true")
+                .unwrap();
+        ok.validate().unwrap();
+        assert_eq!(ok.log.every(ok.rate_hz), (1, 1));
+        assert_eq!(RaceConfig::default().log.every(100.0), (10, 4));
     }
 }

@@ -359,5 +359,17 @@ mod tests {
             .unwrap()
             .validate()
             .unwrap();
+        // A start for a track the tournament does not race, a start out of
+        // range, log rates out of range.
+        let with = |extra: &str| format!("{}\n{extra}", cfg("120"));
+        let e = bad(&with("[starts]\nelsewhere = [0.0, 0.0, 0.0]"));
+        assert!(
+            e.contains("starts.\"elsewhere\"") && e.contains("in `tracks`"),
+            "{e}"
+        );
+        let e = bad(&with("[starts]\nt = [0.0, 5000.0, 0.0]"));
+        assert!(e.contains("starts.\"t\".start[1] (y) = 5000"), "{e}");
+        let e = bad(&with("[log]\nscan_hz = 0"));
+        assert!(e.contains("log.scan_hz = 0"), "{e}");
     }
 }
