@@ -507,11 +507,21 @@ pub fn run(p: &Prepared, opts: &ArenaOptions) -> Result<RaceResults> {
     let loop_seconds = lp.wall_start.elapsed().as_secs_f64();
     progress.finish();
     let results = finish(cfg, opts, &io, sim, lp, loop_seconds);
-    // Closing the session puts a close message on every link, and Zenoh
-    // waits for room in a link's queue: a reader that stopped reading would
-    // hold the race's end. So it closes on a thread of its own (the
-    // results and the log are written; the agents have the end event).
-    std::thread::spawn(move || drop((io, map, alive, session)));
+    // Closing the session flushes what is queued (the end event the agents
+    // wait for) and puts a close message on every link; Zenoh waits for room
+    // in a link's queue, so a reader that stopped reading would hold the
+    // race's end for ever. It closes on a thread of its own, and the race
+    // waits for it at most 2 s (the results and the log are written).
+    let (closed, done) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        drop((io, map, alive, session));
+        let _ = closed.send(());
+    });
+    if done.recv_timeout(Duration::from_secs(2)).is_err() {
+        tracing::warn!(
+            "the Zenoh session did not close within 2 s (a reader that stopped reading?)"
+        );
+    }
     results
 }
 
