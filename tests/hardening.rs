@@ -450,8 +450,13 @@ fn a_slow_reader_does_not_slow_the_race_and_keeps_its_link() {
     );
     assert!(got > 10, "the slow reader read {got} samples");
     assert!(linked, "the slow reader's link was closed");
+    // A reader that held the race would bring it to its own pace (before:
+    // 698 of 1,800 ticks/s and the link closed; a low-latency one: 18). The
+    // 90 % target itself is a benchmark's (`paddock bench loop
+    // --slow-reader`): on this 2-core machine a second link's writes cost
+    // 0 to 10 %, and a timed threshold at 0.9 failed one run in four.
     assert!(
-        ratio >= 0.9,
+        ratio >= 0.75,
         "ticks/s with the reader over without: {ratios:.2?}"
     );
 }
