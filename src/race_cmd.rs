@@ -74,6 +74,10 @@ pub struct RaceArgs {
     /// (default 127.0.0.1:8080) and print its URL.
     #[arg(long, num_args = 0..=1, default_missing_value = "127.0.0.1:8080")]
     view: Option<String>,
+    /// Also serve this race to Foxglove (its WebSocket protocol) at ADDR
+    /// (default 127.0.0.1:8765) and print its URL.
+    #[arg(long, num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    foxglove: Option<String>,
 }
 
 impl RaceArgs {
@@ -134,13 +138,19 @@ impl RaceArgs {
 pub fn race(a: RaceArgs) -> Result<()> {
     let cfg = a.config()?;
     let out = a.out.clone().unwrap_or_else(|| run_dir(""));
-    let port = match (a.port, &a.view) {
-        (Some(p), _) => Some(p),
-        (None, Some(_)) => Some(wire::session::free_port()?),
-        (None, None) => None,
+    let watched = a.view.is_some() || a.foxglove.is_some();
+    let port = match a.port {
+        Some(p) => Some(p),
+        None if watched => Some(wire::session::free_port()?),
+        None => None,
     };
-    let _viewer = match (&a.view, port) {
-        (Some(addr), Some(port)) => Some(start_viewer(addr, port, &cfg.name)?),
+    let _viewer = match port {
+        Some(port) if watched => Some(start_viewer(
+            a.view.as_deref(),
+            a.foxglove.as_deref(),
+            port,
+            &cfg.name,
+        )?),
         _ => None,
     };
     let o = LocalOptions {
@@ -164,17 +174,40 @@ pub fn race(a: RaceArgs) -> Result<()> {
     Ok(())
 }
 
-/// `paddock view` on this race, a child that ends with the race.
-fn start_viewer(addr: &str, port: u16, race: &str) -> Result<race::local::Children> {
-    view::server::check_listen(addr)?;
+/// `paddock view` on this race (its page at `page`, Foxglove at
+/// `foxglove`), a child that ends with the race.
+fn start_viewer(
+    page: Option<&str>,
+    foxglove: Option<&str>,
+    port: u16,
+    race: &str,
+) -> Result<race::local::Children> {
     let mut cmd = std::process::Command::new(exe()?);
     race::local::die_with_parent(&mut cmd);
     cmd.args(["view", "--connect", &format!("tcp/127.0.0.1:{port}")])
-        .args(["--race", race, "--listen", addr])
+        .args(["--race", race])
         .stdout(std::process::Stdio::null());
+    match page {
+        Some(addr) => {
+            view::server::check_addr("--view", addr)?;
+            cmd.args(["--listen", addr]);
+        }
+        None => {
+            cmd.arg("--no-page");
+        }
+    }
+    if let Some(addr) = foxglove {
+        view::server::check_addr("--foxglove", addr)?;
+        cmd.args(["--foxglove", addr]);
+    }
     let mut children = race::local::Children::new();
     children.push("viewer", cmd.spawn()?);
-    eprintln!("view: http://{addr}/");
+    if let Some(addr) = page {
+        eprintln!("view: http://{addr}/");
+    }
+    if let Some(addr) = foxglove {
+        eprintln!("foxglove: ws://{addr}");
+    }
     Ok(children)
 }
 

@@ -35,6 +35,10 @@ pub struct ScanArgs {
     /// Seed of the range noise.
     #[arg(long, default_value_t = 0)]
     seed: u64,
+    /// Another car at X,Y,YAW (repeat for more): its footprint (the
+    /// default car's, 0.58 x 0.31 m) shortens the beams it blocks, as in a race.
+    #[arg(long = "car", allow_hyphen_values = true)]
+    cars: Vec<String>,
 }
 
 fn load_map(spec: &str) -> Result<OccupancyMap> {
@@ -64,8 +68,23 @@ pub fn scan(a: ScanArgs) -> Result<()> {
     let lidar = Lidar::new(config);
     let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(a.seed);
     let mut out = Vec::new();
+    let body = VehicleParams::default();
+    let cars = a
+        .cars
+        .iter()
+        .map(|c| {
+            let [x, y, yaw] = crate::common::pose(c).map_err(|e| anyhow::anyhow!("--car {e}"))?;
+            Ok(arena::collision::Footprint {
+                x,
+                y,
+                yaw,
+                length: body.length,
+                width: body.width,
+            })
+        })
+        .collect::<Result<Vec<_>>>()?;
     let mut scan_one = |pose: [f64; 3]| {
-        lidar.scan(&map, pose, &[], &mut rng, &mut out);
+        lidar.scan(&map, pose, &cars, &mut rng, &mut out);
         out.clone()
     };
     let stdout = std::io::stdout();

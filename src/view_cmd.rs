@@ -4,7 +4,7 @@ use crate::common::stop_flag;
 use anyhow::Result;
 use clap::Args;
 use std::path::PathBuf;
-use view::server::{check_listen, Source, ViewOptions};
+use view::server::{check_addr, Source, ViewOptions};
 use wire::session::Endpoints;
 
 #[derive(Args)]
@@ -22,10 +22,21 @@ pub struct ViewArgs {
     /// Where the page is served.
     #[arg(long, default_value = "127.0.0.1:8080")]
     listen: String,
+    /// Also serve the Foxglove WebSocket protocol at ADDR (default
+    /// 127.0.0.1:8765): each car's scan, odometry and drive, the map, /tf
+    /// and the footprints, with a race log's topics and ROS 2 types.
+    #[arg(long, num_args = 0..=1, default_missing_value = "127.0.0.1:8765")]
+    foxglove: Option<String>,
+    /// No page: only the Foxglove server (with --foxglove).
+    #[arg(long, requires = "foxglove")]
+    no_page: bool,
 }
 
 pub fn view(a: ViewArgs) -> Result<()> {
-    check_listen(&a.listen)?;
+    check_addr("--listen", &a.listen)?;
+    if let Some(f) = &a.foxglove {
+        check_addr("--foxglove", f)?;
+    }
     let source = match a.log {
         Some(p) => Source::Replay(p),
         None => Source::Live {
@@ -37,11 +48,17 @@ pub fn view(a: ViewArgs) -> Result<()> {
         },
     };
     let o = ViewOptions {
-        listen: a.listen,
+        listen: (!a.no_page).then_some(a.listen),
+        foxglove: a.foxglove,
         source,
         stop: stop_flag()?,
     };
-    view::serve(o, |url| {
-        println!("view: {url}");
+    view::serve(o, |ready| {
+        if let Some(url) = &ready.page {
+            println!("view: {url}");
+        }
+        if let Some(url) = &ready.foxglove {
+            println!("foxglove: {url}");
+        }
     })
 }

@@ -293,6 +293,11 @@ fn track_centerline_writes_the_extracted_loop_and_bad_starts_are_refused() {
         let (success, _, err) = testkit::run(&["race", "--start", bad, "--quiet"]);
         assert!(!success && err.contains("--start"), "{bad}: {err}");
     }
-    let (success, _, err) = testkit::run(&["race", "--view", "nowhere", "--quiet"]);
-    assert!(!success && err.contains("--listen \"nowhere\""), "{err}");
+    for flag in ["--view", "--foxglove"] {
+        let (success, _, err) = testkit::run(&["race", flag, "nowhere", "--quiet"]);
+        assert!(
+            !success && err.contains(&format!("{flag} \"nowhere\"")) && err.lines().count() == 1,
+            "{err}"
+        );
+    }
 }

@@ -343,6 +343,19 @@ fn garbage_and_nan_drive_commands_are_counted_and_ignored_and_the_log_decodes() 
     assert!(counts["/status"].as_u64().unwrap() >= 1);
     assert_eq!(v["schemas"]["/car1/scan"], "sensor_msgs/msg/LaserScan");
     assert_eq!(v["schemas"]["/map"], "nav_msgs/msg/OccupancyGrid");
+    // The car's transforms and outline at 10 Hz (decoded above by their
+    // own schemas, as Foxglove reads them).
+    for (topic, ty) in [
+        ("/tf", "tf2_msgs/msg/TFMessage"),
+        ("/footprints", "visualization_msgs/msg/MarkerArray"),
+    ] {
+        let n = counts[topic].as_u64().unwrap();
+        assert!(
+            n.abs_diff(ticks / 10) <= 1,
+            "{topic}: {n} for {ticks} ticks"
+        );
+        assert_eq!(v["schemas"][topic], ty);
+    }
     assert!(v["map"]["walls"].as_u64().unwrap() > 0);
     // Both decoders agree, and the ranges are the arena's: the scan at the
     // logged pose, recomputed by `paddock sim scan`.

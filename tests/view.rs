@@ -1,6 +1,7 @@
 //! `paddock view`: the live page of a realtime race and the replay of its
 //! log, in headless Chromium driven over the DevTools protocol
-//! (`tests/python/cdp.py`); and its bad inputs.
+//! (`tests/python/cdp.py`); the same race served to a Foxglove WebSocket
+//! protocol client (`tests/python/foxglove_client.py`); and bad inputs.
 
 use serde_json::Value;
 use std::path::Path;
@@ -127,23 +128,40 @@ fn moved(a: &Value, b: &Value) -> f64 {
 #[test]
 fn the_live_page_follows_a_realtime_race_and_its_replay_plays() {
     let _s = testkit::serial();
-    if testkit::chromium().is_none() || testkit::python(&["websocket"]).is_none() {
+    if testkit::chromium().is_none() {
         return;
     }
+    let Some(py) = testkit::python(&["websocket", "mcap_ros2", "rosbags"]) else {
+        return;
+    };
     let tmp = testkit::tmpdir("view");
     let out = tmp.path().join("race");
     let port = testkit::free_port();
     let addr = format!("127.0.0.1:{port}");
+    let foxglove = format!("127.0.0.1:{}", testkit::free_port());
     let race = Command::new(testkit::paddock())
         .args([
             "race", "--mode", "realtime", "--laps", "1", "--quiet", "--view", &addr,
         ])
+        .args(["--foxglove", &foxglove, "--noise-std", "0"])
         .arg("--out")
         .arg(&out)
         .stdout(Stdio::null())
         .stderr(Stdio::piped())
         .spawn()
         .unwrap();
+    // A Foxglove protocol client, during the race, beside the page.
+    let client = {
+        let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/foxglove_client.py");
+        let url = format!("ws://{foxglove}");
+        std::thread::spawn(move || {
+            Command::new(py)
+                .arg(script)
+                .args([&url, "car1", "40"])
+                .output()
+                .unwrap()
+        })
+    };
     let url = format!("http://{addr}/");
     // The page is up and the race is on (its status reaches the viewer).
     let state = until(Duration::from_secs(30), || {
@@ -177,12 +195,22 @@ fn the_live_page_follows_a_realtime_race_and_its_replay_plays() {
         .all(|r| r[7] == "racing" && r[1].as_str().unwrap().starts_with("car")));
     assert!(b["map"].as_bool().unwrap(), "the map is drawn");
     assert_eq!(b["scan_beams"], 540, "the clicked car's LiDAR fan");
+    let fox = client.join().unwrap();
     let done = testkit::wait(race, Duration::from_secs(120));
     assert!(
         done.status.success(),
         "{}",
         String::from_utf8_lossy(&done.stderr)
     );
+    assert!(
+        fox.status.success(),
+        "{}",
+        String::from_utf8_lossy(&fox.stderr)
+    );
+    let results: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let track = results["track"].as_str().unwrap();
+    foxglove_saw_the_race(&serde_json::from_slice(&fox.stdout).unwrap(), track);
 
     // The replay of that race's log advances after play.
     let viewer = Viewer::start(&[out.join("race.mcap")]);
@@ -229,6 +257,83 @@ fn the_live_page_follows_a_realtime_race_and_its_replay_plays() {
     }
 }
 
+/// What the Foxglove client decoded: the log's channels and ROS 2 types,
+/// and a scan that `paddock sim scan` recomputes at the pose of the
+/// odometry with the same stamp, the other cars where theirs put them.
+fn foxglove_saw_the_race(v: &Value, track: &str) {
+    eprintln!("foxglove: {}", {
+        let mut short = v.clone();
+        short["scan"]["ranges"] = Value::Null;
+        short
+    });
+    assert_eq!(v["server"]["capabilities"], serde_json::json!(["time"]));
+    for (topic, ty) in [
+        ("/car1/scan", "sensor_msgs/msg/LaserScan"),
+        ("/car1/odom", "nav_msgs/msg/Odometry"),
+        ("/car1/drive", "ackermann_msgs/msg/AckermannDriveStamped"),
+        ("/map", "nav_msgs/msg/OccupancyGrid"),
+        ("/tf", "tf2_msgs/msg/TFMessage"),
+        ("/footprints", "visualization_msgs/msg/MarkerArray"),
+    ] {
+        assert_eq!(
+            v["channels"][topic],
+            serde_json::json!(["cdr", ty, "ros2msg"]),
+            "{topic}"
+        );
+    }
+    let map = &v["map"];
+    assert_eq!(map["frame"], "map");
+    assert_eq!(
+        map["cells"].as_u64().unwrap(),
+        map["width"].as_u64().unwrap() * map["height"].as_u64().unwrap()
+    );
+    assert!(map["walls"].as_u64().unwrap() > 0);
+    let names: Vec<&str> = v["footprints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|m| m["text"].as_str().filter(|t| !t.is_empty()))
+        .collect();
+    assert_eq!(names, ["car1", "car2", "car3"]);
+    assert!(v["footprints"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|m| m["ns"] == "footprint")
+        .all(|m| m["points"] == 5 && m["points_rosbags"] == 5));
+    let frames = v["tf_frames"].as_array().unwrap();
+    assert!(frames.contains(&serde_json::json!(["map", "car1"])));
+    assert!(frames.contains(&serde_json::json!(["car1", "car1/laser"])));
+    let ranges: Vec<f64> = serde_json::from_value(v["scan"]["ranges"].clone()).unwrap();
+    assert_eq!(ranges.len(), 1080);
+    let pose: Vec<f64> = serde_json::from_value(v["pose"].clone()).unwrap();
+    let others: Vec<Vec<f64>> = serde_json::from_value(v["others"].clone()).unwrap();
+    assert_eq!(
+        others.len(),
+        2,
+        "the other cars' odometry at the scan's stamp"
+    );
+    let xyz = |p: &[f64]| format!("{},{},{}", p[0], p[1], p[2]);
+    let mut cmd = Command::new(testkit::paddock());
+    cmd.args(["sim", "scan", "--map", track, "--pose", &xyz(&pose)]);
+    for p in &others {
+        cmd.args(["--car", &xyz(p)]);
+    }
+    let o = cmd.output().unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let want: Value = serde_json::from_slice(&o.stdout).unwrap();
+    let want: Vec<f64> = serde_json::from_value(want["ranges"].clone()).unwrap();
+    let close = ranges
+        .iter()
+        .zip(&want)
+        .filter(|(a, b)| (*a - *b).abs() < 1e-3)
+        .count();
+    assert!(
+        close >= 1075,
+        "{close} of 1080 beams match paddock sim scan"
+    );
+}
+
 #[test]
 fn bad_inputs_are_one_line_and_the_page_says_what_it_waits_for() {
     let _s = testkit::serial();
@@ -270,6 +375,28 @@ fn bad_inputs_are_one_line_and_the_page_says_what_it_waits_for() {
         !o.status.success() && err.contains(&addr) && err.lines().count() == 1,
         "{err}"
     );
+    // Foxglove: a port in use, and a log (which Foxglove opens itself).
+    for (args, says) in [
+        (
+            vec!["--no-page", "--foxglove", addr.as_str()],
+            addr.as_str(),
+        ),
+        (
+            vec!["--foxglove", "127.0.0.1:0", "race.mcap"],
+            "open race.mcap in Foxglove",
+        ),
+    ] {
+        let o = Command::new(testkit::paddock())
+            .args(["view", "--race", "nobody"])
+            .args(&args)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            !o.status.success() && err.contains(says) && err.lines().count() == 1,
+            "{args:?}: {err}"
+        );
+    }
     // A race nobody publishes: the page says what it waits for.
     let state = Viewer::start(&["--race", "nobody"]).get("state");
     let state: Value = serde_json::from_str(&state.expect("the viewer answers")).unwrap();

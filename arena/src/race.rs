@@ -503,7 +503,8 @@ impl Race {
         }
     }
 
-    fn footprint(&self, i: usize) -> Footprint {
+    /// Car `i`'s outline at its pose.
+    pub fn footprint(&self, i: usize) -> Footprint {
         let c = &self.cars[i];
         let s = c.vehicle.state;
         Footprint {

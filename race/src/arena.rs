@@ -102,7 +102,13 @@ impl Io {
                 .declare_publisher(key)
                 .encoding(Encoding::APPLICATION_CDR.with_schema(ty))
                 .congestion_control(CongestionControl::Drop)
-                .express(true)
+                // Not express: on a default-transport link (a spectator's),
+                // express messages take a batch each, and a burst of them
+                // left the link's queue marked congested for good (zenoh
+                // 1.10: the viewer then received nothing, 6 runs of 6). The
+                // agents' low-latency links do not batch, so they lose
+                // nothing by it (bench loop, 2 agents: p50 332/344 us with
+                // express, 350/373 us without; ticks/s within noise).
                 .wait()
                 .map_err(zerr)
         };

@@ -74,7 +74,7 @@ pub fn collect_track(spec: &str, c: &CollectConfig, index: usize) -> Result<Coll
     };
     let track = Arc::new(arena::resolve_track(spec)?);
     let file = c.out.join(format!("{}.mcap", track_file_name(spec)));
-    let mut sim = Sim::new(&cfg, track, RaceLog::create(&file)?)?;
+    let mut sim = Sim::new(&cfg, track, RaceLog::create(&file)?)?.without_places();
     let mut ftgs: Vec<Ftg> = (0..c.cars)
         .map(|_| Ftg::new(FtgConfig::default()))
         .collect();

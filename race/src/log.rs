@@ -2,6 +2,8 @@
 //! every tick with `full`) and every drive on ros2msg/cdr channels
 //! (`/<car>/scan`, `/<car>/odom`, `/<car>/drive`) carrying the full message
 //! definitions, the map once as `nav_msgs/msg/OccupancyGrid` on `/map`,
+//! each car's `/tf` and `/footprints` at 10 Hz (so a Foxglove 3D panel
+//! places the scans and outlines the cars),
 //! status and events as JSON on `/status` and `/events`. Chunked, zstd,
 //! and a chunk is closed at least every second so a killed arena leaves a
 //! file readable up to its last chunk (see [`wire::log`]).
@@ -12,7 +14,7 @@ use std::path::Path;
 use wire::json::RaceEvent;
 use wire::keys::topic;
 use wire::log::{McapWriter, Schema, WriterOptions};
-use wire::msgs;
+use wire::{msgs, scene};
 
 /// A race log being written, or none (every write a no-op).
 pub struct RaceLog {
@@ -49,6 +51,28 @@ impl RaceLog {
     pub fn drive(&mut self, car: &str, t_ns: u64, cdr: &[u8]) -> Result<()> {
         let schema = Schema::ros2(msgs::ACKERMANN_DRIVE_STAMPED);
         self.write(&topic::drive(car), schema, t_ns, cdr)
+    }
+
+    /// Where a car is, for 3D panels: its `/tf` (`map` → car → `<car>/laser`)
+    /// and its outline and name on `/footprints`, one car per message.
+    pub fn place(&mut self, t_ns: u64, car: &scene::CarPlace, laser_offset: f64) -> Result<()> {
+        if self.writer.is_none() {
+            return Ok(());
+        }
+        let stamp = wire::Time {
+            sec: (t_ns / 1_000_000_000) as i32,
+            nanosec: (t_ns % 1_000_000_000) as u32,
+        };
+        let cars = std::slice::from_ref(car);
+        let tf = scene::transforms(cars, stamp, laser_offset).encode();
+        self.write(topic::TF, Schema::ros2(scene::TF_MESSAGE), t_ns, &tf)?;
+        let marks = scene::footprints(cars, stamp).encode();
+        self.write(
+            topic::FOOTPRINTS,
+            Schema::ros2(scene::MARKER_ARRAY),
+            t_ns,
+            &marks,
+        )
     }
 
     /// A status sample's JSON.

@@ -16,6 +16,11 @@ use arena::{Command, Event, Race, Track};
 use std::sync::Arc;
 use wire::{LaserScan, Time};
 
+/// The rate of `/tf` and `/footprints` in a race log (sim time): enough
+/// for a 3D panel to place each scan and outline each car; a tournament's
+/// logs stay small (issue 13's budget).
+pub const PLACE_HZ: f64 = 10.0;
+
 /// A race's simulator, its names and its log.
 pub struct Sim {
     pub race: Race,
@@ -26,6 +31,9 @@ pub struct Sim {
     log: RaceLog,
     /// Ticks between logged scans, and between logged odometry.
     log_every: (u64, u64),
+    /// Ticks between logged `/tf` and `/footprints` ([`PLACE_HZ`], even in
+    /// a full log: a 3D panel needs no more); None: not logged.
+    place_every: Option<u64>,
 }
 
 /// One car's observation of a tick, encoded.
@@ -48,6 +56,7 @@ impl Sim {
             dt_ns: cfg.dt_ns(),
             log,
             log_every: cfg.log.every(cfg.rate_hz),
+            place_every: Some(((cfg.rate_hz / PLACE_HZ).round() as u64).max(1)),
         })
     }
 
@@ -57,6 +66,12 @@ impl Sim {
 
     pub fn racing(&self, i: usize) -> bool {
         self.race.status(i) == CarStatus::Racing
+    }
+
+    /// No `/tf` or `/footprints` in the log (a dataset, not a race to watch).
+    pub fn without_places(mut self) -> Self {
+        self.place_every = None;
+        self
     }
 
     /// This tick's stamp.
@@ -76,6 +91,19 @@ impl Sim {
         let odom = odom_message(&self.race, i, stamp).encode();
         if tick.is_multiple_of(self.log_every.1) {
             self.log.odom(&self.names[i], t_ns, &odom)?;
+        }
+        if self.place_every.is_some_and(|n| tick.is_multiple_of(n)) {
+            let f = self.race.footprint(i);
+            let place = wire::scene::CarPlace {
+                car: &self.names[i],
+                index: i,
+                x: f.x,
+                y: f.y,
+                yaw: f.yaw,
+                length: f.length,
+                width: f.width,
+            };
+            self.log.place(t_ns, &place, self.lidar.mount_offset)?;
         }
         let scan = scan_message(&self.race, &self.lidar, i, stamp, self.dt_ns);
         let scan_cdr = scan.encode();

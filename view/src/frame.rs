@@ -152,6 +152,34 @@ impl MapView {
     }
 }
 
+impl MapView {
+    /// The map as a `nav_msgs/OccupancyGrid` (100 wall, 0 free, row 0 at
+    /// the origin) in frame `map`.
+    pub fn to_grid(&self) -> anyhow::Result<wire::OccupancyGrid> {
+        let img = image::load_from_memory(&self.png)?.into_luma8();
+        let (w, h) = (img.width() as usize, img.height() as usize);
+        let mut data = vec![0i8; w * h];
+        for (x, y, p) in img.enumerate_pixels() {
+            if p.0[0] <= 128 {
+                data[(h - 1 - y as usize) * w + x as usize] = 100;
+            }
+        }
+        Ok(wire::OccupancyGrid {
+            header: wire::Header {
+                frame_id: "map".into(),
+                ..Default::default()
+            },
+            resolution: self.resolution as f32,
+            width: w as u32,
+            height: h as u32,
+            origin_position: [self.origin[0], self.origin[1], 0.0],
+            origin_orientation: wire::Odometry::quaternion_from_yaw(self.origin[2]),
+            data,
+            ..Default::default()
+        })
+    }
+}
+
 /// The ticker's line for an event (None for those it does not show).
 pub fn ticker_text(ev: &wire::json::RaceEvent) -> Option<String> {
     use wire::json::RaceEvent as E;

@@ -332,6 +332,11 @@ impl Live {
         })
     }
 
+    /// The viewer's Zenoh session (the Foxglove bridge subscribes on it too).
+    pub fn session(&self) -> &zenoh::Session {
+        &self.session
+    }
+
     /// The frame of the race followed now, with `car`'s LiDAR when asked
     /// (its scans are subscribed to while somebody asks for them).
     pub fn frame(&self, car: Option<&str>) -> Frame {
@@ -475,7 +480,7 @@ pub fn decimated(car: &str, s: &LaserScan) -> ScanView {
 }
 
 /// The arena's map: its parts, in order, joined.
-fn fetch_map(session: &zenoh::Session, race: &str) -> Result<(Vec<u8>, MapPart)> {
+pub(crate) fn fetch_map(session: &zenoh::Session, race: &str) -> Result<(Vec<u8>, MapPart)> {
     let replies = session
         .get(keys::map(race))
         .timeout(Duration::from_secs(5))

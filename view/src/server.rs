@@ -38,8 +38,10 @@ pub enum Source {
 }
 
 pub struct ViewOptions {
-    /// Where the page is served, `HOST:PORT`.
-    pub listen: String,
+    /// Where the page is served, `HOST:PORT` (None: no page, only Foxglove).
+    pub listen: Option<String>,
+    /// Where the Foxglove WebSocket server listens, `HOST:PORT` (live only).
+    pub foxglove: Option<String>,
     pub source: Source,
     pub stop: Arc<AtomicBool>,
 }
@@ -49,9 +51,24 @@ enum Shown {
     Replay(Arc<Replay>),
 }
 
-/// Serves the page until `stop` is set; `ready` gets the page's URL once
-/// the port is open.
-pub fn serve(o: ViewOptions, ready: impl FnOnce(&str)) -> Result<()> {
+/// What [`serve`] serves, once its ports are open.
+#[derive(Debug, Clone, Default)]
+pub struct Ready {
+    /// The page's URL.
+    pub page: Option<String>,
+    /// The Foxglove server's URL (`ws://HOST:PORT`).
+    pub foxglove: Option<String>,
+}
+
+/// Serves the page (and Foxglove) until `stop` is set; `ready` gets the
+/// URLs once the ports are open.
+pub fn serve(o: ViewOptions, ready: impl FnOnce(&Ready)) -> Result<()> {
+    if let (Source::Replay(p), Some(_)) = (&o.source, &o.foxglove) {
+        anyhow::bail!(
+            "--foxglove serves live races; open {} in Foxglove itself (same topics and types)",
+            p.display()
+        );
+    }
     // The source first: a log that cannot be read is an error before any
     // port is opened.
     let shown = match &o.source {
@@ -66,16 +83,33 @@ pub fn serve(o: ViewOptions, ready: impl FnOnce(&str)) -> Result<()> {
         }
         Source::Replay(path) => Shown::Replay(Arc::new(crate::replay::load(path)?)),
     };
-    let server =
-        Server::http(&o.listen).map_err(|e| anyhow::anyhow!("--listen {}: {e}", o.listen))?;
-    let url = format!("http://{}/", o.listen);
+    let server = match &o.listen {
+        Some(l) => Some(Server::http(l).map_err(|e| anyhow::anyhow!("--listen {l}: {e}"))?),
+        None => None,
+    };
+    let foxglove = match (&shown, &o.foxglove, &o.source) {
+        (Shown::Live(l), Some(addr), Source::Live { race, .. }) => Some(
+            crate::foxglove::Foxglove::start(l.session(), addr, race.clone())?,
+        ),
+        _ => None,
+    };
     if let Shown::Replay(r) = &shown {
         if let Some(n) = &r.note {
             tracing::warn!("{n}");
         }
     }
-    ready(&url);
+    ready(&Ready {
+        page: o.listen.as_ref().map(|l| format!("http://{l}/")),
+        foxglove: foxglove.as_ref().zip(o.foxglove.as_ref()).map(|(f, a)| {
+            let host = a.rsplit_once(':').map_or("127.0.0.1", |(h, _)| h);
+            format!("ws://{host}:{}", f.port)
+        }),
+    });
     while !o.stop.load(Ordering::Relaxed) {
+        let Some(server) = &server else {
+            std::thread::sleep(Duration::from_millis(200));
+            continue;
+        };
         let Ok(Some(req)) = server.recv_timeout(Duration::from_millis(200)) else {
             continue;
         };
@@ -83,6 +117,7 @@ pub fn serve(o: ViewOptions, ready: impl FnOnce(&str)) -> Result<()> {
             tracing::debug!("a request: {e:#}");
         }
     }
+    drop(foxglove);
     Ok(())
 }
 
@@ -186,10 +221,10 @@ fn stream(req: Request, live: &Live, car: Option<&str>, stop: &AtomicBool) {
     }
 }
 
-/// `paddock view`'s one line on the command line for a bad `--listen`.
-pub fn check_listen(listen: &str) -> Result<()> {
-    listen
-        .parse::<std::net::SocketAddr>()
+/// The one line for a bad address given to `flag` (`--listen`, `--view`,
+/// `--foxglove`).
+pub fn check_addr(flag: &str, addr: &str) -> Result<()> {
+    addr.parse::<std::net::SocketAddr>()
         .map(|_| ())
-        .with_context(|| format!("--listen {listen:?}: expected HOST:PORT, e.g. 127.0.0.1:8080"))
+        .with_context(|| format!("{flag} {addr:?}: expected HOST:PORT, e.g. 127.0.0.1:8080"))
 }

@@ -112,6 +112,10 @@ pub mod topic {
     pub const MAP: &str = "/map";
     pub const STATUS: &str = "/status";
     pub const EVENTS: &str = "/events";
+    /// `tf2_msgs/msg/TFMessage`: `map` → `<car>` → `<car>/laser`.
+    pub const TF: &str = "/tf";
+    /// `visualization_msgs/msg/MarkerArray`: each car's outline and name.
+    pub const FOOTPRINTS: &str = "/footprints";
 
     /// What a per-car topic carries.
     #[derive(Debug, Clone, Copy, PartialEq, Eq)]

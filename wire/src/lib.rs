@@ -5,6 +5,7 @@
 //!
 //! - [`cdr`]: XCDR1 little-endian, as ROS 2 writes it;
 //! - [`msgs`]: LaserScan, Odometry, AckermannDriveStamped, OccupancyGrid, [`Drive`];
+//! - [`scene`]: TFMessage and MarkerArray, where the cars are (for Foxglove and RViz);
 //! - [`samples`]: `paddock_msgs/msg/SampleBatch`, what recorders send trainers;
 //! - [`keys`]: key expressions and MCAP topic names;
 //! - [`session`]: Zenoh configuration and sessions;
@@ -18,6 +19,7 @@ pub mod keys;
 pub mod log;
 pub mod msgs;
 pub mod samples;
+pub mod scene;
 pub mod session;
 pub mod stats;
 

@@ -43,7 +43,7 @@ pub struct Header {
 }
 
 impl Header {
-    fn write(&self, w: &mut CdrWriter) {
+    pub(crate) fn write(&self, w: &mut CdrWriter) {
         w.i32(self.stamp.sec);
         w.u32(self.stamp.nanosec);
         w.string(&self.frame_id);
@@ -337,16 +337,16 @@ pub const ODOMETRY: &str = "nav_msgs/msg/Odometry";
 pub const ACKERMANN_DRIVE_STAMPED: &str = "ackermann_msgs/msg/AckermannDriveStamped";
 pub const OCCUPANCY_GRID: &str = "nav_msgs/msg/OccupancyGrid";
 
-const SEP: &str =
+pub(crate) const SEP: &str =
     "================================================================================\n";
 
-const HEADER_DEF: &str = "builtin_interfaces/Time stamp\nstring frame_id\n";
-const TIME_DEF: &str = "int32 sec\nuint32 nanosec\n";
-const POSE_DEF: &str = "Point position\nQuaternion orientation\n";
-const POINT_DEF: &str = "float64 x\nfloat64 y\nfloat64 z\n";
-const QUATERNION_DEF: &str = "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n";
+pub(crate) const HEADER_DEF: &str = "builtin_interfaces/Time stamp\nstring frame_id\n";
+pub(crate) const TIME_DEF: &str = "int32 sec\nuint32 nanosec\n";
+pub(crate) const POSE_DEF: &str = "Point position\nQuaternion orientation\n";
+pub(crate) const POINT_DEF: &str = "float64 x\nfloat64 y\nfloat64 z\n";
+pub(crate) const QUATERNION_DEF: &str = "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n";
 
-fn dep(name: &str, def: &str) -> String {
+pub(crate) fn dep(name: &str, def: &str) -> String {
     format!("{SEP}MSG: {name}\n{def}")
 }
 
@@ -389,7 +389,7 @@ pub fn definition(type_name: &str) -> Option<String> {
             dep("geometry_msgs/Point", POINT_DEF),
             dep("geometry_msgs/Quaternion", QUATERNION_DEF),
         ),
-        _ => return None,
+        _ => return crate::scene::definition(type_name),
     })
 }
 
