@@ -4,6 +4,7 @@
 mod agent_cmd;
 mod common;
 mod race_cmd;
+mod teams_cmd;
 mod tools_cmd;
 mod tournament_cmd;
 mod train_cmd;
@@ -61,6 +62,10 @@ enum Command {
     /// Watch races live in the browser (a Zenoh subscriber with a page in
     /// front of it), or replay a race.mcap.
     View(view_cmd::ViewArgs),
+    /// A league's teams: their credentials and the Zenoh client config
+    /// each is handed.
+    #[command(subcommand)]
+    Teams(teams_cmd::TeamsCommand),
 }
 
 #[derive(Subcommand)]
@@ -162,6 +167,7 @@ fn run(command: Command) -> Result<()> {
         Command::Track(TrackCommand::Centerline(a)) => tools_cmd::centerline(a),
         Command::Log(LogCommand::Repair(a)) => tools_cmd::repair(a),
         Command::View(a) => view_cmd::view(a),
+        Command::Teams(c) => teams_cmd::teams(c),
         Command::Track(TrackCommand::List) => {
             tools_cmd::list_tracks();
             Ok(())

@@ -301,3 +301,112 @@ fn track_centerline_writes_the_extracted_loop_and_bad_starts_are_refused() {
         );
     }
 }
+
+#[test]
+fn teams_are_added_listed_and_removed_with_private_files_zenoh_reads() {
+    use std::os::unix::fs::PermissionsExt;
+    let tmp = testkit::tmpdir("teams");
+    let dir = tmp.path().join("teams");
+    let d = dir.to_str().unwrap();
+    let ca = tmp.path().join("ca.pem");
+    let pem = "-----BEGIN CERTIFICATE-----\nMIIBfake\n-----END CERTIFICATE-----\n";
+    std::fs::write(&ca, pem).unwrap();
+    let ca = ca.to_str().unwrap();
+    let server = "tls/league.example.org:7447";
+    for team in ["red", "blue"] {
+        let (ok, out, err) = testkit::run(&[
+            "teams", "add", team, "--server", server, "--ca", ca, "--dir", d,
+        ]);
+        assert!(ok && out.contains(&format!("{team}.json5")), "{err}");
+    }
+    let (ok, out, _) = testkit::run(&["teams", "list", "--dir", d]);
+    assert!(ok);
+    assert_eq!(out.lines().collect::<Vec<_>>(), ["blue", "red"]);
+    let creds = std::fs::read_to_string(dir.join("credentials.txt")).unwrap();
+    let red: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("red.json5")).unwrap()).unwrap();
+    assert_eq!(red["mode"], "client");
+    assert_eq!(red["connect"]["endpoints"], serde_json::json!([server]));
+    let auth = &red["transport"]["auth"]["usrpwd"];
+    assert_eq!(auth["user"], "red");
+    let password = auth["password"].as_str().unwrap();
+    assert!(password.len() == 32 && password.chars().all(|c| c.is_ascii_hexdigit()));
+    assert!(
+        creds.lines().any(|l| l == format!("red:{password}")),
+        "{creds}"
+    );
+    let blue: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("blue.json5")).unwrap()).unwrap();
+    assert_ne!(blue["transport"]["auth"]["usrpwd"]["password"], password);
+    // The CA rides inline: the team needs no other file.
+    let b64 = red["transport"]["link"]["tls"]["root_ca_certificate_base64"]
+        .as_str()
+        .unwrap();
+    assert!(!b64.is_empty());
+    for f in ["credentials.txt", "red.json5", "blue.json5"] {
+        let mode = std::fs::metadata(dir.join(f)).unwrap().permissions().mode() & 0o777;
+        assert_eq!(mode, 0o600, "{f}");
+    }
+    // Zenoh's own config parser takes the file (it refuses unknown keys).
+    if let Some(py) = testkit::python(&["zenoh"]) {
+        let o = std::process::Command::new(py)
+            .args([
+                "-c",
+                "import sys, zenoh; zenoh.Config.from_file(sys.argv[1]); print('ok')",
+            ])
+            .arg(dir.join("red.json5"))
+            .output()
+            .unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    }
+    // Bad input: one line each, exit code 2, nothing written.
+    let before = std::fs::read_to_string(dir.join("credentials.txt")).unwrap();
+    let missing = tmp.path().join("nope.pem");
+    for (args, says) in [
+        (
+            vec!["add", "red", "--server", server, "--ca", ca],
+            "already",
+        ),
+        (
+            vec!["add", "red team", "--server", server, "--ca", ca],
+            "red team",
+        ),
+        (vec!["add", "green", "--server", "league:7447"], "--server"),
+        (vec!["add", "green", "--server", server], "--ca"),
+        (
+            vec![
+                "add",
+                "green",
+                "--server",
+                server,
+                "--ca",
+                missing.to_str().unwrap(),
+            ],
+            "nope.pem",
+        ),
+        (vec!["remove", "green"], "green"),
+    ] {
+        let o = std::process::Command::new(testkit::paddock())
+            .arg("teams")
+            .args(&args)
+            .args(["--dir", d])
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            o.status.code() == Some(2) && err.lines().count() == 1 && err.contains(says),
+            "{args:?}: {:?} {err}",
+            o.status
+        );
+    }
+    assert_eq!(
+        std::fs::read_to_string(dir.join("credentials.txt")).unwrap(),
+        before
+    );
+    assert!(!dir.join("green.json5").exists());
+    let (ok, _, err) = testkit::run(&["teams", "remove", "red", "--dir", d]);
+    assert!(ok, "{err}");
+    let (_, out, _) = testkit::run(&["teams", "list", "--dir", d]);
+    assert_eq!(out.trim(), "blue");
+    assert!(!dir.join("red.json5").exists());
+}

@@ -366,25 +366,9 @@ fn garbage_and_nan_drive_commands_are_counted_and_ignored_and_the_log_decodes() 
     let pose: Vec<f64> = serde_json::from_value(v["odom"]["pose"].clone()).unwrap();
     let map = Path::new(env!("CARGO_MANIFEST_DIR"))
         .join("configs/tracks/paddock_esses/paddock_esses_map.yaml");
-    let o = Command::new(testkit::paddock())
-        .args([
-            "sim",
-            "scan",
-            "--map",
-            map.to_str().unwrap(),
-            "--pose",
-            &format!("{},{},{}", pose[0], pose[1], pose[2]),
-        ])
-        .output()
-        .unwrap();
-    let want: Value = serde_json::from_slice(&o.stdout).unwrap();
-    let want: Vec<f64> = serde_json::from_value(want["ranges"].clone()).unwrap();
+    let want = testkit::sim_scan(map.to_str().unwrap(), &pose, &[]);
     assert_eq!(ranges.len(), 1080);
-    let close = ranges
-        .iter()
-        .zip(&want)
-        .filter(|(a, b)| (*a - *b).abs() < 1e-3)
-        .count();
+    let close = testkit::beams_matching(&ranges, &want);
     assert!(
         close >= 1075,
         "{close} of 1080 beams match the arena's scan"

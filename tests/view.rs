@@ -313,21 +313,8 @@ fn foxglove_saw_the_race(v: &Value, track: &str) {
         2,
         "the other cars' odometry at the scan's stamp"
     );
-    let xyz = |p: &[f64]| format!("{},{},{}", p[0], p[1], p[2]);
-    let mut cmd = Command::new(testkit::paddock());
-    cmd.args(["sim", "scan", "--map", track, "--pose", &xyz(&pose)]);
-    for p in &others {
-        cmd.args(["--car", &xyz(p)]);
-    }
-    let o = cmd.output().unwrap();
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    let want: Value = serde_json::from_slice(&o.stdout).unwrap();
-    let want: Vec<f64> = serde_json::from_value(want["ranges"].clone()).unwrap();
-    let close = ranges
-        .iter()
-        .zip(&want)
-        .filter(|(a, b)| (*a - *b).abs() < 1e-3)
-        .count();
+    let want = testkit::sim_scan(track, &pose, &others);
+    let close = testkit::beams_matching(&ranges, &want);
     assert!(
         close >= 1075,
         "{close} of 1080 beams match paddock sim scan"

@@ -8,7 +8,8 @@
 //! - [`elo`]: ratings from the head-to-head races;
 //! - [`summary`]: the typed `results.json`, standings;
 //! - [`report`]: `results.md` and `index.html` from a summary;
-//! - [`reproduce`]: the paper end to end.
+//! - [`reproduce`]: the paper end to end;
+//! - [`teams`]: a league's teams, their credentials and client configs.
 
 pub mod config;
 pub mod elo;
@@ -18,6 +19,7 @@ pub mod reproduce;
 pub mod runner;
 pub mod schedule;
 pub mod summary;
+pub mod teams;
 
 pub use config::TournamentConfig;
 pub use summary::Summary;

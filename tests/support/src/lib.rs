@@ -131,3 +131,26 @@ pub fn run(args: &[&str]) -> (bool, String, String) {
         String::from_utf8_lossy(&o.stderr).into_owned(),
     )
 }
+
+/// `paddock sim scan --map MAP --pose X,Y,YAW [--car X,Y,YAW]...`: the
+/// scan's ranges (the other cars' footprints shorten the beams they block).
+pub fn sim_scan(map: &str, pose: &[f64], cars: &[Vec<f64>]) -> Vec<f64> {
+    let xyz = |p: &[f64]| format!("{},{},{}", p[0], p[1], p[2]);
+    let mut cmd = Command::new(paddock());
+    cmd.args(["sim", "scan", "--map", map, "--pose", &xyz(pose)]);
+    for c in cars {
+        cmd.args(["--car", &xyz(c)]);
+    }
+    let o = cmd.output().expect("paddock sim scan");
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("sim scan's JSON");
+    serde_json::from_value(v["ranges"].clone()).expect("ranges")
+}
+
+/// How many beams of two scans agree within 1 mm.
+pub fn beams_matching(a: &[f64], b: &[f64]) -> usize {
+    a.iter()
+        .zip(b)
+        .filter(|(x, y)| (*x - *y).abs() < 1e-3)
+        .count()
+}

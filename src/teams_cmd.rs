@@ -1,0 +1,78 @@
+//! `paddock teams add|list|remove`: a league's teams and the client config
+//! each one is handed (`tournament::teams`).
+
+use anyhow::Result;
+use clap::{Args, Subcommand};
+use std::path::PathBuf;
+use tournament::teams;
+
+#[derive(Subcommand)]
+pub enum TeamsCommand {
+    /// Creates a team: a random password in TEAMS/credentials.txt and the
+    /// team's Zenoh client config, TEAMS/NAME.json5, to hand to it.
+    Add(AddArgs),
+    /// Lists the teams.
+    List(DirArgs),
+    /// Removes a team: its credentials and its client config.
+    Remove(RemoveArgs),
+}
+
+#[derive(Args)]
+pub struct DirArgs {
+    /// The teams folder (the league server reads its credentials.txt).
+    #[arg(long, default_value = "teams")]
+    dir: PathBuf,
+}
+
+#[derive(Args)]
+pub struct AddArgs {
+    /// The team's name (its Zenoh user; letters, digits, '_', '-', '.').
+    name: String,
+    /// The league server's endpoint as the team reaches it, e.g.
+    /// tls/league.example.org:7447.
+    #[arg(long)]
+    server: String,
+    /// The CA certificate (PEM) that signed the server's TLS certificate;
+    /// goes inline into the team's config. Needed for a tls/ server.
+    #[arg(long)]
+    ca: Option<PathBuf>,
+    #[command(flatten)]
+    dir: DirArgs,
+}
+
+#[derive(Args)]
+pub struct RemoveArgs {
+    name: String,
+    #[command(flatten)]
+    dir: DirArgs,
+}
+
+pub fn teams(c: TeamsCommand) -> Result<()> {
+    match c {
+        TeamsCommand::Add(a) => {
+            let path = teams::add(
+                &a.dir.dir,
+                &teams::NewTeam {
+                    name: &a.name,
+                    server: &a.server,
+                    ca: a.ca.as_deref(),
+                },
+            )?;
+            println!(
+                "team {}: hand it {} (mode 0600: it holds the team's password)",
+                a.name,
+                path.display()
+            );
+        }
+        TeamsCommand::List(d) => {
+            for t in teams::list(&d.dir)? {
+                println!("{t}");
+            }
+        }
+        TeamsCommand::Remove(a) => {
+            teams::remove(&a.dir.dir, &a.name)?;
+            println!("team {} removed", a.name);
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,312 @@
+//! A league's teams (`paddock teams add|list|remove`): each team is a Zenoh
+//! user of the organiser's router, with a random password.
+//!
+//! In the teams folder:
+//! - `credentials.txt`: the router's `transport/auth/usrpwd/dictionary_file`,
+//!   Zenoh's own format, one `user:password` line per team (mode 0600);
+//! - `<team>.json5`: the one file to hand to a team, a Zenoh client config
+//!   (JSON, which is JSON5): mode client, the server's endpoint, the user
+//!   and password, and with `--ca` the CA certificate inline
+//!   (`transport/link/tls/root_ca_certificate_base64`), so a team needs
+//!   nothing else (mode 0600).
+//!
+//! Every change writes a temporary file and renames it over the old one: a
+//! crash leaves the old file or the new one, never half of either.
+
+use anyhow::{Context, Result};
+use base64::Engine;
+use bounds::Invalid;
+use serde::Serialize;
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+
+/// The router's credentials file, one team a line.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct Credentials {
+    /// Team (Zenoh user) → password.
+    pub users: BTreeMap<String, String>,
+}
+
+pub const CREDENTIALS: &str = "credentials.txt";
+
+impl Credentials {
+    pub fn path(dir: &Path) -> PathBuf {
+        dir.join(CREDENTIALS)
+    }
+
+    /// The folder's credentials (none when the file is not there yet).
+    pub fn load(dir: &Path) -> Result<Self> {
+        let path = Self::path(dir);
+        let text = match std::fs::read_to_string(&path) {
+            Ok(t) => t,
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => return Ok(Self::default()),
+            Err(e) => return Err(e).with_context(|| format!("{}: cannot read", path.display())),
+        };
+        let mut users = BTreeMap::new();
+        for (n, line) in text.lines().enumerate() {
+            if line.trim().is_empty() {
+                continue;
+            }
+            let (user, password) = line.split_once(':').ok_or_else(|| {
+                Invalid::config(format!("line {}: expected user:password", n + 1)).in_file(&path)
+            })?;
+            if users
+                .insert(user.to_string(), password.to_string())
+                .is_some()
+            {
+                return Err(
+                    Invalid::config(format!("line {}: team {user} twice", n + 1))
+                        .in_file(&path)
+                        .into(),
+                );
+            }
+        }
+        Ok(Self { users })
+    }
+
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        let text: String = self
+            .users
+            .iter()
+            .map(|(u, p)| format!("{u}:{p}\n"))
+            .collect();
+        write_private(&Self::path(dir), text.as_bytes())
+    }
+}
+
+/// What a team's client config says (Zenoh's config keys).
+#[derive(Debug, Clone, Serialize)]
+pub struct ClientConfig {
+    pub mode: &'static str,
+    pub connect: Connect,
+    pub scouting: Scouting,
+    pub transport: Transport,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Connect {
+    pub endpoints: Vec<String>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Scouting {
+    pub multicast: Enabled,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Enabled {
+    pub enabled: bool,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Transport {
+    pub auth: Auth,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub link: Option<Link>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Auth {
+    pub usrpwd: UsrPwd,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct UsrPwd {
+    pub user: String,
+    pub password: String,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Link {
+    pub tls: Tls,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct Tls {
+    pub root_ca_certificate_base64: String,
+}
+
+/// `paddock teams add`'s inputs.
+pub struct NewTeam<'a> {
+    pub name: &'a str,
+    /// The organiser's router, as teams reach it (`tls/host:7447`).
+    pub server: &'a str,
+    /// The CA certificate (PEM) that signed the router's, for TLS.
+    pub ca: Option<&'a Path>,
+}
+
+/// Checks `--server`: `tcp/HOST:PORT` or `tls/HOST:PORT` (`quic/` too).
+fn check_server(server: &str) -> Result<(), Invalid> {
+    let bad = || {
+        Invalid::config(format!(
+            "--server {server:?}: expected tls/HOST:PORT (or tcp/, quic/)"
+        ))
+    };
+    let (proto, addr) = server.split_once('/').ok_or_else(bad)?;
+    let (host, port) = addr.rsplit_once(':').ok_or_else(bad)?;
+    let ok =
+        matches!(proto, "tcp" | "tls" | "quic") && !host.is_empty() && port.parse::<u16>().is_ok();
+    if ok {
+        Ok(())
+    } else {
+        Err(bad())
+    }
+}
+
+/// Adds a team: a random password in the credentials file, and its client
+/// config at `<dir>/<name>.json5`, whose path it returns.
+pub fn add(dir: &Path, team: &NewTeam) -> Result<PathBuf> {
+    if !wire::keys::valid_name(team.name) {
+        return Err(Invalid::config(format!(
+            "team {:?}: not a name a key can hold (letters, digits, '_', '-', '.')",
+            team.name
+        ))
+        .into());
+    }
+    check_server(team.server)?;
+    if team.server.starts_with("tls/") && team.ca.is_none() {
+        return Err(Invalid::config(format!(
+            "--server {}: a TLS server needs --ca CA.pem (the certificate that signed the router's)",
+            team.server
+        ))
+        .into());
+    }
+    let ca = match team.ca {
+        Some(p) => {
+            let pem = std::fs::read(p)
+                .map_err(|e| Invalid::config(format!("--ca {}: cannot read: {e}", p.display())))?;
+            if !String::from_utf8_lossy(&pem).contains("-----BEGIN CERTIFICATE-----") {
+                return Err(Invalid::config(format!(
+                    "--ca {}: not a PEM certificate",
+                    p.display()
+                ))
+                .into());
+            }
+            Some(base64::engine::general_purpose::STANDARD.encode(pem))
+        }
+        None => None,
+    };
+    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    let mut creds = Credentials::load(dir)?;
+    if creds.users.contains_key(team.name) {
+        return Err(Invalid::config(format!(
+            "team {} is already in {} (paddock teams remove {} first)",
+            team.name,
+            Credentials::path(dir).display(),
+            team.name
+        ))
+        .into());
+    }
+    let password = format!("{:032x}", rand::random::<u128>());
+    let config = ClientConfig {
+        mode: "client",
+        connect: Connect {
+            endpoints: vec![team.server.to_string()],
+        },
+        scouting: Scouting {
+            multicast: Enabled { enabled: false },
+        },
+        transport: Transport {
+            auth: Auth {
+                usrpwd: UsrPwd {
+                    user: team.name.to_string(),
+                    password: password.clone(),
+                },
+            },
+            link: ca.map(|c| Link {
+                tls: Tls {
+                    root_ca_certificate_base64: c,
+                },
+            }),
+        },
+    };
+    let path = dir.join(format!("{}.json5", team.name));
+    write_private(&path, &serde_json::to_vec_pretty(&config)?)?;
+    creds.users.insert(team.name.to_string(), password);
+    creds.save(dir)?;
+    Ok(path)
+}
+
+/// Removes a team: its line and its client config.
+pub fn remove(dir: &Path, name: &str) -> Result<()> {
+    let mut creds = Credentials::load(dir)?;
+    if creds.users.remove(name).is_none() {
+        return Err(Invalid::config(format!(
+            "team {name} is not in {}",
+            Credentials::path(dir).display()
+        ))
+        .into());
+    }
+    creds.save(dir)?;
+    let config = dir.join(format!("{name}.json5"));
+    match std::fs::remove_file(&config) {
+        Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
+            Err(e).with_context(|| format!("{}: cannot remove", config.display()))
+        }
+        _ => Ok(()),
+    }
+}
+
+/// The teams of a folder, by name.
+pub fn list(dir: &Path) -> Result<Vec<String>> {
+    Ok(Credentials::load(dir)?.users.into_keys().collect())
+}
+
+/// Writes `bytes` to `path` readable by its owner only (0600), through a
+/// temporary file renamed over it.
+fn write_private(path: &Path, bytes: &[u8]) -> Result<()> {
+    use std::io::Write;
+    let tmp = path.with_extension("tmp");
+    let mut o = std::fs::OpenOptions::new();
+    o.write(true).create(true).truncate(true);
+    #[cfg(unix)]
+    {
+        use std::os::unix::fs::OpenOptionsExt;
+        o.mode(0o600);
+    }
+    let mut f = o
+        .open(&tmp)
+        .with_context(|| format!("{}: cannot create", tmp.display()))?;
+    f.write_all(bytes)
+        .and_then(|_| f.sync_all())
+        .with_context(|| format!("{}: cannot write", tmp.display()))?;
+    std::fs::rename(&tmp, path).with_context(|| format!("{}: cannot write", path.display()))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn credentials_round_trip_and_a_bad_line_names_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut c = Credentials::default();
+        c.users.insert("red".into(), "abc".into());
+        c.users.insert("blue".into(), "def".into());
+        c.save(dir.path()).unwrap();
+        assert_eq!(Credentials::load(dir.path()).unwrap(), c);
+        std::fs::write(Credentials::path(dir.path()), "red:abc\nnocolon\n").unwrap();
+        let e = Credentials::load(dir.path()).unwrap_err().to_string();
+        assert!(e.contains("credentials.txt") && e.contains("line 2"), "{e}");
+    }
+
+    #[test]
+    fn servers_are_checked() {
+        for ok in [
+            "tls/example.org:7447",
+            "tcp/127.0.0.1:7447",
+            "quic/[::1]:7447",
+        ] {
+            assert!(check_server(ok).is_ok(), "{ok}");
+        }
+        for bad in [
+            "example.org:7447",
+            "udp/h:1",
+            "tls/:1",
+            "tls/h:port",
+            "tls/h",
+        ] {
+            assert!(check_server(bad).is_err(), "{bad}");
+        }
+    }
+}
