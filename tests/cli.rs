@@ -64,6 +64,39 @@ fn sim_scan_prints_ranges_for_one_pose_and_scans_for_many() {
         .iter()
         .all(|r| r.as_f64().unwrap() <= 10.0));
     assert_ne!(scans[0], scans[1]);
+    // Another car 1 m ahead shortens the forward beam to about 1 m minus
+    // half its length; a bad --car is one line naming the flag.
+    let ahead = format!("{},{},{yaw}", x + yaw.cos(), y + yaw.sin());
+    let v: Value = serde_json::from_str(&ok(&[
+        "sim",
+        "scan",
+        "--map",
+        &ring_yaml(),
+        "--pose",
+        &pose,
+        "--car",
+        &ahead,
+    ]))
+    .unwrap();
+    let front = v["ranges"][540].as_f64().unwrap();
+    assert!(
+        (0.6..0.8).contains(&front),
+        "forward beam {front} with a car 1 m ahead"
+    );
+    let (success, _, err) = testkit::run(&[
+        "sim",
+        "scan",
+        "--map",
+        &ring_yaml(),
+        "--pose",
+        &pose,
+        "--car",
+        "1,2",
+    ]);
+    assert!(
+        !success && err.contains("--car") && err.lines().count() == 1,
+        "{err}"
+    );
     // Noise on: ranges differ from the noiseless scan.
     let noisy: Value = serde_json::from_str(&ok(&[
         "sim",

@@ -55,14 +55,16 @@ impl RaceLog {
 
     /// Where a car is, for 3D panels: its `/tf` (`map` → car → `<car>/laser`)
     /// and its outline and name on `/footprints`, one car per message.
-    pub fn place(&mut self, t_ns: u64, car: &scene::CarPlace, laser_offset: f64) -> Result<()> {
+    pub fn place(
+        &mut self,
+        stamp: wire::Time,
+        car: &scene::CarPlace,
+        laser_offset: f64,
+    ) -> Result<()> {
         if self.writer.is_none() {
             return Ok(());
         }
-        let stamp = wire::Time {
-            sec: (t_ns / 1_000_000_000) as i32,
-            nanosec: (t_ns % 1_000_000_000) as u32,
-        };
+        let t_ns = stamp.as_nanos();
         let cars = std::slice::from_ref(car);
         let tf = scene::transforms(cars, stamp, laser_offset).encode();
         self.write(topic::TF, Schema::ros2(scene::TF_MESSAGE), t_ns, &tf)?;

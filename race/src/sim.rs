@@ -103,7 +103,7 @@ impl Sim {
                 length: f.length,
                 width: f.width,
             };
-            self.log.place(t_ns, &place, self.lidar.mount_offset)?;
+            self.log.place(stamp, &place, self.lidar.mount_offset)?;
         }
         let scan = scan_message(&self.race, &self.lidar, i, stamp, self.dt_ns);
         let scan_cdr = scan.encode();

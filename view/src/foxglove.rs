@@ -35,7 +35,7 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::{Duration, Instant};
 use wire::json::Poses;
 use wire::keys::{self, topic};
-use wire::msgs::{self, Time};
+use wire::msgs::{self, Header, Time};
 use wire::scene::{self, CarPlace};
 use wire::session::zerr;
 use zenoh::Wait;
@@ -189,14 +189,6 @@ fn places<'a>(p: &'a Poses, order: &BTreeMap<String, usize>) -> Vec<CarPlace<'a>
         .collect()
 }
 
-/// The header stamp of a ROS 2 message's CDR bytes (every message Paddock
-/// forwards starts with a `std_msgs/Header`).
-fn stamp_of(cdr: &[u8]) -> Option<u64> {
-    let sec = i32::from_le_bytes(cdr.get(4..8)?.try_into().ok()?);
-    let nanosec = u32::from_le_bytes(cdr.get(8..12)?.try_into().ok()?);
-    Some(Time { sec, nanosec }.as_nanos())
-}
-
 /// The Foxglove server and the Zenoh subscriptions feeding it; both end
 /// when it is dropped.
 pub struct Foxglove {
@@ -338,27 +330,28 @@ impl Worker {
         let st = self.state.clone();
         let last = Mutex::new(Instant::now() - MIN_GAP);
         let key = format!("{}/*/{car}/{}", keys::ROOT, leaf.name());
-        let sub = self
-            .session
-            .declare_subscriber(key)
-            .callback(move |s| {
-                let race = s.key_expr().as_str().split('/').nth(1).map(str::to_string);
-                let followed = lock(&st).race.clone();
-                if race.is_none() || race != followed {
-                    return;
-                }
-                let mut last = last.lock().unwrap_or_else(|e| e.into_inner());
-                if last.elapsed() < MIN_GAP {
-                    return;
-                }
-                *last = Instant::now();
-                let bytes = s.payload().to_bytes();
-                match stamp_of(&bytes) {
-                    Some(t) => channel.log_with_meta(&bytes, PartialMetadata::with_log_time(t)),
-                    None => channel.log(&bytes),
-                }
-            })
-            .wait();
+        let sub =
+            self.session
+                .declare_subscriber(key)
+                .callback(move |s| {
+                    let race = s.key_expr().as_str().split('/').nth(1).map(str::to_string);
+                    let followed = lock(&st).race.clone();
+                    if race.is_none() || race != followed {
+                        return;
+                    }
+                    let mut last = last.lock().unwrap_or_else(|e| e.into_inner());
+                    if last.elapsed() < MIN_GAP {
+                        return;
+                    }
+                    *last = Instant::now();
+                    let bytes = s.payload().to_bytes();
+                    match Header::stamp_of(&bytes) {
+                        Ok(t) => channel
+                            .log_with_meta(&bytes, PartialMetadata::with_log_time(t.as_nanos())),
+                        Err(_) => channel.log(&bytes),
+                    }
+                })
+                .wait();
         match sub {
             Ok(sub) => {
                 self.subs.insert(t.to_string(), (1, sub));

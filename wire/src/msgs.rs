@@ -43,6 +43,16 @@ pub struct Header {
 }
 
 impl Header {
+    /// The stamp of a message's CDR bytes whose first field is its header
+    /// (every message Paddock exchanges), without decoding the rest.
+    pub fn stamp_of(cdr: &[u8]) -> Result<Time, CdrError> {
+        let mut r = CdrReader::new(cdr)?;
+        Ok(Time {
+            sec: r.i32()?,
+            nanosec: r.u32()?,
+        })
+    }
+
     pub(crate) fn write(&self, w: &mut CdrWriter) {
         w.i32(self.stamp.sec);
         w.u32(self.stamp.nanosec);
@@ -459,5 +469,19 @@ mod tests {
             assert!(LaserScan::decode(bytes).is_err());
             assert!(Odometry::decode(bytes).is_err());
         }
+        assert!(Header::stamp_of(b"\x00\x01\x00\x00\x01").is_err());
+    }
+
+    #[test]
+    fn a_stamp_is_read_without_decoding_the_message() {
+        let stamp = Time::from_tick(1234, 10_000_000);
+        let o = Odometry {
+            header: Header {
+                stamp,
+                frame_id: "map".into(),
+            },
+            ..Default::default()
+        };
+        assert_eq!(Header::stamp_of(&o.encode()).unwrap(), stamp);
     }
 }
