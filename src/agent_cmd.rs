@@ -101,10 +101,24 @@ pub struct AgentArgs {
     /// The policy: ftg, pinp, attnp or resmlp.
     #[arg(value_parser = choice::<Kind>())]
     pub kind: Kind,
+    /// The race to drive in (not with --follow-league).
+    #[arg(long, required_unless_present = "follow_league")]
+    pub race: Option<String>,
+    /// The car to drive (default with --team: the team's).
+    #[arg(long, required_unless_present = "team")]
+    pub car: Option<String>,
+    /// A league team: its car is named after it.
     #[arg(long)]
-    pub race: String,
-    #[arg(long)]
-    pub car: String,
+    pub team: Option<String>,
+    /// The team's Zenoh client config from the league's organiser
+    /// (`paddock teams add`): the server, user, password and CA. The same
+    /// as --zenoh-config.
+    #[arg(long, value_name = "TEAM.json5")]
+    pub credentials: Option<PathBuf>,
+    /// Join every race the team is in, as the league server announces them
+    /// (paddock/league/next), one after another until the league ends.
+    #[arg(long, requires = "team")]
+    pub follow_league: bool,
     #[command(flatten)]
     pub zenoh: ZenohArgs,
     #[command(flatten)]
@@ -120,8 +134,12 @@ impl AgentArgs {
         Ok(AgentOptions {
             kind: self.kind,
             params: self.policy.params()?,
-            race: self.race.clone(),
-            car: self.car.clone(),
+            race: self.race.clone().unwrap_or_default(),
+            car: self
+                .car
+                .clone()
+                .or_else(|| self.team.clone())
+                .unwrap_or_default(),
             endpoints: Endpoints::from(&self.zenoh),
             record: l.record.then(|| RecordOptions {
                 host: l.host.clone().unwrap_or_else(wire::session::host_name),
@@ -144,6 +162,21 @@ pub fn agent(a: AgentArgs) -> Result<()> {
     // One compute thread: an agent shares its host with the arena and others.
     if std::env::var_os("RAYON_NUM_THREADS").is_none() {
         std::env::set_var("RAYON_NUM_THREADS", "1");
+    }
+    if let Some(p) = &a.credentials {
+        wire::session::load_config(p)
+            .map_err(|e| bounds::Invalid::config(format!("--credentials: {e:#}")))?;
+        std::env::set_var(wire::session::CONFIG_ENV, p);
+    }
+    if a.follow_league {
+        let team = a.team.clone().unwrap_or_default();
+        let mut o = a.options()?;
+        o.race = "league".into();
+        o.validate()?;
+        return agents::launch::follow_league(&team, &o, stop_flag()?, |race, r| match r {
+            Ok(stats) => println!("{}", serde_json::json!({"race": race, "stats": stats})),
+            Err(e) => eprintln!("race {race}: {e:#}"),
+        });
     }
     let stats = run_agent(&a.options()?, stop_flag()?)?;
     println!("{}", serde_json::to_string(&stats)?);

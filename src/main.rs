@@ -4,6 +4,7 @@
 mod agent_cmd;
 mod common;
 mod race_cmd;
+mod serve_cmd;
 mod teams_cmd;
 mod tools_cmd;
 mod tournament_cmd;
@@ -20,6 +21,12 @@ use clap::{Parser, Subcommand};
     about = "Zenoh-distributed multi-agent racing for F1TENTH"
 )]
 struct Cli {
+    /// A Zenoh config file (Zenoh's JSON5) every session of this process
+    /// (and of the agents and races it starts) begins from: a team's
+    /// credentials file, TLS, a router. Paddock's flags go on top. Also
+    /// read from $ZENOH_CONFIG.
+    #[arg(long, global = true, value_name = "FILE")]
+    zenoh_config: Option<std::path::PathBuf>,
     #[command(subcommand)]
     command: Command,
 }
@@ -66,6 +73,9 @@ enum Command {
     /// each is handed.
     #[command(subcommand)]
     Teams(teams_cmd::TeamsCommand),
+    /// A league server: a Zenoh router with TLS, credentials and access
+    /// control for remote teams, and the league's races one after another.
+    Serve(serve_cmd::ServeArgs),
 }
 
 #[derive(Subcommand)]
@@ -126,7 +136,8 @@ fn main() {
         )
         .with_writer(std::io::stderr)
         .init();
-    if let Err(e) = run(Cli::parse().command) {
+    let cli = Cli::parse();
+    if let Err(e) = zenoh_config(cli.zenoh_config.as_deref()).and_then(|_| run(cli.command)) {
         // A config or flag that cannot be used: its one line, exit code 2
         // (as clap's usage errors), and nothing was started.
         let invalid = e.chain().find_map(|c| c.downcast_ref::<bounds::Invalid>());
@@ -141,6 +152,24 @@ fn main() {
             }
         }
     }
+}
+
+/// `--zenoh-config` (or `ZENOH_CONFIG`) checked once, before anything starts,
+/// and left in the environment for every session and child process.
+fn zenoh_config(flag: Option<&std::path::Path>) -> Result<()> {
+    if let Some(p) = flag {
+        std::env::set_var(wire::session::CONFIG_ENV, p);
+    }
+    if let Some(p) = wire::session::config_file() {
+        let what = if flag.is_some() {
+            "--zenoh-config"
+        } else {
+            "ZENOH_CONFIG"
+        };
+        wire::session::load_config(&p)
+            .map_err(|e| bounds::Invalid::config(format!("{what}: {e:#}")))?;
+    }
+    Ok(())
 }
 
 fn run(command: Command) -> Result<()> {
@@ -168,6 +197,7 @@ fn run(command: Command) -> Result<()> {
         Command::Log(LogCommand::Repair(a)) => tools_cmd::repair(a),
         Command::View(a) => view_cmd::view(a),
         Command::Teams(c) => teams_cmd::teams(c),
+        Command::Serve(a) => serve_cmd::serve(a),
         Command::Track(TrackCommand::List) => {
             tools_cmd::list_tracks();
             Ok(())

@@ -36,6 +36,11 @@ pub struct AddArgs {
     /// goes inline into the team's config. Needed for a tls/ server.
     #[arg(long)]
     ca: Option<PathBuf>,
+    /// What the team may do (repeatable): racer (the default: drives its
+    /// own car), spectator, recorder (samples for the league's trainer),
+    /// follower (the trainer's weights).
+    #[arg(long, value_parser = crate::common::choice::<tournament::access::Role>())]
+    role: Vec<tournament::access::Role>,
     #[command(flatten)]
     dir: DirArgs,
 }
@@ -56,6 +61,7 @@ pub fn teams(c: TeamsCommand) -> Result<()> {
                     name: &a.name,
                     server: &a.server,
                     ca: a.ca.as_deref(),
+                    roles: &a.role,
                 },
             )?;
             println!(
@@ -65,8 +71,9 @@ pub fn teams(c: TeamsCommand) -> Result<()> {
             );
         }
         TeamsCommand::List(d) => {
-            for t in teams::list(&d.dir)? {
-                println!("{t}");
+            for (t, roles) in teams::roster(&d.dir)? {
+                let r: Vec<String> = roles.iter().map(|r| r.to_string()).collect();
+                println!("{t}\t{}", r.join(","));
             }
         }
         TeamsCommand::Remove(a) => {

@@ -321,7 +321,13 @@ pub struct LoopBenchArgs {
     /// 50 ms per sample; prints both and their ratios.
     #[arg(long, conflicts_with = "record")]
     slow_reader: bool,
-    /// Interleaved rounds of --view and --slow-reader.
+    /// Also run the loop as a league runs it: each agent a team connecting
+    /// over TLS with its password, the arena as the server, through a Zenoh
+    /// router with the league's access control (on loopback); prints both
+    /// (each round) and the medians of their ratios.
+    #[arg(long, conflicts_with_all = ["record", "slow_reader", "view"])]
+    secure: bool,
+    /// Interleaved rounds of --view, --slow-reader and --secure.
     #[arg(long, default_value_t = 3)]
     rounds: usize,
 }
@@ -402,8 +408,12 @@ pub fn bench_loop(a: LoopBenchArgs) -> Result<()> {
         track: a.track,
         log: a.log,
         beside: None,
+        network: None,
     };
     use race::bench::lockstep::{run_beside, Beside};
+    if a.secure {
+        return print(&tournament::league::bench_secure_loop(&o, a.rounds)?);
+    }
     if a.view {
         return print(&run_beside(&o, Beside::Viewer, a.rounds)?);
     }

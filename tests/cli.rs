@@ -352,9 +352,28 @@ fn teams_are_added_listed_and_removed_with_private_files_zenoh_reads() {
         ]);
         assert!(ok && out.contains(&format!("{team}.json5")), "{err}");
     }
+    let (ok, _, err) = testkit::run(&[
+        "teams",
+        "add",
+        "watch",
+        "--server",
+        server,
+        "--ca",
+        ca,
+        "--role",
+        "spectator",
+        "--role",
+        "follower",
+        "--dir",
+        d,
+    ]);
+    assert!(ok, "{err}");
     let (ok, out, _) = testkit::run(&["teams", "list", "--dir", d]);
     assert!(ok);
-    assert_eq!(out.lines().collect::<Vec<_>>(), ["blue", "red"]);
+    assert_eq!(
+        out.lines().collect::<Vec<_>>(),
+        ["blue\tracer", "red\tracer", "watch\tspectator,follower"]
+    );
     let creds = std::fs::read_to_string(dir.join("credentials.txt")).unwrap();
     let red: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("red.json5")).unwrap()).unwrap();
@@ -376,7 +395,7 @@ fn teams_are_added_listed_and_removed_with_private_files_zenoh_reads() {
         .as_str()
         .unwrap();
     assert!(!b64.is_empty());
-    for f in ["credentials.txt", "red.json5", "blue.json5"] {
+    for f in ["credentials.txt", "red.json5", "blue.json5", "roles.json"] {
         let mode = std::fs::metadata(dir.join(f)).unwrap().permissions().mode() & 0o777;
         assert_eq!(mode, 0o600, "{f}");
     }
@@ -440,6 +459,99 @@ fn teams_are_added_listed_and_removed_with_private_files_zenoh_reads() {
     let (ok, _, err) = testkit::run(&["teams", "remove", "red", "--dir", d]);
     assert!(ok, "{err}");
     let (_, out, _) = testkit::run(&["teams", "list", "--dir", d]);
-    assert_eq!(out.trim(), "blue");
+    assert_eq!(out.lines().next(), Some("blue\tracer"));
     assert!(!dir.join("red.json5").exists());
+}
+
+#[test]
+fn serve_refuses_bad_leagues_teams_and_certificates_in_one_line_starting_nothing() {
+    let tmp = testkit::tmpdir("serve-bad");
+    let dir = tmp.path();
+    let p = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let teams = p("teams");
+    let (ok, _, err) = testkit::run(&[
+        "teams",
+        "add",
+        "red",
+        "--server",
+        "tcp/127.0.0.1:7447",
+        "--dir",
+        &teams,
+    ]);
+    assert!(ok, "{err}");
+    let league = |entrants: &str| {
+        format!("name = \"l\"\ntracks = [\"paddock_ring\"]\n[head_to_head]\nlaps = 1\n{entrants}")
+    };
+    let remote = |name: &str, team: &str| {
+        format!("[[entrants]]\nname = \"{name}\"\nagent = \"remote\"\nteam = \"{team}\"\n")
+    };
+    std::fs::write(dir.join("good.toml"), league(&remote("Red", "red"))).unwrap();
+    std::fs::write(dir.join("unknown.toml"), league(&remote("Green", "green"))).unwrap();
+    std::fs::write(dir.join("badname.toml"), league(&remote("Red", "red team"))).unwrap();
+    std::fs::write(
+        dir.join("twice.toml"),
+        league(&(remote("Red", "red") + &remote("Red again", "red"))),
+    )
+    .unwrap();
+    std::fs::write(dir.join("broken.toml"), "tracks = [\n").unwrap();
+    std::fs::create_dir_all(dir.join("badteams")).unwrap();
+    std::fs::write(dir.join("badteams/credentials.txt"), "nocolon\n").unwrap();
+    std::fs::write(dir.join("key.pem"), "not a key").unwrap();
+    let out = p("out");
+    let tcp = ["--listen", "tcp/127.0.0.1:1"];
+    for (args, says) in [
+        (
+            vec![p("unknown.toml"), "--teams".into(), teams.clone()],
+            "entrants[0].team = \"green\": no such team",
+        ),
+        (
+            vec![p("badname.toml"), "--teams".into(), teams.clone()],
+            "\"red team\": not a name",
+        ),
+        (
+            vec![p("twice.toml"), "--teams".into(), teams.clone()],
+            "twice",
+        ),
+        (vec![p("broken.toml")], "broken.toml"),
+        (
+            vec![p("good.toml"), "--teams".into(), p("badteams")],
+            "credentials.txt: line 1",
+        ),
+        (
+            vec![
+                p("good.toml"),
+                "--teams".into(),
+                teams.clone(),
+                "--tls-cert".into(),
+                p("nope.pem"),
+                "--tls-key".into(),
+                p("key.pem"),
+            ],
+            "--tls-cert",
+        ),
+        (
+            vec![
+                p("good.toml"),
+                "--teams".into(),
+                teams.clone(),
+                "--listen".into(),
+                "tls/127.0.0.1:1".into(),
+            ],
+            "needs --tls-cert",
+        ),
+    ] {
+        let mut cmd = std::process::Command::new(testkit::paddock());
+        cmd.arg("serve").args(&args).args(["--out", &out]);
+        if !args.iter().any(|a| a == "--listen") {
+            cmd.args(tcp);
+        }
+        let o = cmd.output().unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert!(
+            o.status.code() == Some(2) && err.lines().count() == 1 && err.contains(says),
+            "{args:?}: {:?} {err}",
+            o.status
+        );
+        assert!(!dir.join("out").exists(), "{args:?} started something");
+    }
 }

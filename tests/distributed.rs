@@ -16,128 +16,8 @@
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::Path;
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
-
-fn ip(args: &[&str]) -> bool {
-    Command::new("ip")
-        .args(args)
-        .stdout(Stdio::null())
-        .stderr(Stdio::null())
-        .status()
-        .is_ok_and(|s| s.success())
-}
-
-fn ipx(args: &[&str]) {
-    let out = Command::new("ip").args(args).output().expect("ip");
-    assert!(
-        out.status.success(),
-        "ip {args:?}: {}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-}
-
-/// Three namespaces; removed (with every process in them) on drop.
-struct Hosts {
-    names: [String; 3],
-    children: Vec<Child>,
-}
-
-impl Hosts {
-    fn new() -> Option<Self> {
-        let id = std::process::id() % 100_000;
-        let names = [
-            format!("pdkA{id}"),
-            format!("pdkB{id}"),
-            format!("pdkC{id}"),
-        ];
-        if !ip(&["netns", "add", &names[0]]) {
-            return None;
-        }
-        let h = Self {
-            names,
-            children: Vec::new(),
-        };
-        let [a, b, c] = &h.names;
-        ipx(&["netns", "add", b]);
-        ipx(&["netns", "add", c]);
-        for (host, i, peer) in [(a, 1, "a"), (b, 2, "b")] {
-            let (vh, vc) = (format!("v{peer}{id}"), format!("v{peer}c{id}"));
-            ipx(&["link", "add", &vh, "type", "veth", "peer", "name", &vc]);
-            ipx(&["link", "set", &vh, "netns", host]);
-            ipx(&["link", "set", &vc, "netns", c]);
-            let addr_h = format!("10.77.{i}.2/24");
-            let addr_c = format!("10.77.{i}.1/24");
-            ipx(&["-n", host, "addr", "add", &addr_h, "dev", &vh]);
-            ipx(&["-n", c, "addr", "add", &addr_c, "dev", &vc]);
-            ipx(&["-n", host, "link", "set", &vh, "up"]);
-            ipx(&["-n", c, "link", "set", &vc, "up"]);
-        }
-        for n in &h.names {
-            ipx(&["-n", n, "link", "set", "lo", "up"]);
-        }
-        Some(h)
-    }
-
-    /// Starts `paddock ARGS` inside host `i` (0 A, 1 B, 2 C).
-    fn spawn(&mut self, i: usize, args: &[&str], log: &Path) -> usize {
-        let err = std::fs::File::create(log.with_extension("err")).unwrap();
-        let out = std::fs::File::create(log.with_extension("out")).unwrap();
-        let child = Command::new("ip")
-            .args(["netns", "exec", &self.names[i]])
-            .arg(testkit::paddock())
-            .args(args)
-            .stdout(out)
-            .stderr(err)
-            .spawn()
-            .expect("spawn");
-        self.children.push(child);
-        self.children.len() - 1
-    }
-
-    fn link(&self, host: usize, up: bool) {
-        let id = std::process::id() % 100_000;
-        let dev = format!("v{}{id}", ["a", "b"][host]);
-        ipx(&[
-            "-n",
-            &self.names[host],
-            "link",
-            "set",
-            &dev,
-            if up { "up" } else { "down" },
-        ]);
-    }
-
-    /// Waits for child `k` to end.
-    fn wait(&mut self, k: usize, limit: Duration) -> bool {
-        let start = Instant::now();
-        while start.elapsed() < limit {
-            if self.children[k].try_wait().unwrap().is_some() {
-                return true;
-            }
-            std::thread::sleep(Duration::from_millis(100));
-        }
-        false
-    }
-}
-
-impl Drop for Hosts {
-    fn drop(&mut self) {
-        for c in &mut self.children {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-        for n in &self.names {
-            // Processes still inside (the spawned paddock) die with `ip netns pids`.
-            if let Ok(o) = Command::new("ip").args(["netns", "pids", n]).output() {
-                for pid in String::from_utf8_lossy(&o.stdout).split_whitespace() {
-                    let _ = Command::new("kill").args(["-9", pid]).status();
-                }
-            }
-            ip(&["netns", "del", n]);
-        }
-    }
-}
 
 fn read_json(p: &Path) -> Value {
     serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_default()).unwrap_or(Value::Null)
@@ -161,7 +41,7 @@ fn log_tail(p: &Path) -> String {
 
 #[test]
 fn three_hosts_collect_train_and_follow_through_a_link_outage() {
-    let Some(mut hosts) = Hosts::new().or_else(|| {
+    let Some(mut hosts) = testkit::netns::Hosts::new("").or_else(|| {
         testkit::missing("`ip netns add` is not permitted here (needs root and CAP_SYS_ADMIN)")
     }) else {
         return;

@@ -16,6 +16,7 @@ use std::sync::Arc;
 use std::time::Duration;
 use wire::json::AgentStats;
 use wire::session::{Endpoints, DEFAULT_TRAINER};
+use zenoh::Wait;
 
 /// `--record`: the recorder's settings.
 #[derive(Debug, Clone)]
@@ -130,4 +131,64 @@ pub fn run_agent(o: &AgentOptions, stop: Arc<AtomicBool>) -> Result<AgentStats> 
         policy = Box::new(Recording::new(policy, session.clone(), rc)?);
     }
     crate::runtime::run(&o.endpoints, &o.race, &o.car, policy, stop, o.idle_timeout)
+}
+
+/// `--follow-league`: joins every race of a league server that `team` is in,
+/// one after another, until the server announces the league's end (or
+/// `stop`). Each race is a [`run_agent`] with the announced race and the
+/// team's car; returns each race's name and stats. A race that fails for
+/// this agent is reported and the league goes on.
+pub fn follow_league(
+    team: &str,
+    base: &AgentOptions,
+    stop: Arc<AtomicBool>,
+    mut on_race: impl FnMut(&str, &Result<AgentStats>),
+) -> Result<()> {
+    use std::sync::atomic::Ordering;
+    anyhow::ensure!(
+        wire::keys::valid_name(team),
+        "--team {team:?}: a name of [A-Za-z0-9_.-]"
+    );
+    let session = wire::session::open(&base.endpoints)?;
+    let next = session
+        .declare_subscriber(wire::keys::LEAGUE_NEXT)
+        .wait()
+        .map_err(wire::session::zerr)?;
+    let mut raced = std::collections::HashSet::new();
+    while !stop.load(Ordering::Relaxed) {
+        let Some(sample) = next
+            .recv_timeout(Duration::from_millis(200))
+            .map_err(wire::session::zerr)?
+        else {
+            continue;
+        };
+        let a: wire::json::LeagueAnnouncement =
+            match serde_json::from_slice(&sample.payload().to_bytes()) {
+                Ok(a) => a,
+                Err(e) => {
+                    tracing::warn!("an announcement that does not parse: {e}");
+                    continue;
+                }
+            };
+        if a.done {
+            tracing::info!("league {} is over", a.league);
+            break;
+        }
+        let Some(car) = a.car_of(team) else { continue };
+        if !raced.insert(a.race.clone()) {
+            continue;
+        }
+        eprintln!(
+            "league {}: race {} ({} of {}) on {}, {} laps, as {car}",
+            a.league, a.race, a.index, a.races, a.track, a.laps
+        );
+        let o = AgentOptions {
+            race: a.race.clone(),
+            car: car.to_string(),
+            ..base.clone()
+        };
+        let r = run_agent(&o, stop.clone());
+        on_race(&a.race, &r);
+    }
+    Ok(())
 }

@@ -8,6 +8,11 @@ the key expressions. Run it against `paddock race --agents external` or
 
     pip install eclipse-zenoh numpy
     python3 examples/python/ftg_agent.py --race paddock --car car1 --connect tcp/127.0.0.1:7447
+
+A league team joins every race it is in, one after another, with the client
+config its organiser handed it (`paddock teams add`, docs/teams.md):
+
+    python3 examples/python/ftg_agent.py --team blue --credentials blue.json5 --follow-league
 """
 import argparse
 import json
@@ -77,19 +82,9 @@ def ftg(ranges):
     return steer, speed
 
 
-def main():
-    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("--race", default="paddock")
-    ap.add_argument("--car", required=True)
-    ap.add_argument("--connect", action="append", default=[])
-    args = ap.parse_args()
-
-    conf = zenoh.Config()
-    conf.insert_json5("mode", '"peer"')
-    conf.insert_json5("scouting/multicast/enabled", "false")
-    conf.insert_json5("connect/endpoints", json.dumps(args.connect))
-    session = zenoh.open(conf)
-    base = f"paddock/{args.race}/{args.car}"
+def drive_race(session, race, car):
+    """Drives `car` in `race` until the race ends for it; returns the ticks."""
+    base = f"paddock/{race}/{car}"
     drive = session.declare_publisher(
         base + "/drive",
         encoding=zenoh.Encoding.APPLICATION_CDR.with_schema("ackermann_msgs/msg/AckermannDriveStamped"),
@@ -98,6 +93,7 @@ def main():
     )
     done = threading.Event()
     ticks = [0]
+    why = ["timeout"]
 
     def on_scan(sample):
         try:
@@ -105,20 +101,87 @@ def main():
         except (ValueError, struct.error):
             return
         steer, speed = ftg(ranges)
-        drive.put(encode_drive(sec, nanosec, args.car, steer, speed))
+        drive.put(encode_drive(sec, nanosec, car, steer, speed))
         ticks[0] += 1
 
     def on_event(sample):
-        ev = json.loads(bytes(sample.payload.to_bytes()))
-        if ev.get("event") == "end" or (ev.get("event") in ("finish", "retire") and ev.get("car") == args.car):
+        try:
+            ev = json.loads(bytes(sample.payload.to_bytes()))
+        except ValueError:
+            return
+        if ev.get("event") == "end" or (ev.get("event") in ("finish", "retire") and ev.get("car") == car):
+            if not done.is_set():
+                why[0] = ev.get("event")
             done.set()
 
-    session.declare_subscriber(base + "/scan", on_scan)
-    session.declare_subscriber(f"paddock/{args.race}/events", on_event)
+    def on_arena(sample):
+        if sample.kind == zenoh.SampleKind.DELETE:
+            if not done.is_set():
+                why[0] = "the arena is gone"
+            done.set()
+
+    scans = session.declare_subscriber(base + "/scan", on_scan)
+    events = session.declare_subscriber(f"paddock/{race}/events", on_event)
+    arena = session.liveliness().declare_subscriber(f"paddock/{race}/arena", on_arena)
     token = session.liveliness().declare_token(base + "/agent")
     done.wait(timeout=600)
-    token.undeclare()
-    print(json.dumps({"ticks": ticks[0]}))
+    for x in (token, arena, events, scans, drive):
+        x.undeclare()
+    print(f"{car} in {race}: {why[0]} after {ticks[0]} ticks", file=sys.stderr)
+    return ticks[0]
+
+
+def follow_league(session, team):
+    """Joins every race the league server announces with the team's car, one
+    after another, until it announces the end."""
+    announcements = session.declare_subscriber("paddock/league/next")
+    raced = set()
+    while True:
+        sample = announcements.recv()
+        try:
+            a = json.loads(bytes(sample.payload.to_bytes()))
+        except ValueError:
+            continue
+        if a.get("done"):
+            return
+        car = next((c["car"] for c in a.get("cars", []) if c.get("team") == team), None)
+        if car is None or a["race"] in raced:
+            continue
+        raced.add(a["race"])
+        print(f"league {a['league']}: race {a['race']} ({a['index']} of {a['races']}) as {car}", file=sys.stderr)
+        ticks = drive_race(session, a["race"], car)
+        print(json.dumps({"race": a["race"], "ticks": ticks}), flush=True)
+
+
+def main():
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--race", default="paddock")
+    ap.add_argument("--car")
+    ap.add_argument("--connect", action="append", default=[])
+    ap.add_argument("--team", help="a league team: its car is named after it")
+    ap.add_argument("--credentials", help="the team's Zenoh client config (paddock teams add)")
+    ap.add_argument("--follow-league", action="store_true",
+                    help="join every race of the team, as the league server announces them")
+    args = ap.parse_args()
+    if args.follow_league and not args.team:
+        ap.error("--follow-league needs --team")
+    car = args.car or args.team
+    if not car:
+        ap.error("--car (or --team) is required")
+
+    if args.credentials:
+        conf = zenoh.Config.from_file(args.credentials)
+    else:
+        conf = zenoh.Config()
+        conf.insert_json5("mode", '"peer"')
+        conf.insert_json5("scouting/multicast/enabled", "false")
+    if args.connect:
+        conf.insert_json5("connect/endpoints", json.dumps(args.connect))
+    session = zenoh.open(conf)
+    if args.follow_league:
+        follow_league(session, args.team)
+    else:
+        print(json.dumps({"ticks": drive_race(session, args.race, car)}))
     session.close()
     return 0
 

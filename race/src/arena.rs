@@ -58,6 +58,12 @@ pub struct CarLink {
     pub command: Command,
     pub missed: u64,
     pub missed_in_row: u32,
+    /// Ticks the car was sent a scan (it was racing).
+    pub scans: u64,
+    /// Commands the arena took (at most one a tick).
+    pub commands: u64,
+    /// Each taken command's age (ms of sim time from the scan it answers).
+    pub ages_ms: Vec<f64>,
     last_warning: Option<Instant>,
 }
 
@@ -227,11 +233,19 @@ pub fn publish_observations(io: &Io, sim: &mut Sim) -> Result<Vec<Option<Instant
 }
 
 /// A drive command as the arena takes it, or why it is dropped: it must
-/// decode, be finite, and in lockstep echo this tick's stamp.
-pub fn check_drive(bytes: &[u8], mode: Mode, stamp: Time) -> Result<Drive, String> {
+/// decode, be finite, and in lockstep echo this tick's stamp; in real time
+/// its stamp (the scan it answers) must not be in the future.
+pub fn check_drive(bytes: &[u8], mode: Mode, stamp: Time) -> Result<(Drive, Time), String> {
     let d = AckermannDriveStamped::decode(bytes).map_err(|e| format!("undecodable ({e})"))?;
     if !d.drive().is_finite() {
         return Err("non-finite steering or speed".to_string());
+    }
+    let ns = |t: Time| i128::from(t.sec) * 1_000_000_000 + i128::from(t.nanosec);
+    if mode == Mode::Realtime && ns(d.header.stamp) > ns(stamp) {
+        return Err(format!(
+            "stamp {}.{:09} is after this tick's {}.{:09}",
+            d.header.stamp.sec, d.header.stamp.nanosec, stamp.sec, stamp.nanosec
+        ));
     }
     if mode == Mode::Lockstep && d.header.stamp != stamp {
         return Err(format!(
@@ -239,12 +253,15 @@ pub fn check_drive(bytes: &[u8], mode: Mode, stamp: Time) -> Result<Drive, Strin
             d.header.stamp.sec, d.header.stamp.nanosec, stamp.sec, stamp.nanosec
         ));
     }
-    Ok(d.drive())
+    Ok((d.drive(), d.header.stamp))
 }
 
 /// Takes the drive commands: in lockstep until every racing, live car has
-/// answered or the deadline passes; in real time whatever has arrived.
-/// Returns which cars answered; round trips (µs) go to `round_trips`.
+/// answered or the deadline passes, one command a car (a second for the
+/// same tick is rejected); in real time whatever has arrived, the last of a
+/// car's taking effect. Every command that does not take effect is counted
+/// as rejected. Returns which cars answered; round trips (µs) go to
+/// `round_trips`.
 pub fn collect_commands(
     io: &Io,
     sim: &mut Sim,
@@ -278,10 +295,27 @@ pub fn collect_commands(
             continue;
         };
         let bytes = sample.payload().to_bytes();
-        match check_drive(&bytes, cfg.mode, stamp) {
-            Ok(d) => {
+        let checked = match check_drive(&bytes, cfg.mode, stamp) {
+            Ok(_) if cfg.mode == Mode::Lockstep && answered[i] => {
+                Err("a second command for this tick".to_string())
+            }
+            other => other,
+        };
+        match checked {
+            Ok((d, answers)) => {
                 links[i].command = crate::messages::command(d);
+                if answered[i] {
+                    // Real time: the car's earlier command of this tick is superseded.
+                    sim.race.count_rejected(i);
+                    links[i].commands -= 1;
+                    links[i].ages_ms.pop();
+                }
                 answered[i] = true;
+                links[i].commands += 1;
+                let age_ns = (i128::from(stamp.sec) - i128::from(answers.sec)) * 1_000_000_000
+                    + i128::from(stamp.nanosec)
+                    - i128::from(answers.nanosec);
+                links[i].ages_ms.push(age_ns as f64 / 1e6);
                 if let Some(t) = sent[i] {
                     round_trips.push(t.elapsed().as_secs_f64() * 1e6);
                 }
@@ -341,6 +375,9 @@ impl Loop {
     ) -> Result<()> {
         io.liveliness(sim, &mut self.links);
         let sent = publish_observations(io, sim)?;
+        for (link, s) in self.links.iter_mut().zip(&sent) {
+            link.scans += u64::from(s.is_some());
+        }
         let answered =
             collect_commands(io, sim, &mut self.links, cfg, &sent, &mut self.round_trips)?;
         if cfg.mode == Mode::Lockstep {
@@ -567,7 +604,7 @@ fn finish(
         laps: cfg.laps,
         mode: cfg.mode.name().into(),
         sim_time: race.time(),
-        cars: crate::results::car_results(race, &agents, &lp.missed(), &lp.duel),
+        cars: crate::results::car_results(race, &agents, &lp.links, &lp.duel),
         timing: Some(timing),
     };
     results.save(&opts.out.join("results.json"))?;
@@ -665,11 +702,19 @@ mod tests {
         );
         assert_eq!(
             check_drive(&good.encode(), Mode::Lockstep, stamp),
-            Ok(Drive {
-                steer: 0.1f32 as f64,
-                speed: 2.0
-            })
+            Ok((
+                Drive {
+                    steer: 0.1f32 as f64,
+                    speed: 2.0
+                },
+                stamp
+            ))
         );
+        // Real time: an answer to a scan not yet sent is refused.
+        let ahead =
+            AckermannDriveStamped::new(Time::from_tick(8, 10_000_000), "car1", good.drive());
+        let e = check_drive(&ahead.encode(), Mode::Realtime, stamp).unwrap_err();
+        assert!(e.contains("after this tick"), "{e}");
         let late = AckermannDriveStamped::new(Time::from_tick(6, 10_000_000), "car1", good.drive());
         let e = check_drive(&late.encode(), Mode::Lockstep, stamp).unwrap_err();
         assert!(e.contains("not this tick"), "{e}");

@@ -76,7 +76,12 @@ pub fn demo_race(
         laps,
         mode: "in-process".into(),
         sim_time: race.time(),
-        cars: crate::results::car_results(&race, &agents, &vec![0; cars], &duel),
+        cars: crate::results::car_results(
+            &race,
+            &agents,
+            &vec![crate::arena::CarLink::default(); cars],
+            &duel,
+        ),
         timing: None,
     };
     Ok((race, results))

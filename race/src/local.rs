@@ -2,6 +2,11 @@
 //! (`external` cars wait for an agent the user starts), over Zenoh on
 //! loopback, peer mode with explicit endpoints: no router, no config.
 //!
+//! With a Zenoh config file in effect (`--zenoh-config`, `ZENOH_CONFIG`: a
+//! league server's, whose router is the meeting point), the arena opens no
+//! port of its own: it and its agents (which inherit the file) all join the
+//! network the file describes.
+//!
 //! With `connect`, the race also joins a wider network through a gateway
 //! `paddock router` on loopback: the arena and the recorders connect to it,
 //! and only it holds the links that leave this host (a dead link's blocking
@@ -177,7 +182,7 @@ fn agent_command(
     cfg: &RaceConfig,
     car: &crate::config::CarConfig,
     kind: agents::Kind,
-    endpoint: &str,
+    endpoint: Option<&str>,
     o: &LocalOptions,
     wide: &[String],
 ) -> Result<Command> {
@@ -191,7 +196,9 @@ fn agent_command(
         "--car",
         &car.name,
     ]);
-    cmd.args(["--connect", endpoint]);
+    if let Some(e) = endpoint {
+        cmd.args(["--connect", e]);
+    }
     if !car.params.is_empty() {
         cmd.args(["--params", &serde_json::to_string(&car.params)?]);
     }
@@ -218,6 +225,7 @@ pub fn run_local(cfg: &RaceConfig, o: &LocalOptions) -> Result<RaceResults> {
         None => wire::session::free_port()?,
     };
     let endpoint = format!("tcp/127.0.0.1:{port}");
+    let via_file = wire::session::config_file().is_some();
     let mut gateways = Children::new();
     let wide: Vec<String> = if o.connect.is_empty() {
         Vec::new()
@@ -229,20 +237,22 @@ pub fn run_local(cfg: &RaceConfig, o: &LocalOptions) -> Result<RaceResults> {
     let mut children = Children::new();
     for car in &cfg.cars {
         let Some(kind) = car.agent.kind() else {
-            eprintln!(
-                "{}: waiting for an external agent on race {:?} (connect to {endpoint})",
-                car.name, cfg.name
-            );
+            if !o.quiet {
+                eprintln!(
+                    "{}: waiting for an external agent on race {:?} (connect to {endpoint})",
+                    car.name, cfg.name
+                );
+            }
             continue;
         };
-        let child = agent_command(cfg, car, kind, &endpoint, o, &wide)?
+        let child = agent_command(cfg, car, kind, (!via_file).then_some(&*endpoint), o, &wide)?
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
             .with_context(|| format!("starting the agent of {}", car.name))?;
         children.push(&car.name, child);
     }
-    let mut listen = vec![endpoint];
+    let mut listen = if via_file { Vec::new() } else { vec![endpoint] };
     listen.extend(o.listen.iter().cloned());
     // An agent that cannot start (its parameters, its weights) fails the
     // race at once, with its error, instead of the start timeout.

@@ -5,8 +5,14 @@ use crate::duel::Duel;
 use arena::Race;
 use wire::json::{CarResult, CarStatus, RaceStatus};
 
-/// Each car's result: `agents[i]` drove car i, `missed[i]` deadlines it missed.
-pub fn car_results(race: &Race, agents: &[&str], missed: &[u64], duel: &Duel) -> Vec<CarResult> {
+/// Each car's result: `agents[i]` drove car i, `links[i]` is what the arena
+/// counted of its commands.
+pub fn car_results(
+    race: &Race,
+    agents: &[&str],
+    links: &[crate::arena::CarLink],
+    duel: &Duel,
+) -> Vec<CarResult> {
     race.results()
         .into_iter()
         .enumerate()
@@ -22,8 +28,11 @@ pub fn car_results(race: &Race, agents: &[&str], missed: &[u64], duel: &Duel) ->
             collisions: r.collisions,
             mean_abs_steer_rate: r.mean_abs_steer_rate,
             abs_mean_steer_rate: r.abs_mean_steer_rate,
-            missed_deadlines: missed[i],
+            missed_deadlines: links[i].missed,
             rejected_commands: r.rejected_commands,
+            scans: links[i].scans,
+            commands: links[i].commands,
+            command_age_ms: wire::json::Spread::of(&links[i].ages_ms),
             progress_m: r.progress,
             overtakes: duel.overtakes[i],
             car_contacts: duel.contacts[i],

@@ -27,6 +27,10 @@ pub enum EntrantAgent {
     Resmlp,
     /// A program in any language that joins each race as an external agent.
     Command,
+    /// A league team's own agent, on its own host, joining through
+    /// `paddock serve`'s router (`team = "NAME"`; its car is named after
+    /// the team).
+    Remote,
 }
 
 impl EntrantAgent {
@@ -37,7 +41,7 @@ impl EntrantAgent {
             Self::Pinp => race::Driver::Pinp,
             Self::Attnp => race::Driver::Attnp,
             Self::Resmlp => race::Driver::Resmlp,
-            Self::Command => race::Driver::External,
+            Self::Command | Self::Remote => race::Driver::External,
         }
     }
     pub fn name(self) -> &'static str {
@@ -62,6 +66,9 @@ pub struct Entrant {
     /// A training run's `metrics.csv` (or its folder) for the report's curves.
     #[serde(default)]
     pub training: Option<PathBuf>,
+    /// For `remote`: the team (as `paddock teams add` named it).
+    #[serde(default)]
+    pub team: Option<String>,
 }
 
 impl Entrant {
@@ -72,12 +79,17 @@ impl Entrant {
             params,
             command: Vec::new(),
             training: None,
+            team: None,
         }
     }
 
-    /// Its car's name in every race.
+    /// Its car's name in every race: a remote team's is the team's name (the
+    /// router's access rules name it, and cannot change between races).
     pub fn car(&self) -> String {
-        car_name(&self.name)
+        match (&self.team, self.agent) {
+            (Some(team), EntrantAgent::Remote) => team.clone(),
+            _ => car_name(&self.name),
+        }
     }
 }
 
@@ -153,6 +165,13 @@ pub struct TournamentConfig {
     /// the start/finish line is and which way the cars race there.
     #[serde(default)]
     pub starts: BTreeMap<String, [f64; 3]>,
+    /// Every race's mode (default: the race config's, lockstep).
+    #[serde(default)]
+    pub mode: Option<race::Mode>,
+    /// Lockstep: how long a tick waits for the commands (ms; default the
+    /// race config's). Across sites it must exceed the round trip.
+    #[serde(default)]
+    pub deadline_ms: Option<f64>,
 }
 
 fn default_name() -> String {
@@ -264,6 +283,9 @@ impl TournamentConfig {
         if let Some(n) = self.noise_std {
             f.float("noise_std", n, 0.0, 10.0)?;
         }
+        if let Some(d) = self.deadline_ms {
+            f.positive("deadline_ms", d, 60_000.0)?;
+        }
         if let Some(t) = &self.time_trial {
             f.int("time_trial.laps", t.laps, 1, 10_000)?;
         }
@@ -280,6 +302,26 @@ impl TournamentConfig {
                 )));
             }
             let at = format!("entrants[{i}]");
+            match (&e.team, e.agent) {
+                (None, EntrantAgent::Remote) => {
+                    return Err(Invalid::config(format!(
+                        "{at}: {}: agent = \"remote\" needs team = \"NAME\"",
+                        e.name
+                    )))
+                }
+                (Some(t), EntrantAgent::Remote) if !wire::keys::valid_name(t) => {
+                    return Err(Invalid::config(format!(
+                        "{at}.team = {t:?}: not a name a key can hold (letters, digits, '_', '-', '.')"
+                    )))
+                }
+                (Some(_), a) if a != EntrantAgent::Remote => {
+                    return Err(Invalid::config(format!(
+                        "{at}: {}: team = ... is for agent = \"remote\"",
+                        e.name
+                    )))
+                }
+                _ => {}
+            }
             if e.agent == EntrantAgent::Command && e.command.is_empty() {
                 return Err(Invalid::config(format!(
                     "{at}: {}: agent = \"command\" needs command = [...]",

@@ -9,10 +9,14 @@
 //! - [`summary`]: the typed `results.json`, standings;
 //! - [`report`]: `results.md` and `index.html` from a summary;
 //! - [`reproduce`]: the paper end to end;
-//! - [`teams`]: a league's teams, their credentials and client configs.
+//! - [`teams`]: a league's teams, their credentials and client configs;
+//! - [`access`]: the league router's access rules for the teams' roles;
+//! - [`league`]: `paddock serve`: the router, announcements, the races.
 
+pub mod access;
 pub mod config;
 pub mod elo;
+pub mod league;
 pub mod metrics;
 pub mod report;
 pub mod reproduce;

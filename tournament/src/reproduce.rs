@@ -223,6 +223,8 @@ fn entrants(out: &Path) -> (Vec<Entrant>, usize) {
 fn race_all(o: &ReproduceOptions, plan: &Plan, say: &dyn Fn(&str)) -> Result<Summary> {
     let (entrants, paper_entrants) = entrants(&o.out);
     let cfg = TournamentConfig {
+        mode: None,
+        deadline_ms: None,
         name: if o.quick {
             "reproduce-quick"
         } else {
@@ -257,9 +259,12 @@ fn race_all(o: &ReproduceOptions, plan: &Plan, say: &dyn Fn(&str)) -> Result<Sum
         out: o.out.clone(),
         jobs: o.jobs,
         quiet: o.quiet,
+        before_race: None,
     };
     let (mut races, mut rows) = run_races(&cfg, &run);
     let h2h = TournamentConfig {
+        mode: None,
+        deadline_ms: None,
         tracks: o.h2h_tracks.clone(),
         entrants: cfg.entrants[..paper_entrants].to_vec(),
         time_trial: None,
@@ -291,6 +296,8 @@ fn race_all(o: &ReproduceOptions, plan: &Plan, say: &dyn Fn(&str)) -> Result<Sum
             .cloned(),
     );
     let full = TournamentConfig {
+        mode: None,
+        deadline_ms: None,
         head_to_head: h2h.head_to_head.clone(),
         tracks,
         ..cfg

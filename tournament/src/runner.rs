@@ -16,8 +16,11 @@ use std::sync::Mutex;
 use std::time::{Duration, Instant};
 use wire::json::{CarResult, RaceResults};
 
+/// Called before each race starts: its place in the schedule and config.
+pub type BeforeRace = std::sync::Arc<dyn Fn(usize, &Scheduled, &RaceConfig) + Send + Sync>;
+
 /// How the races run.
-#[derive(Debug, Clone)]
+#[derive(Clone)]
 pub struct RunOptions {
     /// The `paddock` binary.
     pub exe: PathBuf,
@@ -26,6 +29,8 @@ pub struct RunOptions {
     /// Races at once.
     pub jobs: usize,
     pub quiet: bool,
+    /// A league server's announcement of each race.
+    pub before_race: Option<BeforeRace>,
 }
 
 /// One entrant's row of one race.
@@ -138,6 +143,12 @@ pub fn race_config(c: &TournamentConfig, s: &Scheduled) -> Result<RaceConfig> {
     if let Some(n) = c.noise_std {
         rc.lidar.noise_std = n;
     }
+    if let Some(m) = c.mode {
+        rc.mode = m;
+    }
+    if let Some(d) = c.deadline_ms {
+        rc.deadline_ms = d;
+    }
     rc.validate()?;
     Ok(rc)
 }
@@ -180,10 +191,18 @@ fn start_commands(
 
 /// Runs one race as `paddock race` (plus any command entrants); its
 /// results, or why it failed.
-pub fn run_race(c: &TournamentConfig, s: &Scheduled, o: &RunOptions) -> Result<RaceResults> {
+pub fn run_race(
+    c: &TournamentConfig,
+    i: usize,
+    s: &Scheduled,
+    o: &RunOptions,
+) -> Result<RaceResults> {
     let dir = o.out.join("races").join(&s.name);
     std::fs::create_dir_all(&dir)?;
     let rc = race_config(c, s)?;
+    if let Some(f) = &o.before_race {
+        f(i, s, &rc);
+    }
     let cfg_path = dir.join("race.toml");
     std::fs::write(&cfg_path, toml::to_string(&rc)?)?;
     let port = wire::session::free_port()?;
@@ -284,7 +303,7 @@ pub fn run_schedule(c: &TournamentConfig, races: &[Scheduled], o: &RunOptions) -
                     .unwrap_or_else(|e| e.into_inner())
                     .insert(i, s.name.clone());
                 bar.set_message(lock(&running));
-                let res = run_race(c, s, o);
+                let res = run_race(c, i, s, o);
                 if let Err(e) = &res {
                     bar.println(format!("{}: {e:#}", s.name));
                 }
@@ -320,6 +339,8 @@ mod tests {
     #[test]
     fn a_failed_race_gives_dnf_rows_with_the_reason_and_results_fill_rows() {
         let c = TournamentConfig {
+            mode: None,
+            deadline_ms: None,
             name: "t".into(),
             seed: 0,
             tracks: vec!["paddock_ring".into()],

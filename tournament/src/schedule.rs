@@ -81,6 +81,8 @@ mod tests {
 
     fn config(n: usize, format: Format, rounds: usize) -> TournamentConfig {
         TournamentConfig {
+            mode: None,
+            deadline_ms: None,
             name: "t".into(),
             seed: 0,
             tracks: vec!["a".into(), "b".into()],

@@ -8,15 +8,17 @@
 //!   (JSON, which is JSON5): mode client, the server's endpoint, the user
 //!   and password, and with `--ca` the CA certificate inline
 //!   (`transport/link/tls/root_ca_certificate_base64`), so a team needs
-//!   nothing else (mode 0600).
+//!   nothing else (mode 0600);
+//! - `roles.json`: each team's roles ([`Roles`]; a team not in it races).
 //!
 //! Every change writes a temporary file and renames it over the old one: a
 //! crash leaves the old file or the new one, never half of either.
 
+use crate::access::Role;
 use anyhow::{Context, Result};
 use base64::Engine;
 use bounds::Invalid;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 
@@ -74,6 +76,54 @@ impl Credentials {
     }
 }
 
+/// Each team's roles (`roles.json`), for the router's access rules.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Roles {
+    pub teams: BTreeMap<String, Vec<Role>>,
+}
+
+pub const ROLES: &str = "roles.json";
+
+impl Roles {
+    pub fn path(dir: &Path) -> PathBuf {
+        dir.join(ROLES)
+    }
+    /// The folder's roles (none when the file is not there).
+    pub fn load(dir: &Path) -> Result<Self> {
+        let path = Self::path(dir);
+        match std::fs::read_to_string(&path) {
+            Ok(t) => serde_json::from_str(&t)
+                .map_err(|e| Invalid::config(e.to_string()).in_file(&path).into()),
+            Err(e) if e.kind() == std::io::ErrorKind::NotFound => Ok(Self::default()),
+            Err(e) => Err(e).with_context(|| format!("{}: cannot read", path.display())),
+        }
+    }
+    pub fn save(&self, dir: &Path) -> Result<()> {
+        write_private(&Self::path(dir), &serde_json::to_vec_pretty(self)?)
+    }
+    /// A team's roles: racer unless `roles.json` says otherwise.
+    pub fn of(&self, team: &str) -> Vec<Role> {
+        self.teams
+            .get(team)
+            .cloned()
+            .unwrap_or_else(|| vec![Role::Racer])
+    }
+}
+
+/// Every team of the folder with its roles.
+pub fn roster(dir: &Path) -> Result<BTreeMap<String, Vec<Role>>> {
+    let roles = Roles::load(dir)?;
+    Ok(Credentials::load(dir)?
+        .users
+        .into_keys()
+        .map(|t| {
+            let r = roles.of(&t);
+            (t, r)
+        })
+        .collect())
+}
+
 /// What a team's client config says (Zenoh's config keys).
 #[derive(Debug, Clone, Serialize)]
 pub struct ClientConfig {
@@ -126,6 +176,45 @@ pub struct Tls {
     pub root_ca_certificate_base64: String,
 }
 
+impl ClientConfig {
+    /// A client of `server` as `user`, scouting off, with the CA (base64 of
+    /// its PEM) for a TLS server.
+    pub fn new(server: &str, user: &str, password: &str, ca_base64: Option<String>) -> Self {
+        Self {
+            mode: "client",
+            connect: Connect {
+                endpoints: vec![server.to_string()],
+            },
+            scouting: Scouting {
+                multicast: Enabled { enabled: false },
+            },
+            transport: Transport {
+                auth: Auth {
+                    usrpwd: UsrPwd {
+                        user: user.to_string(),
+                        password: password.to_string(),
+                    },
+                },
+                link: ca_base64.map(|c| Link {
+                    tls: Tls {
+                        root_ca_certificate_base64: c,
+                    },
+                }),
+            },
+        }
+    }
+
+    /// Writes it readable by its owner only.
+    pub fn save(&self, path: &Path) -> Result<()> {
+        write_private(path, &serde_json::to_vec_pretty(self)?)
+    }
+}
+
+/// A random 128-bit password, in hex.
+pub fn new_password() -> String {
+    format!("{:032x}", rand::random::<u128>())
+}
+
 /// `paddock teams add`'s inputs.
 pub struct NewTeam<'a> {
     pub name: &'a str,
@@ -133,6 +222,8 @@ pub struct NewTeam<'a> {
     pub server: &'a str,
     /// The CA certificate (PEM) that signed the router's, for TLS.
     pub ca: Option<&'a Path>,
+    /// What it may do (none: racer).
+    pub roles: &'a [Role],
 }
 
 /// Checks `--server`: `tcp/HOST:PORT` or `tls/HOST:PORT` (`quic/` too).
@@ -197,33 +288,22 @@ pub fn add(dir: &Path, team: &NewTeam) -> Result<PathBuf> {
         ))
         .into());
     }
-    let password = format!("{:032x}", rand::random::<u128>());
-    let config = ClientConfig {
-        mode: "client",
-        connect: Connect {
-            endpoints: vec![team.server.to_string()],
-        },
-        scouting: Scouting {
-            multicast: Enabled { enabled: false },
-        },
-        transport: Transport {
-            auth: Auth {
-                usrpwd: UsrPwd {
-                    user: team.name.to_string(),
-                    password: password.clone(),
-                },
-            },
-            link: ca.map(|c| Link {
-                tls: Tls {
-                    root_ca_certificate_base64: c,
-                },
-            }),
-        },
-    };
+    let password = new_password();
+    let config = ClientConfig::new(team.server, team.name, &password, ca);
     let path = dir.join(format!("{}.json5", team.name));
-    write_private(&path, &serde_json::to_vec_pretty(&config)?)?;
+    config.save(&path)?;
     creds.users.insert(team.name.to_string(), password);
     creds.save(dir)?;
+    let mut roles = Roles::load(dir)?;
+    if !team.roles.is_empty() {
+        let mut r = team.roles.to_vec();
+        r.sort();
+        r.dedup();
+        roles.teams.insert(team.name.to_string(), r);
+    } else {
+        roles.teams.remove(team.name);
+    }
+    roles.save(dir)?;
     Ok(path)
 }
 
@@ -238,6 +318,10 @@ pub fn remove(dir: &Path, name: &str) -> Result<()> {
         .into());
     }
     creds.save(dir)?;
+    let mut roles = Roles::load(dir)?;
+    if roles.teams.remove(name).is_some() {
+        roles.save(dir)?;
+    }
     let config = dir.join(format!("{name}.json5"));
     match std::fs::remove_file(&config) {
         Err(e) if e.kind() != std::io::ErrorKind::NotFound => {
@@ -249,12 +333,12 @@ pub fn remove(dir: &Path, name: &str) -> Result<()> {
 
 /// The teams of a folder, by name.
 pub fn list(dir: &Path) -> Result<Vec<String>> {
-    Ok(Credentials::load(dir)?.users.into_keys().collect())
+    Ok(roster(dir)?.into_keys().collect())
 }
 
 /// Writes `bytes` to `path` readable by its owner only (0600), through a
 /// temporary file renamed over it.
-fn write_private(path: &Path, bytes: &[u8]) -> Result<()> {
+pub(crate) fn write_private(path: &Path, bytes: &[u8]) -> Result<()> {
     use std::io::Write;
     let tmp = path.with_extension("tmp");
     let mut o = std::fs::OpenOptions::new();

@@ -200,6 +200,72 @@ pub struct Timing {
     pub round_trip_us_p99: f64,
 }
 
+/// `paddock/league/next`: what a league server is about to race (or is
+/// racing), so that each team's one process joins its races one after
+/// another; `done` when the league is over.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct LeagueAnnouncement {
+    pub league: String,
+    /// The race's key name (`paddock/<race>/...`); empty when done.
+    pub race: String,
+    /// 1-based, of `races`.
+    pub index: usize,
+    pub races: usize,
+    pub track: String,
+    pub laps: u32,
+    /// lockstep or realtime.
+    pub mode: String,
+    /// The grid, in order: each car and, for a remote entrant, its team.
+    pub cars: Vec<AnnouncedCar>,
+    /// Seconds the arena waits for every agent once it is up.
+    pub start_timeout_s: f64,
+    /// Unix time (s) by which an agent must have joined.
+    pub start_deadline_unix_s: f64,
+    pub done: bool,
+}
+
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(default)]
+pub struct AnnouncedCar {
+    pub car: String,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub team: Option<String>,
+}
+
+impl LeagueAnnouncement {
+    /// The car of `team` in this race, if it races.
+    pub fn car_of(&self, team: &str) -> Option<&str> {
+        self.cars
+            .iter()
+            .find(|c| c.team.as_deref() == Some(team))
+            .map(|c| c.car.as_str())
+    }
+}
+
+/// Median, 99th percentile and maximum of a set of figures.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Spread {
+    pub p50: f64,
+    pub p99: f64,
+    pub max: f64,
+}
+
+impl Spread {
+    /// None for no figures.
+    pub fn of(values: &[f64]) -> Option<Self> {
+        if values.is_empty() {
+            return None;
+        }
+        let mut v = values.to_vec();
+        Some(Self {
+            p50: crate::stats::percentile(&mut v, 0.5),
+            p99: crate::stats::percentile(&mut v, 0.99),
+            max: v.iter().cloned().fold(f64::MIN, f64::max),
+        })
+    }
+}
+
 /// One car of a race's `results.json`.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(default)]
@@ -220,7 +286,19 @@ pub struct CarResult {
     /// |mean of the signed d steer / dt| (the paper's table figure, rad/s).
     pub abs_mean_steer_rate: f64,
     pub missed_deadlines: u64,
+    /// Commands that did not take effect: undecodable, non-finite, stale,
+    /// a second for one tick (lockstep) or superseded within one (real time).
     pub rejected_commands: u32,
+    /// Ticks the arena sent the car a scan (while it raced).
+    pub scans: u64,
+    /// Commands the arena took, at most one a tick: with no missed deadline
+    /// a lockstep car's `commands` equals its `scans`.
+    pub commands: u64,
+    /// How old the taken commands were (ms of sim time from the scan each
+    /// answers to the tick it took effect): 0 in lockstep, the loop's
+    /// latency in real time.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub command_age_ms: Option<Spread>,
     /// Metres along the centerline from the start slot.
     pub progress_m: f64,
     pub overtakes: u32,

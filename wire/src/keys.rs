@@ -16,6 +16,7 @@
 //! | `paddock/trainer/status` | trainer | JSON, 1 Hz |
 //! | `paddock/models/<name>` | trainer (queryable) | the latest safetensors; attachment JSON step and metrics |
 //! | `paddock/models/<name>/updated` | trainer | JSON, one sample a checkpoint |
+//! | `paddock/league/next` | league server | JSON `LeagueAnnouncement`, 2 Hz: the race about to start or running, or the league's end |
 
 pub const ROOT: &str = "paddock";
 
@@ -76,6 +77,8 @@ pub fn acks(stream: &str) -> String {
 }
 pub const ACKS_ALL: &str = "paddock/trainer/acks/**";
 pub const TRAINER_STATUS: &str = "paddock/trainer/status";
+/// A league server's announcements (`json::LeagueAnnouncement`).
+pub const LEAGUE_NEXT: &str = "paddock/league/next";
 pub fn model(name: &str) -> String {
     format!("{ROOT}/models/{name}")
 }

@@ -1,6 +1,12 @@
 //! Zenoh sessions as every Paddock process opens them: peer mode, explicit
 //! endpoints, no multicast scouting, so one laptop needs no router and no
 //! configuration, and a wider network is one `--connect` away.
+//!
+//! A Zenoh config file (Zenoh's own JSON5: a league team's credentials, TLS,
+//! a router's address) is the base of every session of a process when
+//! `ZENOH_CONFIG` names one (`paddock --zenoh-config FILE` sets it). Then
+//! Paddock's own flags go on top: the mode and endpoints only where a flag
+//! gives them, the transport and retry settings always.
 
 use anyhow::Result;
 use zenoh::Wait;
@@ -8,6 +14,25 @@ use zenoh::Wait;
 /// Where `paddock trainer` listens when given no endpoint, and where
 /// recording agents look for it when given none: one laptop needs no flags.
 pub const DEFAULT_TRAINER: &str = "tcp/127.0.0.1:7447";
+
+/// The environment variable naming the Zenoh config file every session of
+/// the process starts from (Zenoh's own name for it).
+pub const CONFIG_ENV: &str = "ZENOH_CONFIG";
+
+/// The Zenoh config file in effect (`ZENOH_CONFIG`), if any.
+pub fn config_file() -> Option<std::path::PathBuf> {
+    std::env::var_os(CONFIG_ENV)
+        .filter(|v| !v.is_empty())
+        .map(Into::into)
+}
+
+/// Reads a Zenoh config file; an error names the file and what Zenoh said.
+pub fn load_config(path: &std::path::Path) -> Result<zenoh::Config> {
+    if !path.is_file() {
+        anyhow::bail!("{}: no such Zenoh config file", path.display());
+    }
+    zenoh::Config::from_file(path).map_err(|e| anyhow::anyhow!("{}: {e}", path.display()))
+}
 
 /// The role of a session in the Zenoh network.
 #[derive(
@@ -34,7 +59,8 @@ pub enum Mode {
 pub struct Endpoints {
     pub listen: Vec<String>,
     pub connect: Vec<String>,
-    pub mode: Mode,
+    /// None: peer, or the config file's mode.
+    pub mode: Option<Mode>,
     /// A session for large messages (sample batches, weights): Zenoh's
     /// low-latency transport cannot fragment a message larger than one
     /// batch (64 KiB), so bulk sessions use the default transport.
@@ -54,7 +80,7 @@ impl Endpoints {
         Self::new(Vec::new(), connect)
     }
     pub fn with_mode(mut self, mode: Mode) -> Self {
-        self.mode = mode;
+        self.mode = Some(mode);
         self
     }
     /// Zenoh's default transport, for messages larger than 64 KiB.
@@ -64,24 +90,42 @@ impl Endpoints {
     }
 }
 
+/// The session's config: `ZENOH_CONFIG`'s file (if set) with `e` on top.
 pub fn config(e: &Endpoints) -> Result<zenoh::Config> {
-    let mut c = zenoh::Config::default();
+    match config_file() {
+        Some(path) => config_on(load_config(&path)?, e, true),
+        None => config_on(zenoh::Config::default(), e, false),
+    }
+}
+
+/// `e` on top of `base`; `from_file`: only what `e` gives replaces the
+/// file's mode, endpoints and scouting.
+pub fn config_on(mut c: zenoh::Config, e: &Endpoints, from_file: bool) -> Result<zenoh::Config> {
     let set = |c: &mut zenoh::Config, k: &str, v: String| {
         c.insert_json5(k, &v)
             .map_err(|err| anyhow::anyhow!("zenoh config {k}: {err}"))
     };
-    set(&mut c, "mode", format!("{:?}", e.mode.to_string()))?;
-    set(&mut c, "scouting/multicast/enabled", "false".into())?;
-    set(
-        &mut c,
-        "listen/endpoints",
-        serde_json::to_string(&e.listen)?,
-    )?;
-    set(
-        &mut c,
-        "connect/endpoints",
-        serde_json::to_string(&e.connect)?,
-    )?;
+    if !from_file || e.mode.is_some() {
+        let mode = e.mode.unwrap_or_default();
+        set(&mut c, "mode", format!("{:?}", mode.to_string()))?;
+    }
+    if !from_file {
+        set(&mut c, "scouting/multicast/enabled", "false".into())?;
+    }
+    if !from_file || !e.listen.is_empty() {
+        set(
+            &mut c,
+            "listen/endpoints",
+            serde_json::to_string(&e.listen)?,
+        )?;
+    }
+    if !from_file || !e.connect.is_empty() {
+        set(
+            &mut c,
+            "connect/endpoints",
+            serde_json::to_string(&e.connect)?,
+        )?;
+    }
     // Zenoh's low-latency unicast transport (no TX queue, no QoS lanes) cuts
     // the lockstep round trip by about a quarter (bench loop: 200 -> 150 us
     // p50). Peers with the default transport still connect to it.

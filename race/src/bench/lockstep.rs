@@ -30,6 +30,16 @@ pub struct LoopOptions {
     pub log: bool,
     /// What else watches the race.
     pub beside: Option<Beside>,
+    /// Through a league router instead of the arena's own port: the arena's
+    /// Zenoh config file and each agent's (`--credentials`).
+    pub network: Option<Network>,
+}
+
+/// The Zenoh config files of a loop through a router.
+#[derive(Debug, Clone)]
+pub struct Network {
+    pub arena: PathBuf,
+    pub agents: Vec<PathBuf>,
 }
 
 /// A third party watching the race.
@@ -248,11 +258,14 @@ pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
         None => None,
     };
     let mut children = Children::new();
-    for c in &cfg.cars {
+    for (i, c) in cfg.cars.iter().enumerate() {
         let mut cmd = Command::new(&o.exe);
         crate::local::die_with_parent(&mut cmd);
         cmd.args(["agent", "ftg", "--race", &cfg.name, "--car", &c.name]);
-        cmd.args(["--connect", &endpoint]);
+        match &o.network {
+            Some(n) => cmd.arg("--credentials").arg(&n.agents[i]),
+            None => cmd.args(["--connect", &endpoint]),
+        };
         if let Some(ep) = record {
             cmd.args(["--record", "--host", "bench", "--join", ep]);
         }
@@ -262,8 +275,16 @@ pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
         );
     }
     let out = super::scratch("loop");
+    let listen = match &o.network {
+        Some(n) => {
+            // Read by the arena's session (this process's only one).
+            std::env::set_var(wire::session::CONFIG_ENV, &n.arena);
+            Vec::new()
+        }
+        None => vec![endpoint],
+    };
     let opts = ArenaOptions {
-        endpoints: Endpoints::new(vec![endpoint], vec![]),
+        endpoints: Endpoints::new(listen, vec![]),
         out: out.clone(),
         progress: false,
         stop: Default::default(),
@@ -271,6 +292,9 @@ pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
         startup_check: None,
     };
     let results = arena::run(&prepared, &opts);
+    if o.network.is_some() {
+        std::env::remove_var(wire::session::CONFIG_ENV);
+    }
     // Agents stop at the race's end event and print their stats.
     let mut policy: Vec<f64> = children
         .collect_stats(Duration::from_secs(25))

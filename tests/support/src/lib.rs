@@ -9,6 +9,8 @@
 //!   drop, one-at-a-time sections for tests that race processes on 2 cores,
 //!   a child with a time limit, the `paddock` binary.
 
+pub mod netns;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output};
 use std::time::{Duration, Instant};

@@ -1,0 +1,69 @@
+//! `paddock serve LEAGUE.toml`: a league server for teams on other hosts
+//! (`tournament::league`).
+
+use crate::common::{exe, run_dir};
+use anyhow::Result;
+use clap::Args;
+use std::path::PathBuf;
+use tournament::league::{ServeOptions, TlsFiles};
+use tournament::runner::RunOptions;
+use tournament::TournamentConfig;
+
+#[derive(Args)]
+pub struct ServeArgs {
+    /// The league: a tournament config whose entrants may be
+    /// `agent = "remote"` with `team = "NAME"`.
+    league: PathBuf,
+    /// Where remote teams connect (repeatable), e.g. tls/0.0.0.0:7447.
+    #[arg(long, default_value = "tls/0.0.0.0:7447")]
+    listen: Vec<String>,
+    /// The teams folder (`paddock teams add --dir`).
+    #[arg(long, default_value = "teams")]
+    teams: PathBuf,
+    /// The router's TLS certificate (PEM), for tls/ listeners.
+    #[arg(long)]
+    tls_cert: Option<PathBuf>,
+    /// Its private key (PEM).
+    #[arg(long)]
+    tls_key: Option<PathBuf>,
+    /// Mutual TLS: clients must show a certificate this CA (PEM) signed.
+    #[arg(long)]
+    tls_client_ca: Option<PathBuf>,
+    /// The league's report folder (default runs/<timestamp>-league).
+    #[arg(long)]
+    out: Option<PathBuf>,
+    #[arg(long)]
+    quiet: bool,
+}
+
+pub fn serve(a: ServeArgs) -> Result<()> {
+    let c = TournamentConfig::load(&a.league)?;
+    let tls = match (a.tls_cert, a.tls_key) {
+        (Some(cert), Some(key)) => Some(TlsFiles {
+            cert,
+            key,
+            client_ca: a.tls_client_ca,
+        }),
+        (None, None) => None,
+        _ => return Err(bounds::Invalid::config("--tls-cert and --tls-key go together").into()),
+    };
+    let out = a.out.unwrap_or_else(|| run_dir("-league"));
+    let o = ServeOptions {
+        league: a.league.clone(),
+        teams: a.teams,
+        listen: a.listen,
+        tls,
+        run: RunOptions {
+            exe: exe()?,
+            out: out.clone(),
+            jobs: 1,
+            quiet: a.quiet,
+            before_race: None,
+        },
+    };
+    let text = std::fs::read_to_string(&a.league)?;
+    let summary = tournament::league::serve(&c, &text, &o)?;
+    tournament::report::print_standings(&summary);
+    println!("report: {}", out.join("index.html").display());
+    Ok(())
+}

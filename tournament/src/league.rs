@@ -1,0 +1,415 @@
+//! `paddock serve`: a league for teams on other hosts.
+//!
+//! 1. The server's files, in `<out>/server/`: `credentials.txt` (the teams'
+//!    and the server's own user, Zenoh's usrpwd dictionary, 0600),
+//!    `router.json5` (the router's whole Zenoh config: listeners, TLS, the
+//!    dictionary, and the `access_control` of [`crate::access`]), and
+//!    `local.json5` (the client config of the server's own processes).
+//! 2. A Zenoh router in this process, from `router.json5`: the only entry
+//!    point for remote processes (they connect in client mode, scouting
+//!    off, so no link goes around it), plus a loopback listener for the
+//!    server's own processes.
+//! 3. The league's races one after another as a tournament's (same
+//!    schedule, results, logs, report), every process of a race started
+//!    with `ZENOH_CONFIG=local.json5`, so that arena and built-in agents
+//!    meet remote agents at the router. A remote entrant is an external car
+//!    named after its team.
+//! 4. Before each race, and while it runs, [`LeagueAnnouncement`] on
+//!    `paddock/league/next` twice a second: race, track, laps, the grid
+//!    and the start deadline. A team's agent that does not join within the
+//!    race's start timeout leaves its car a DNF ("never joined"), and the
+//!    league goes on. At the end, `done` for a few seconds.
+
+use crate::access::{access_control, Role, SERVER_USER};
+use crate::config::{EntrantAgent, TournamentConfig};
+use crate::runner::RunOptions;
+use crate::teams::{self, ClientConfig, Credentials};
+use crate::Summary;
+use anyhow::{Context, Result};
+use bounds::Invalid;
+use serde_json::{json, Value};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::{Arc, Mutex};
+use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use wire::json::{AnnouncedCar, LeagueAnnouncement};
+use zenoh::Wait;
+
+/// The router's TLS files (`--tls-cert`, `--tls-key`, `--tls-client-ca`).
+#[derive(Debug, Clone)]
+pub struct TlsFiles {
+    pub cert: PathBuf,
+    pub key: PathBuf,
+    /// With it, mutual TLS: a client must show a certificate this CA signed.
+    pub client_ca: Option<PathBuf>,
+}
+
+pub struct ServeOptions {
+    /// The league file, for error messages.
+    pub league: PathBuf,
+    /// The teams folder (`paddock teams add --dir`).
+    pub teams: PathBuf,
+    /// Endpoints remote teams reach (e.g. `tls/0.0.0.0:7447`).
+    pub listen: Vec<String>,
+    pub tls: Option<TlsFiles>,
+    /// The races: `exe`, `out`, `quiet` (jobs is 1: a team's one process
+    /// drives its races one after another).
+    pub run: RunOptions,
+}
+
+/// What `paddock serve` checks before anything starts: every remote
+/// entrant's team exists and may race, the TLS files are there, every
+/// listener is an endpoint (a `tls/` one needs the certificate).
+pub fn check(
+    c: &TournamentConfig,
+    o: &ServeOptions,
+) -> Result<BTreeMap<String, Vec<Role>>, Invalid> {
+    let roster = teams::roster(&o.teams).map_err(|e| Invalid::config(format!("{e:#}")))?;
+    let in_league = |m: String| Invalid::config(m).in_file(&o.league);
+    for (i, e) in c.entrants.iter().enumerate() {
+        if e.agent != EntrantAgent::Remote {
+            continue;
+        }
+        let team = e.team.as_deref().unwrap_or_default();
+        match roster.get(team) {
+            None => {
+                return Err(in_league(format!(
+                "entrants[{i}].team = {team:?}: no such team in {} (paddock teams add {team} ...)",
+                Credentials::path(&o.teams).display()
+            )))
+            }
+            Some(roles) if !roles.contains(&Role::Racer) => {
+                return Err(in_league(format!(
+                    "entrants[{i}].team = {team:?}: the team has no racer role"
+                )))
+            }
+            _ => {}
+        }
+    }
+    if let Some(t) = &o.tls {
+        for (flag, p) in [("--tls-cert", Some(&t.cert)), ("--tls-key", Some(&t.key))]
+            .into_iter()
+            .chain([("--tls-client-ca", t.client_ca.as_ref())])
+        {
+            if let Some(p) = p {
+                if !p.is_file() {
+                    return Err(Invalid::config(format!(
+                        "{flag} {}: no such file",
+                        p.display()
+                    )));
+                }
+            }
+        }
+    }
+    if o.listen.is_empty() {
+        return Err(Invalid::config(
+            "paddock serve needs --listen EP (e.g. tls/0.0.0.0:7447)",
+        ));
+    }
+    for l in &o.listen {
+        let ok = l
+            .split_once('/')
+            .is_some_and(|(p, a)| matches!(p, "tcp" | "tls" | "quic") && a.contains(':'));
+        if !ok {
+            return Err(Invalid::config(format!(
+                "--listen {l:?}: expected tls/HOST:PORT (or tcp/)"
+            )));
+        }
+        if !l.starts_with("tcp/") && o.tls.is_none() {
+            return Err(Invalid::config(format!(
+                "--listen {l}: needs --tls-cert and --tls-key"
+            )));
+        }
+    }
+    Ok(roster)
+}
+
+/// The router's Zenoh config.
+pub fn router_config(
+    roster: &BTreeMap<String, Vec<Role>>,
+    listen: &[String],
+    dictionary: &Path,
+    tls: Option<&TlsFiles>,
+) -> Value {
+    let mut link = json!({});
+    if let Some(t) = tls {
+        link = json!({"tls": {
+            "listen_certificate": t.cert,
+            "listen_private_key": t.key,
+            "enable_mtls": t.client_ca.is_some(),
+        }});
+        if let Some(ca) = &t.client_ca {
+            link["tls"]["root_ca_certificate"] = json!(ca);
+        }
+    }
+    json!({
+        "mode": "router",
+        "listen": {"endpoints": listen},
+        "connect": {"endpoints": []},
+        "scouting": {"multicast": {"enabled": false}, "gossip": {"enabled": false}},
+        "transport": {
+            "auth": {"usrpwd": {"dictionary_file": dictionary}},
+            "link": link,
+        },
+        "access_control": access_control(roster),
+    })
+}
+
+/// The server's files and its router, open.
+pub struct Server {
+    pub dir: PathBuf,
+    /// The client config of the server's own processes.
+    pub local: PathBuf,
+    pub router: zenoh::Session,
+}
+
+/// Writes the server's files into `dir` and opens the router.
+pub fn open(roster: &BTreeMap<String, Vec<Role>>, o: &ServeOptions, dir: &Path) -> Result<Server> {
+    std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
+    let dir = dir.canonicalize()?;
+    let mut creds = Credentials::load(&o.teams)?;
+    let password = teams::new_password();
+    creds.users.insert(SERVER_USER.into(), password.clone());
+    creds.save(&dir)?;
+    let internal = wire::session::loopback_endpoint()?;
+    let mut listen = o.listen.clone();
+    listen.push(internal.clone());
+    let cfg = router_config(roster, &listen, &Credentials::path(&dir), o.tls.as_ref());
+    let router_file = dir.join("router.json5");
+    teams::write_private(&router_file, &serde_json::to_vec_pretty(&cfg)?)?;
+    let local = dir.join("local.json5");
+    ClientConfig::new(&internal, SERVER_USER, &password, None).save(&local)?;
+    let zc = wire::session::load_config(&router_file)?;
+    let router = zenoh::open(zc)
+        .wait()
+        .map_err(|e| anyhow::anyhow!("opening the league router ({listen:?}): {e}"))?;
+    Ok(Server { dir, local, router })
+}
+
+fn unix_now() -> f64 {
+    SystemTime::now()
+        .duration_since(UNIX_EPOCH)
+        .map(|d| d.as_secs_f64())
+        .unwrap_or(0.0)
+}
+
+/// Puts the current announcement on `paddock/league/next` every 500 ms
+/// until dropped.
+struct Announcer {
+    now: Arc<Mutex<LeagueAnnouncement>>,
+    stop: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Announcer {
+    fn start(session: &zenoh::Session, first: LeagueAnnouncement) -> Result<Self> {
+        let publisher = session
+            .declare_publisher(wire::keys::LEAGUE_NEXT)
+            .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
+            .wait()
+            .map_err(wire::session::zerr)?;
+        let now = Arc::new(Mutex::new(first));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (n, s) = (now.clone(), stop.clone());
+        let thread = std::thread::spawn(move || {
+            while !s.load(Ordering::Relaxed) {
+                let json = {
+                    let a = n.lock().unwrap_or_else(|e| e.into_inner());
+                    serde_json::to_vec(&*a).unwrap_or_default()
+                };
+                if let Err(e) = publisher.put(json).wait() {
+                    tracing::warn!("announcing: {e}");
+                }
+                std::thread::sleep(Duration::from_millis(500));
+            }
+        });
+        Ok(Self {
+            now,
+            stop,
+            thread: Some(thread),
+        })
+    }
+
+    fn set(&self, a: LeagueAnnouncement) {
+        *self.now.lock().unwrap_or_else(|e| e.into_inner()) = a;
+    }
+}
+
+impl Drop for Announcer {
+    fn drop(&mut self) {
+        self.stop.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            let _ = t.join();
+        }
+    }
+}
+
+/// Runs the league: the router, the announcements, the races, the report.
+pub fn serve(c: &TournamentConfig, config_text: &str, o: &ServeOptions) -> Result<Summary> {
+    let roster = check(c, o)?;
+    let server = open(&roster, o, &o.run.out.join("server"))?;
+    let teams_of: BTreeMap<String, String> = c
+        .entrants
+        .iter()
+        .filter(|e| e.agent == EntrantAgent::Remote)
+        .filter_map(|e| Some((e.car(), e.team.clone()?)))
+        .collect();
+    let base = LeagueAnnouncement {
+        league: c.name.clone(),
+        races: crate::schedule::schedule(c).len(),
+        ..Default::default()
+    };
+    let announcer = Arc::new(Announcer::start(&server.router, base.clone())?);
+    let a = announcer.clone();
+    let timeout = c.start_timeout_s;
+    let before: crate::runner::BeforeRace = Arc::new(move |i, s, rc| {
+        a.set(LeagueAnnouncement {
+            race: rc.name.clone(),
+            index: i + 1,
+            track: s.track.clone(),
+            laps: s.laps,
+            mode: rc.mode.to_string(),
+            cars: rc
+                .cars
+                .iter()
+                .map(|car| AnnouncedCar {
+                    car: car.name.clone(),
+                    team: teams_of.get(&car.name).cloned(),
+                })
+                .collect(),
+            start_timeout_s: timeout,
+            // The arena is up within a few seconds, then waits this long.
+            start_deadline_unix_s: unix_now() + 5.0 + timeout,
+            ..base.clone()
+        })
+    });
+    // Every process of the races joins through the router as the server.
+    std::env::set_var(wire::session::CONFIG_ENV, &server.local);
+    let run = RunOptions {
+        jobs: 1,
+        before_race: Some(before),
+        ..o.run.clone()
+    };
+    let summary = crate::run_tournament(c, config_text, &run);
+    std::env::remove_var(wire::session::CONFIG_ENV);
+    announcer.set(LeagueAnnouncement {
+        league: c.name.clone(),
+        done: true,
+        ..Default::default()
+    });
+    // Long enough for every follower to see the end.
+    std::thread::sleep(Duration::from_secs(3));
+    drop(announcer);
+    drop(server);
+    summary
+}
+
+/// `paddock bench loop --secure`: the lockstep loop as a league runs it
+/// (each agent a team connecting over TLS with its password, the arena as
+/// the server, both through the router and its access control, on
+/// loopback) beside the plain loop (agents straight to the arena's port),
+/// in interleaved rounds.
+#[derive(Debug, Clone, serde::Serialize)]
+pub struct SecureLoopBench {
+    pub plain: Vec<race::bench::lockstep::LoopBench>,
+    pub secure: Vec<race::bench::lockstep::LoopBench>,
+    /// Medians over the rounds of secure / plain.
+    pub round_trip_p50_ratio: f64,
+    pub round_trip_p99_ratio: f64,
+    pub ticks_per_second_ratio: f64,
+    /// The secure loop's median round trip p99 (µs).
+    pub secure_round_trip_us_p99: f64,
+}
+
+/// A CA and a certificate for 127.0.0.1 signed by it, as PEM files in
+/// `dir`: (ca, cert, key).
+fn loopback_certificates(dir: &Path) -> Result<(PathBuf, PathBuf, PathBuf)> {
+    let ca_key = rcgen::KeyPair::generate()?;
+    let mut ca = rcgen::CertificateParams::new(Vec::<String>::new())?;
+    ca.is_ca = rcgen::IsCa::Ca(rcgen::BasicConstraints::Unconstrained);
+    ca.distinguished_name
+        .push(rcgen::DnType::CommonName, "paddock bench CA");
+    let ca = rcgen::CertifiedIssuer::self_signed(ca, ca_key)?;
+    let key = rcgen::KeyPair::generate()?;
+    let cert =
+        rcgen::CertificateParams::new(vec!["127.0.0.1".to_string()])?.signed_by(&key, &ca)?;
+    let paths = (
+        dir.join("ca.pem"),
+        dir.join("server.pem"),
+        dir.join("server.key"),
+    );
+    std::fs::write(&paths.0, ca.pem())?;
+    std::fs::write(&paths.1, cert.pem())?;
+    teams::write_private(&paths.2, key.serialize_pem().as_bytes())?;
+    Ok(paths)
+}
+
+pub fn bench_secure_loop(
+    o: &race::bench::lockstep::LoopOptions,
+    rounds: usize,
+) -> Result<SecureLoopBench> {
+    let dir = std::env::temp_dir().join(format!("paddock-bench-secure-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir)?;
+    let (ca, cert, key) = loopback_certificates(&dir)?;
+    let server = format!("tls/127.0.0.1:{}", wire::session::free_port()?);
+    let teams_dir = dir.join("teams");
+    let mut agents = Vec::new();
+    for i in 1..=o.agents {
+        agents.push(teams::add(
+            &teams_dir,
+            &teams::NewTeam {
+                name: &format!("car{i}"),
+                server: &server,
+                ca: Some(&ca),
+                roles: &[],
+            },
+        )?);
+    }
+    let so = ServeOptions {
+        league: dir.join("bench"),
+        teams: teams_dir.clone(),
+        listen: vec![server],
+        tls: Some(TlsFiles {
+            cert,
+            key,
+            client_ca: None,
+        }),
+        run: RunOptions {
+            exe: o.exe.clone(),
+            out: dir.clone(),
+            jobs: 1,
+            quiet: true,
+            before_race: None,
+        },
+    };
+    let roster = teams::roster(&teams_dir)?;
+    let srv = open(&roster, &so, &dir.join("server"))?;
+    let secure_o = race::bench::lockstep::LoopOptions {
+        network: Some(race::bench::lockstep::Network {
+            arena: srv.local.clone(),
+            agents,
+        }),
+        ..o.clone()
+    };
+    let (mut plain, mut secure) = (Vec::new(), Vec::new());
+    for _ in 0..rounds.max(1) {
+        plain.push(race::bench::lockstep::run(o, None)?);
+        secure.push(race::bench::lockstep::run(&secure_o, None)?);
+    }
+    drop(srv);
+    let _ = std::fs::remove_dir_all(&dir);
+    let median = |f: &dyn Fn(usize) -> f64| {
+        let mut v: Vec<f64> = (0..plain.len()).map(f).collect();
+        wire::stats::percentile(&mut v, 0.5)
+    };
+    Ok(SecureLoopBench {
+        round_trip_p50_ratio: median(&|i| secure[i].round_trip_us_p50 / plain[i].round_trip_us_p50),
+        round_trip_p99_ratio: median(&|i| secure[i].round_trip_us_p99 / plain[i].round_trip_us_p99),
+        ticks_per_second_ratio: median(&|i| secure[i].ticks_per_second / plain[i].ticks_per_second),
+        secure_round_trip_us_p99: median(&|i| secure[i].round_trip_us_p99),
+        plain,
+        secure,
+    })
+}
