@@ -175,7 +175,14 @@ pub fn open(roster: &BTreeMap<String, Vec<Role>>, o: &ServeOptions, dir: &Path) 
     let internal = wire::session::loopback_endpoint()?;
     let mut listen = o.listen.clone();
     listen.push(internal.clone());
-    let cfg = router_config(roster, &listen, &Credentials::path(&dir), o.tls.as_ref());
+    // Absolute paths: router.json5 reads the same from any folder.
+    let abs = |p: &PathBuf| p.canonicalize().unwrap_or_else(|_| p.clone());
+    let tls = o.tls.as_ref().map(|t| TlsFiles {
+        cert: abs(&t.cert),
+        key: abs(&t.key),
+        client_ca: t.client_ca.as_ref().map(abs),
+    });
+    let cfg = router_config(roster, &listen, &Credentials::path(&dir), tls.as_ref());
     let router_file = dir.join("router.json5");
     teams::write_private(&router_file, &serde_json::to_vec_pretty(&cfg)?)?;
     let local = dir.join("local.json5");
