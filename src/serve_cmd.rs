@@ -59,6 +59,7 @@ pub fn serve(a: ServeArgs) -> Result<()> {
             jobs: 1,
             quiet: a.quiet,
             before_race: None,
+            zenoh_config: None,
         },
     };
     let text = std::fs::read_to_string(&a.league)?;

@@ -30,6 +30,7 @@ pub fn tournament(a: TournamentArgs) -> Result<()> {
         jobs: a.jobs.unwrap_or_else(cores),
         quiet: a.quiet,
         before_race: None,
+        zenoh_config: None,
     };
     let text = std::fs::read_to_string(&a.config)?;
     let summary = tournament::run_tournament(&c, &text, &o)?;

@@ -539,6 +539,16 @@ fn serve_refuses_bad_leagues_teams_and_certificates_in_one_line_starting_nothing
             ],
             "needs --tls-cert",
         ),
+        (
+            vec![
+                p("good.toml"),
+                "--teams".into(),
+                teams.clone(),
+                "--listen".into(),
+                "nowhere".into(),
+            ],
+            "--listen \"nowhere\": expected tls/HOST:PORT",
+        ),
     ] {
         let mut cmd = std::process::Command::new(testkit::paddock());
         cmd.arg("serve").args(&args).args(["--out", &out]);

@@ -240,8 +240,7 @@ pub fn check_drive(bytes: &[u8], mode: Mode, stamp: Time) -> Result<(Drive, Time
     if !d.drive().is_finite() {
         return Err("non-finite steering or speed".to_string());
     }
-    let ns = |t: Time| i128::from(t.sec) * 1_000_000_000 + i128::from(t.nanosec);
-    if mode == Mode::Realtime && ns(d.header.stamp) > ns(stamp) {
+    if mode == Mode::Realtime && d.header.stamp.as_nanos() > stamp.as_nanos() {
         return Err(format!(
             "stamp {}.{:09} is after this tick's {}.{:09}",
             d.header.stamp.sec, d.header.stamp.nanosec, stamp.sec, stamp.nanosec
@@ -312,9 +311,7 @@ pub fn collect_commands(
                 }
                 answered[i] = true;
                 links[i].commands += 1;
-                let age_ns = (i128::from(stamp.sec) - i128::from(answers.sec)) * 1_000_000_000
-                    + i128::from(stamp.nanosec)
-                    - i128::from(answers.nanosec);
+                let age_ns = stamp.as_nanos().saturating_sub(answers.as_nanos());
                 links[i].ages_ms.push(age_ns as f64 / 1e6);
                 if let Some(t) = sent[i] {
                     round_trips.push(t.elapsed().as_secs_f64() * 1e6);

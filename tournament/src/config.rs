@@ -413,5 +413,14 @@ mod tests {
         assert!(e.contains("starts.\"t\".start[1] (y) = 5000"), "{e}");
         let e = bad(&with("[log]\nscan_hz = 0"));
         assert!(e.contains("log.scan_hz = 0"), "{e}");
+        // Every race's deadline and mode, and a remote entrant's team.
+        let e = bad(&cfg("120\ndeadline_ms = 0"));
+        assert!(e.contains("deadline_ms = 0"), "{e}");
+        let remote = |team: &str| {
+            format!("tracks = [\"t\"]\n[time_trial]\n[[entrants]]\nname = \"a\"\nagent = \"remote\"\n{team}")
+        };
+        assert!(bad(&remote("")).contains("needs team"));
+        assert!(bad(&remote("team = \"a b\"")).contains("not a name"));
+        assert!(toml::from_str::<TournamentConfig>(&cfg("120\nmode = \"sometimes\"")).is_err());
     }
 }

@@ -11,7 +11,7 @@
 //!    server's own processes.
 //! 3. The league's races one after another as a tournament's (same
 //!    schedule, results, logs, report), every process of a race started
-//!    with `ZENOH_CONFIG=local.json5`, so that arena and built-in agents
+//!    with `--zenoh-config local.json5`, so that arena and built-in agents
 //!    meet remote agents at the router. A remote entrant is an external car
 //!    named after its team.
 //! 4. Before each race, and while it runs, [`LeagueAnnouncement`] on
@@ -108,14 +108,7 @@ pub fn check(
         ));
     }
     for l in &o.listen {
-        let ok = l
-            .split_once('/')
-            .is_some_and(|(p, a)| matches!(p, "tcp" | "tls" | "quic") && a.contains(':'));
-        if !ok {
-            return Err(Invalid::config(format!(
-                "--listen {l:?}: expected tls/HOST:PORT (or tcp/)"
-            )));
-        }
+        teams::check_endpoint("--listen", l)?;
         if !l.starts_with("tcp/") && o.tls.is_none() {
             return Err(Invalid::config(format!(
                 "--listen {l}: needs --tls-cert and --tls-key"
@@ -292,14 +285,13 @@ pub fn serve(c: &TournamentConfig, config_text: &str, o: &ServeOptions) -> Resul
         })
     });
     // Every process of the races joins through the router as the server.
-    std::env::set_var(wire::session::CONFIG_ENV, &server.local);
     let run = RunOptions {
         jobs: 1,
         before_race: Some(before),
+        zenoh_config: Some(server.local.clone()),
         ..o.run.clone()
     };
     let summary = crate::run_tournament(c, config_text, &run);
-    std::env::remove_var(wire::session::CONFIG_ENV);
     announcer.set(LeagueAnnouncement {
         league: c.name.clone(),
         done: true,
@@ -389,6 +381,7 @@ pub fn bench_secure_loop(
             jobs: 1,
             quiet: true,
             before_race: None,
+            zenoh_config: None,
         },
     };
     let roster = teams::roster(&teams_dir)?;

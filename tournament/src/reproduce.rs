@@ -260,6 +260,7 @@ fn race_all(o: &ReproduceOptions, plan: &Plan, say: &dyn Fn(&str)) -> Result<Sum
         jobs: o.jobs,
         quiet: o.quiet,
         before_race: None,
+        zenoh_config: None,
     };
     let (mut races, mut rows) = run_races(&cfg, &run);
     let h2h = TournamentConfig {

@@ -31,6 +31,9 @@ pub struct RunOptions {
     pub quiet: bool,
     /// A league server's announcement of each race.
     pub before_race: Option<BeforeRace>,
+    /// The Zenoh config file every race process (and its agents) starts
+    /// from (`--zenoh-config`): a league server's, whose router they meet at.
+    pub zenoh_config: Option<PathBuf>,
 }
 
 /// One entrant's row of one race.
@@ -208,7 +211,11 @@ pub fn run_race(
     let port = wire::session::free_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let log = std::fs::File::create(dir.join("race.log"))?;
-    let mut race = race::local::die_with_parent(&mut Command::new(&o.exe))
+    let mut cmd = Command::new(&o.exe);
+    if let Some(f) = &o.zenoh_config {
+        cmd.arg("--zenoh-config").arg(f);
+    }
+    let mut race = race::local::die_with_parent(&mut cmd)
         .arg("race")
         .arg(&cfg_path)
         .args(["--quiet", "--port", &port.to_string(), "--out"])

@@ -228,9 +228,15 @@ pub struct NewTeam<'a> {
 
 /// Checks `--server`: `tcp/HOST:PORT` or `tls/HOST:PORT` (`quic/` too).
 fn check_server(server: &str) -> Result<(), Invalid> {
+    check_endpoint("--server", server)
+}
+
+/// Checks an endpoint flag's value: `tcp/HOST:PORT`, `tls/HOST:PORT` or
+/// `quic/HOST:PORT`.
+pub(crate) fn check_endpoint(flag: &str, server: &str) -> Result<(), Invalid> {
     let bad = || {
         Invalid::config(format!(
-            "--server {server:?}: expected tls/HOST:PORT (or tcp/, quic/)"
+            "{flag} {server:?}: expected tls/HOST:PORT (or tcp/, quic/)"
         ))
     };
     let (proto, addr) = server.split_once('/').ok_or_else(bad)?;

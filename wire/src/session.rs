@@ -61,6 +61,8 @@ pub struct Endpoints {
     pub connect: Vec<String>,
     /// None: peer, or the config file's mode.
     pub mode: Option<Mode>,
+    /// The Zenoh config file to start from (None: `ZENOH_CONFIG`'s, if set).
+    pub config_file: Option<std::path::PathBuf>,
     /// A session for large messages (sample batches, weights): Zenoh's
     /// low-latency transport cannot fragment a message larger than one
     /// batch (64 KiB), so bulk sessions use the default transport.
@@ -83,6 +85,11 @@ impl Endpoints {
         self.mode = Some(mode);
         self
     }
+    /// Starts from this Zenoh config file instead of `ZENOH_CONFIG`'s.
+    pub fn with_config_file(mut self, path: std::path::PathBuf) -> Self {
+        self.config_file = Some(path);
+        self
+    }
     /// Zenoh's default transport, for messages larger than 64 KiB.
     pub fn for_bulk(mut self) -> Self {
         self.bulk = true;
@@ -90,9 +97,10 @@ impl Endpoints {
     }
 }
 
-/// The session's config: `ZENOH_CONFIG`'s file (if set) with `e` on top.
+/// The session's config: `e`'s config file, else `ZENOH_CONFIG`'s (if set),
+/// with `e` on top.
 pub fn config(e: &Endpoints) -> Result<zenoh::Config> {
-    match config_file() {
+    match e.config_file.clone().or_else(config_file) {
         Some(path) => config_on(load_config(&path)?, e, true),
         None => config_on(zenoh::Config::default(), e, false),
     }

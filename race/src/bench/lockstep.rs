@@ -275,16 +275,12 @@ pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
         );
     }
     let out = super::scratch("loop");
-    let listen = match &o.network {
-        Some(n) => {
-            // Read by the arena's session (this process's only one).
-            std::env::set_var(wire::session::CONFIG_ENV, &n.arena);
-            Vec::new()
-        }
-        None => vec![endpoint],
+    let endpoints = match &o.network {
+        Some(n) => Endpoints::default().with_config_file(n.arena.clone()),
+        None => Endpoints::new(vec![endpoint], vec![]),
     };
     let opts = ArenaOptions {
-        endpoints: Endpoints::new(listen, vec![]),
+        endpoints,
         out: out.clone(),
         progress: false,
         stop: Default::default(),
@@ -292,9 +288,6 @@ pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
         startup_check: None,
     };
     let results = arena::run(&prepared, &opts);
-    if o.network.is_some() {
-        std::env::remove_var(wire::session::CONFIG_ENV);
-    }
     // Agents stop at the race's end event and print their stats.
     let mut policy: Vec<f64> = children
         .collect_stats(Duration::from_secs(25))
