@@ -20,13 +20,14 @@ fn tail(p: &Path) -> String {
     s.lines().rev().take(12).collect::<Vec<_>>().join("\n")
 }
 
-/// A CA and a server certificate for the hub's two addresses.
+/// A CA and a server certificate for the hub's two addresses (and
+/// loopback, where a host reaches it through a delaying proxy).
 fn certificates(dir: &Path) -> bool {
     let sh = format!(
         "set -e; cd {d}; \
          openssl req -x509 -newkey rsa:2048 -nodes -keyout ca.key -out ca.pem -days 2 -subj /CN=paddock-test-ca; \
          openssl req -newkey rsa:2048 -nodes -keyout server.key -out server.csr -subj /CN=league; \
-         printf 'subjectAltName=IP:10.77.1.1,IP:10.77.2.1\\n' > san.ext; \
+         printf 'subjectAltName=IP:10.77.1.1,IP:10.77.2.1,IP:127.0.0.1\\n' > san.ext; \
          openssl x509 -req -in server.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out server.pem -days 2 -extfile san.ext",
         d = dir.display()
     );
@@ -366,5 +367,298 @@ agent = "ftg"
             tail(&dir.join(format!("{name}.err")))
         );
         assert_eq!(r["received"], 0, "{name}: {r}");
+    }
+}
+
+/// What one league of [`latency_league`] left: each car's results, the
+/// race's timing, and what the flooder (if any) sent.
+struct LatencyRun {
+    cars: Vec<Value>,
+    timing: Value,
+    flood: Value,
+    /// The last lines of the agents' stderr, for failure messages.
+    logs: String,
+}
+
+/// A one-race league of red (A) and blue (B), both Rust FTG agents, each
+/// reaching the hub through a proxy in its own host that delays every chunk
+/// `delay_ms` (± 20 %) each way; `flood`: blue also floods its own drive at
+/// 20 kHz for 10 s.
+fn latency_league(
+    hosts: &mut Hosts,
+    dir: &Path,
+    link: &str,
+    mode: &str,
+    delay_ms: u64,
+    flood: bool,
+    time_limit: f64,
+) -> LatencyRun {
+    let name = format!("{link}{mode}{delay_ms}{}", if flood { "flood" } else { "" });
+    let d = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let port = testkit::free_port();
+    for (host, team, hub) in [(0, "red", "10.77.1.1:7447"), (1, "blue", "10.77.2.1:7447")] {
+        let delay = Duration::from_millis(delay_ms);
+        match link {
+            "quic" => hosts.udp_delay_proxy(host, port, hub, delay, 0.2),
+            _ => hosts.delay_proxy(host, port, hub, delay, 0.2),
+        }
+        let mut c = read_json(&dir.join(format!("teams/{team}.json5")));
+        c["connect"]["endpoints"] = serde_json::json!([format!("{link}/127.0.0.1:{port}")]);
+        std::fs::write(dir.join(format!("{team}-{name}.json5")), c.to_string()).unwrap();
+    }
+    let league = dir.join(format!("{name}.toml"));
+    std::fs::write(
+        &league,
+        format!(
+            r#"name = "{name}"
+tracks = ["paddock_ring"]
+start_timeout_s = 40
+time_limit = {time_limit}
+mode = "{mode}"
+[head_to_head]
+laps = 1
+format = "field"
+rounds = 1
+[[entrants]]
+name = "Red"
+agent = "remote"
+team = "red"
+[[entrants]]
+name = "Blue"
+agent = "remote"
+team = "blue"
+"#
+        ),
+    )
+    .unwrap();
+    let out = dir.join(format!("out-{name}"));
+    let serve = hosts.spawn(
+        2,
+        &[
+            "serve",
+            league.to_str().unwrap(),
+            "--listen",
+            "tls/0.0.0.0:7447",
+            "--listen",
+            "quic/0.0.0.0:7447",
+            "--tls-cert",
+            &d("server.pem"),
+            "--tls-key",
+            &d("server.key"),
+            "--teams",
+            &d("teams"),
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+        ],
+        &dir.join(format!("serve-{name}.log")),
+    );
+    let mut agents = Vec::new();
+    for (host, team) in [(0, "red"), (1, "blue")] {
+        agents.push(hosts.spawn(
+            host,
+            &[
+                "agent",
+                "ftg",
+                "--team",
+                team,
+                "--credentials",
+                &d(&format!("{team}-{name}.json5")),
+                "--follow-league",
+            ],
+            &dir.join(format!("{team}-{name}.log")),
+        ));
+    }
+    let flooder = flood.then(|| {
+        let peer = testkit::root().join("tests/python/league_peer.py");
+        hosts.spawn_program(
+            1,
+            "python3",
+            &[
+                peer.to_str().unwrap(),
+                "flood",
+                "--credentials",
+                &d(&format!("blue-{name}.json5")),
+                "--team",
+                "blue",
+                "--rate",
+                "20000",
+                "--seconds",
+                "10",
+                "--out",
+                &d(&format!("flood-{name}.json")),
+            ],
+            &dir.join(format!("flood-{name}.log")),
+        )
+    });
+    assert!(
+        hosts.wait(serve, Duration::from_secs(240)),
+        "{name}: the league did not end: {}",
+        tail(&dir.join(format!("serve-{name}.err")))
+    );
+    let logs = || {
+        ["red", "blue", "flood", "serve"]
+            .iter()
+            .map(|w| format!("{w}: {}", tail(&dir.join(format!("{w}-{name}.err")))))
+            .collect::<Vec<_>>()
+            .join("\n")
+    };
+    for k in agents.into_iter().chain(flooder) {
+        assert!(
+            hosts.wait(k, Duration::from_secs(60)),
+            "{name}: a team did not end\n{}",
+            logs()
+        );
+    }
+    let race = std::fs::read_dir(out.join("races"))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let r = read_json(&race.join("results.json"));
+    assert!(
+        r["cars"].is_array(),
+        "{name}: {}",
+        tail(&dir.join(format!("serve-{name}.err")))
+    );
+    LatencyRun {
+        cars: r["cars"].as_array().unwrap().clone(),
+        timing: r["timing"].clone(),
+        flood: read_json(&dir.join(format!("flood-{name}.json"))),
+        logs: format!("{}\narena: {}", logs(), tail(&race.join("race.log"))),
+    }
+}
+
+/// Hosts, certificates and the two teams, for the latency cases.
+fn latency_setup(tag: &str) -> Option<(Hosts, testkit::TempDir)> {
+    testkit::python(&["zenoh"])?;
+    let hosts = Hosts::new(tag).or_else(|| {
+        testkit::missing("`ip netns add` is not permitted here (needs root and CAP_SYS_ADMIN)")
+    })?;
+    let tmp = testkit::tmpdir("latency");
+    if !certificates(tmp.path()) {
+        return testkit::missing(
+            "openssl cannot make the test's certificates (apt install openssl)",
+        );
+    }
+    let teams = tmp.path().join("teams");
+    let ca = tmp.path().join("ca.pem");
+    for (team, server) in [
+        ("red", "tls/10.77.1.1:7447"),
+        ("blue", "tls/10.77.2.1:7447"),
+    ] {
+        paddock_ok(&[
+            "teams",
+            "add",
+            team,
+            "--server",
+            server,
+            "--ca",
+            ca.to_str().unwrap(),
+            "--dir",
+            teams.to_str().unwrap(),
+        ]);
+    }
+    Some((hosts, tmp))
+}
+
+fn car<'a>(run: &'a LatencyRun, name: &str) -> &'a Value {
+    run.cars.iter().find(|c| c["car"] == name).unwrap()
+}
+
+#[test]
+fn across_delayed_links_lockstep_at_5_ms_and_realtime_at_25_ms_finish_and_a_flood_is_refused() {
+    let _serial = testkit::serial();
+    let Some((mut hosts, tmp)) = latency_setup("T") else {
+        return;
+    };
+    let dir = tmp.path();
+    // Lockstep, 5 ms (± 20 %) each way: every tick waits for both teams'
+    // commands across their links, and none misses its deadline.
+    let lock = latency_league(&mut hosts, dir, "tls", "lockstep", 5, false, 120.0);
+    for c in &lock.cars {
+        assert!(c["finished"] == true && c["missed_deadlines"] == 0, "{c}");
+        assert_eq!(c["commands"], c["scans"], "{c}");
+    }
+    // Real time at 100 Hz, 25 ms each way, blue flooding its own drive at
+    // 20 kHz for 10 s: both finish, the race keeps its rate, the flood is
+    // counted as rejected, and each command's age shows the round trip.
+    let rt = latency_league(&mut hosts, dir, "quic", "realtime", 25, true, 120.0);
+    let tps = rt.timing["ticks_per_second"].as_f64().unwrap();
+    assert!(tps >= 90.0, "ticks/s {tps} under the flood: {}", rt.timing);
+    let sent = rt.flood["sent"].as_u64().unwrap_or(0);
+    assert!(
+        sent > 50_000,
+        "the flood: {}\n{:?}\n{}",
+        rt.flood,
+        rt.cars,
+        rt.logs
+    );
+    let (red, blue) = (car(&rt, "red"), car(&rt, "blue"));
+    for c in [red, blue] {
+        assert!(c["finished"] == true, "{c}\n{}", rt.logs);
+        let age = &c["command_age_ms"];
+        // Out and back, 25 ms each way (-20 %), plus the agent's compute.
+        assert!(age["p50"].as_f64().unwrap() >= 40.0, "{c}");
+    }
+    assert!(
+        blue["rejected_commands"].as_u64().unwrap() > sent / 2,
+        "{blue}\n{}",
+        rt.flood
+    );
+    // Every one of red's answers reached the arena and nothing else did on
+    // its key: each scan's answer was taken or, when the jitter landed two
+    // answers in one tick, superseded (counted as rejected). A few may be
+    // in flight at the end.
+    let (scans, taken, rejected) = (
+        red["scans"].as_u64().unwrap(),
+        red["commands"].as_u64().unwrap(),
+        red["rejected_commands"].as_u64().unwrap(),
+    );
+    assert!(
+        taken + rejected <= scans && taken + rejected + 10 >= scans && taken * 4 >= scans * 3,
+        "{red}"
+    );
+}
+
+/// The latency table of docs/teams.md (a measurement, not a check: run
+/// with `cargo test --test league -- --ignored --nocapture`): 10 s of sim
+/// time per case, both teams behind delaying proxies.
+#[test]
+#[ignore]
+fn latency_table() {
+    let _serial = testkit::serial();
+    let Some((mut hosts, tmp)) = latency_setup("M") else {
+        return;
+    };
+    println!("| link | mode | delay each way | ticks/s | missed deadlines | command age p50 / p99 / max (ms) |");
+    println!("|---|---|---|---|---|---|");
+    for (link, mode) in [
+        ("tls", "lockstep"),
+        ("quic", "lockstep"),
+        ("quic", "realtime"),
+    ] {
+        for delay in [0, 5, 25] {
+            let r = latency_league(&mut hosts, tmp.path(), link, mode, delay, false, 10.0);
+            let missed: u64 = r
+                .cars
+                .iter()
+                .map(|c| c["missed_deadlines"].as_u64().unwrap_or(0))
+                .sum();
+            let age = |k: &str| {
+                r.cars
+                    .iter()
+                    .map(|c| c["command_age_ms"][k].as_f64().unwrap_or(f64::NAN))
+                    .fold(f64::NAN, f64::max)
+            };
+            println!(
+                "| {link} | {mode} | {delay} ms ± 20 % | {:.0} | {missed} | {:.0} / {:.0} / {:.0} |",
+                r.timing["ticks_per_second"].as_f64().unwrap_or(f64::NAN),
+                age("p50"),
+                age("p99"),
+                age("max")
+            );
+        }
     }
 }

@@ -5,6 +5,7 @@
     league_peer.py watch --credentials watch.json5 --seconds 60 --out watch.json
     league_peer.py intrude --config bad.json5 --seconds 5 --out intrude.json
     league_peer.py record --credentials rec.json5 --team rec --seconds 10 --out record.json
+    league_peer.py flood --credentials blue.json5 --team blue --rate 20000 --seconds 10 --out flood.json
 
 attack: with blue's credentials, for the first race blue is in: answer each of
 blue's scans with a full-steer 8 m/s command on red's drive key (the stamp
@@ -17,6 +18,8 @@ subscriber on paddock/** counts what reaches blue. Writes what it saw.
 watch: a subscriber on paddock/** (a spectator's or the server's own
 credentials) counting samples by kind and any that carry ATTACK, and what a
 query on paddock/models/** answers.
+
+flood: the team's own drive at --rate Hz (stamped in the future: refused).
 
 record: a recorder team's puts on its own sample stream and on another host's.
 
@@ -117,6 +120,34 @@ def attack(a):
     s.close()
 
 
+def flood(a):
+    """Floods the team's own drive key at --rate Hz for --seconds: valid CDR
+    commands stamped an hour after the team's latest scan, which a real-time
+    arena refuses (and counts)."""
+    s = zenoh.open(zenoh.Config.from_file(a.credentials))
+    race = first_race(s, a.team, 60)
+    latest = [None]
+
+    def on_scan(sample):
+        latest[0] = stamp_of(bytes(sample.payload.to_bytes()))
+    s.declare_subscriber(f"paddock/{race}/{a.team}/scan", on_scan)
+    pub = s.declare_publisher(f"paddock/{race}/{a.team}/drive")
+    while latest[0] is None:
+        time.sleep(0.01)
+    start = time.time()
+    n = 0
+    while time.time() - start < a.seconds:
+        sec, nanosec = latest[0]
+        pub.put(drive(sec + 3600, nanosec, a.team, 0.0, 1.0))
+        n += 1
+        ahead = n / a.rate - (time.time() - start)
+        if ahead > 0.001:
+            time.sleep(ahead)
+    took = time.time() - start
+    json.dump({"race": race, "sent": n, "seconds": took, "rate_hz": n / took}, open(a.out, "w"))
+    s.close()
+
+
 def record(a):
     """A recorder team's puts: on its own stream, and on another host's."""
     s = zenoh.open(zenoh.Config.from_file(a.credentials))
@@ -170,7 +201,8 @@ def intrude(a):
 
 def main():
     ap = argparse.ArgumentParser()
-    ap.add_argument("what", choices=["attack", "watch", "intrude", "record"])
+    ap.add_argument("what", choices=["attack", "watch", "intrude", "record", "flood"])
+    ap.add_argument("--rate", type=float, default=20000)
     ap.add_argument("--credentials")
     ap.add_argument("--config")
     ap.add_argument("--team", default="blue")
@@ -178,7 +210,7 @@ def main():
     ap.add_argument("--seconds", type=float, default=20)
     ap.add_argument("--out", required=True)
     a = ap.parse_args()
-    {"attack": attack, "watch": watch, "intrude": intrude, "record": record}[a.what](a)
+    {"attack": attack, "watch": watch, "intrude": intrude, "record": record, "flood": flood}[a.what](a)
 
 
 if __name__ == "__main__":

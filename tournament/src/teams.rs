@@ -261,7 +261,7 @@ pub fn add(dir: &Path, team: &NewTeam) -> Result<PathBuf> {
         .into());
     }
     check_server(team.server)?;
-    if team.server.starts_with("tls/") && team.ca.is_none() {
+    if (team.server.starts_with("tls/") || team.server.starts_with("quic/")) && team.ca.is_none() {
         return Err(Invalid::config(format!(
             "--server {}: a TLS server needs --ca CA.pem (the certificate that signed the router's)",
             team.server

@@ -11,6 +11,8 @@
 
 pub mod netns;
 
+pub use tempfile::TempDir;
+
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output};
 use std::time::{Duration, Instant};

@@ -142,3 +142,162 @@ impl Drop for Hosts {
         }
     }
 }
+
+impl Hosts {
+    /// A delaying TCP proxy inside host `i` (this kernel has no `netem`):
+    /// listens on 127.0.0.1:`port` there and forwards each connection to
+    /// `target`, every chunk held `delay` (± `jitter`, a fraction, uniform)
+    /// in each direction, in order. Its threads live as long as the test.
+    pub fn delay_proxy(&self, i: usize, port: u16, target: &str, delay: Duration, jitter: f64) {
+        use std::os::fd::AsRawFd;
+        let ns = format!("/var/run/netns/{}", self.names[i]);
+        let target = target.to_string();
+        let (ready, up) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            // A network namespace is a thread's: this thread (and the threads
+            // it starts) make their sockets inside host i.
+            let f = std::fs::File::open(&ns).expect("netns");
+            // SAFETY: setns on this thread with a namespace file descriptor.
+            let r = unsafe { libc::setns(f.as_raw_fd(), libc::CLONE_NEWNET) };
+            assert_eq!(r, 0, "setns {ns}");
+            let l = std::net::TcpListener::bind(("127.0.0.1", port)).expect("proxy bind");
+            ready.send(()).unwrap();
+            let mut seed = 0x9e37_79b9_7f4a_7c15u64 ^ u64::from(port);
+            for c in l.incoming() {
+                let Ok(down) = c else { continue };
+                let Ok(upstream) = std::net::TcpStream::connect(&target) else {
+                    continue;
+                };
+                let _ = (down.set_nodelay(true), upstream.set_nodelay(true));
+                for (from, to) in [
+                    (down.try_clone().unwrap(), upstream.try_clone().unwrap()),
+                    (upstream, down),
+                ] {
+                    seed = seed.wrapping_mul(6364136223846793005).wrapping_add(1);
+                    pump(from, to, delay, jitter, seed);
+                }
+            }
+        });
+        up.recv().expect("the proxy did not start");
+    }
+}
+
+/// When each chunk (or datagram) read now is due at the far end: `delay`
+/// ± `jitter` (uniform), never before the one read before it.
+struct Delay {
+    delay: Duration,
+    jitter: f64,
+    seed: u64,
+    last: Instant,
+}
+
+impl Delay {
+    fn new(delay: Duration, jitter: f64, seed: u64) -> Self {
+        Self {
+            delay,
+            jitter,
+            seed: seed | 1,
+            last: Instant::now(),
+        }
+    }
+    fn due(&mut self) -> Instant {
+        // xorshift64: a uniform factor in [1 - jitter, 1 + jitter].
+        self.seed ^= self.seed << 13;
+        self.seed ^= self.seed >> 7;
+        self.seed ^= self.seed << 17;
+        let u = (self.seed >> 11) as f64 / (1u64 << 53) as f64;
+        let d = self.delay.mul_f64(1.0 + self.jitter * (2.0 * u - 1.0));
+        self.last = (Instant::now() + d).max(self.last);
+        self.last
+    }
+}
+
+/// A thread that hands each `(due, bytes)` to `send` at its time, in order.
+fn deliver(
+    mut send: impl FnMut(&[u8]) -> bool + Send + 'static,
+) -> std::sync::mpsc::Sender<(Instant, Vec<u8>)> {
+    let (tx, rx) = std::sync::mpsc::channel::<(Instant, Vec<u8>)>();
+    std::thread::spawn(move || {
+        for (due, bytes) in rx {
+            if let Some(wait) = due.checked_duration_since(Instant::now()) {
+                std::thread::sleep(wait);
+            }
+            if !send(&bytes) {
+                break;
+            }
+        }
+    });
+    tx
+}
+
+/// Forwards `from` to `to`, each chunk `delay` (± `jitter`) after it was read.
+fn pump(
+    mut from: std::net::TcpStream,
+    mut to: std::net::TcpStream,
+    delay: Duration,
+    jitter: f64,
+    seed: u64,
+) {
+    use std::io::{Read, Write};
+    let closer = to.try_clone().unwrap();
+    let tx = deliver(move |b| to.write_all(b).is_ok());
+    std::thread::spawn(move || {
+        let mut d = Delay::new(delay, jitter, seed);
+        let mut buf = vec![0u8; 1 << 16];
+        while let Ok(n) = from.read(&mut buf) {
+            if n == 0 || tx.send((d.due(), buf[..n].to_vec())).is_err() {
+                break;
+            }
+        }
+        drop(tx);
+        // The far end sees the close once what was read has gone out.
+        std::thread::sleep(delay.mul_f64(1.0 + jitter));
+        let _ = closer.shutdown(std::net::Shutdown::Write);
+    });
+}
+
+impl Hosts {
+    /// The same as [`Hosts::delay_proxy`] for UDP (a QUIC link): datagrams
+    /// to 127.0.0.1:`port` in host `i` go to `target` and the replies back,
+    /// each `delay` (± `jitter`) late, in order, one upstream socket per
+    /// client address.
+    pub fn udp_delay_proxy(&self, i: usize, port: u16, target: &str, delay: Duration, jitter: f64) {
+        use std::net::UdpSocket;
+        use std::os::fd::AsRawFd;
+        let ns = format!("/var/run/netns/{}", self.names[i]);
+        let target = target.to_string();
+        let (ready, up) = std::sync::mpsc::channel();
+        std::thread::spawn(move || {
+            let f = std::fs::File::open(&ns).expect("netns");
+            // SAFETY: setns on this thread with a namespace file descriptor.
+            let r = unsafe { libc::setns(f.as_raw_fd(), libc::CLONE_NEWNET) };
+            assert_eq!(r, 0, "setns {ns}");
+            let down = std::sync::Arc::new(UdpSocket::bind(("127.0.0.1", port)).expect("udp bind"));
+            ready.send(()).unwrap();
+            let mut clients = std::collections::HashMap::new();
+            let mut d = Delay::new(delay, jitter, u64::from(port));
+            let mut buf = vec![0u8; 1 << 16];
+            while let Ok((n, from)) = down.recv_from(&mut buf) {
+                let tx = clients.entry(from).or_insert_with(|| {
+                    let upstream = UdpSocket::bind("0.0.0.0:0").expect("udp");
+                    upstream.connect(&target).expect("udp connect");
+                    let (reader, writer) = (upstream.try_clone().unwrap(), upstream);
+                    let back = down.clone();
+                    let reply = deliver(move |b| back.send_to(b, from).is_ok());
+                    std::thread::spawn(move || {
+                        let mut d = Delay::new(delay, jitter, from.port().into());
+                        let mut buf = vec![0u8; 1 << 16];
+                        while let Ok(n) = reader.recv(&mut buf) {
+                            if reply.send((d.due(), buf[..n].to_vec())).is_err() {
+                                break;
+                            }
+                        }
+                    });
+                    deliver(move |b| writer.send(b).is_ok())
+                });
+                let _ = tx.send((d.due(), buf[..n].to_vec()));
+            }
+        });
+        up.recv().expect("the proxy did not start");
+    }
+}
