@@ -390,10 +390,10 @@ fn latency_league(
     link: &str,
     mode: &str,
     delay_ms: u64,
-    flood: bool,
+    peer: Option<&str>,
     time_limit: f64,
 ) -> LatencyRun {
-    let name = format!("{link}{mode}{delay_ms}{}", if flood { "flood" } else { "" });
+    let name = format!("{link}{mode}{delay_ms}{}", peer.unwrap_or(""));
     let d = |f: &str| dir.join(f).to_str().unwrap().to_string();
     let port = testkit::free_port();
     for (host, team, hub) in [(0, "red", "10.77.1.1:7447"), (1, "blue", "10.77.2.1:7447")] {
@@ -469,27 +469,19 @@ team = "blue"
             &dir.join(format!("{team}-{name}.log")),
         ));
     }
-    let flooder = flood.then(|| {
-        let peer = testkit::root().join("tests/python/league_peer.py");
-        hosts.spawn_program(
-            1,
-            "python3",
-            &[
-                peer.to_str().unwrap(),
-                "flood",
-                "--credentials",
-                &d(&format!("blue-{name}.json5")),
-                "--team",
-                "blue",
-                "--rate",
-                "20000",
-                "--seconds",
-                "10",
-                "--out",
-                &d(&format!("flood-{name}.json")),
-            ],
-            &dir.join(format!("flood-{name}.log")),
-        )
+    // Blue's hostile side: `flood` (its own drive at 20 kHz for 10 s) or
+    // `attack` (red's keys and the public ones, see league_peer.py).
+    let flooder = peer.map(|what| {
+        let script = testkit::root().join("tests/python/league_peer.py");
+        let creds = d(&format!("blue-{name}.json5"));
+        let out = d(&format!("{what}-{name}.json"));
+        let mut args = vec![script.to_str().unwrap().to_string(), what.to_string()];
+        args.extend(
+            ["--credentials", &creds, "--team", "blue", "--victim", "red"].map(String::from),
+        );
+        args.extend(["--rate", "20000", "--seconds", "10", "--out", &out].map(String::from));
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        hosts.spawn_program(1, "python3", &args, &dir.join(format!("{what}-{name}.log")))
     });
     assert!(
         hosts.wait(serve, Duration::from_secs(240)),
@@ -497,7 +489,7 @@ team = "blue"
         tail(&dir.join(format!("serve-{name}.err")))
     );
     let logs = || {
-        ["red", "blue", "flood", "serve"]
+        ["red", "blue", peer.unwrap_or("none"), "serve"]
             .iter()
             .map(|w| format!("{w}: {}", tail(&dir.join(format!("{w}-{name}.err")))))
             .collect::<Vec<_>>()
@@ -525,7 +517,7 @@ team = "blue"
     LatencyRun {
         cars: r["cars"].as_array().unwrap().clone(),
         timing: r["timing"].clone(),
-        flood: read_json(&dir.join(format!("flood-{name}.json"))),
+        flood: read_json(&dir.join(format!("{}-{name}.json", peer.unwrap_or("none")))),
         logs: format!("{}\narena: {}", logs(), tail(&race.join("race.log"))),
     }
 }
@@ -576,7 +568,7 @@ fn across_delayed_links_lockstep_at_5_ms_and_realtime_at_25_ms_finish_and_a_floo
     let dir = tmp.path();
     // Lockstep, 5 ms (± 20 %) each way: every tick waits for both teams'
     // commands across their links, and none misses its deadline.
-    let lock = latency_league(&mut hosts, dir, "tls", "lockstep", 5, false, 120.0);
+    let lock = latency_league(&mut hosts, dir, "tls", "lockstep", 5, None, 120.0);
     for c in &lock.cars {
         assert!(c["finished"] == true && c["missed_deadlines"] == 0, "{c}");
         assert_eq!(c["commands"], c["scans"], "{c}");
@@ -584,7 +576,15 @@ fn across_delayed_links_lockstep_at_5_ms_and_realtime_at_25_ms_finish_and_a_floo
     // Real time at 100 Hz, 25 ms each way, blue flooding its own drive at
     // 20 kHz for 10 s: both finish, the race keeps its rate, the flood is
     // counted as rejected, and each command's age shows the round trip.
-    let rt = latency_league(&mut hosts, dir, "quic", "realtime", 25, true, 120.0);
+    let rt = latency_league(
+        &mut hosts,
+        dir,
+        "quic",
+        "realtime",
+        25,
+        Some("flood"),
+        120.0,
+    );
     let tps = rt.timing["ticks_per_second"].as_f64().unwrap();
     assert!(tps >= 90.0, "ticks/s {tps} under the flood: {}", rt.timing);
     let sent = rt.flood["sent"].as_u64().unwrap_or(0);
@@ -640,7 +640,7 @@ fn latency_table() {
         ("quic", "realtime"),
     ] {
         for delay in [0, 5, 25] {
-            let r = latency_league(&mut hosts, tmp.path(), link, mode, delay, false, 10.0);
+            let r = latency_league(&mut hosts, tmp.path(), link, mode, delay, None, 10.0);
             let missed: u64 = r
                 .cars
                 .iter()
@@ -660,5 +660,45 @@ fn latency_table() {
                 age("max")
             );
         }
+    }
+}
+
+#[test]
+fn red_drives_the_same_line_with_and_without_blues_attack() {
+    let _serial = testkit::serial();
+    let Some((mut hosts, tmp)) = latency_setup("S") else {
+        return;
+    };
+    // The same lockstep league twice (deterministic: seeded noise, FTG on
+    // both sides), once with blue attacking red's keys throughout.
+    let plain = latency_league(&mut hosts, tmp.path(), "tls", "lockstep", 0, None, 120.0);
+    let attacked = latency_league(
+        &mut hosts,
+        tmp.path(),
+        "tls",
+        "lockstep",
+        0,
+        Some("attack"),
+        120.0,
+    );
+    assert!(
+        attacked.flood["sent"]["victim_drive"].as_u64().unwrap_or(0) > 1000,
+        "the attack did not run: {}\n{}",
+        attacked.flood,
+        attacked.logs
+    );
+    let (a, b) = (car(&plain, "red"), car(&attacked, "red"));
+    assert!(a["finished"] == true, "{a}");
+    for k in [
+        "lap_times",
+        "progress_m",
+        "mean_abs_steer_rate",
+        "abs_mean_steer_rate",
+        "collisions",
+        "scans",
+        "commands",
+        "rejected_commands",
+    ] {
+        assert_eq!(a[k], b[k], "red's {k} with and without the attack");
     }
 }
