@@ -41,6 +41,13 @@ pub struct AddArgs {
     /// follower (the trainer's weights).
     #[arg(long, value_parser = crate::common::choice::<tournament::access::Role>())]
     role: Vec<tournament::access::Role>,
+    /// Mutual TLS (a server run with --tls-client-ca): the team's
+    /// certificate (PEM, signed by that CA), inline in its file.
+    #[arg(long, requires = "key")]
+    cert: Option<PathBuf>,
+    /// The team certificate's private key (PEM).
+    #[arg(long, requires = "cert")]
+    key: Option<PathBuf>,
     #[command(flatten)]
     dir: DirArgs,
 }
@@ -62,6 +69,7 @@ pub fn teams(c: TeamsCommand) -> Result<()> {
                     server: &a.server,
                     ca: a.ca.as_deref(),
                     roles: &a.role,
+                    client: a.cert.as_deref().zip(a.key.as_deref()),
                 },
             )?;
             println!(

@@ -436,6 +436,18 @@ fn teams_are_added_listed_and_removed_with_private_files_zenoh_reads() {
             ],
             "nope.pem",
         ),
+        (
+            vec![
+                "add", "green", "--server", server, "--ca", ca, "--cert", ca, "--key", ca,
+            ],
+            "--key",
+        ),
+        (
+            vec![
+                "add", "green", "--server", "tcp/h:1", "--cert", ca, "--key", ca,
+            ],
+            "need --ca",
+        ),
         (vec!["remove", "green"], "green"),
     ] {
         let o = std::process::Command::new(testkit::paddock())

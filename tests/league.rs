@@ -602,8 +602,13 @@ fn across_delayed_links_lockstep_at_5_ms_and_realtime_at_25_ms_finish_and_a_floo
         // Out and back, 25 ms each way (-20 %), plus the agent's compute.
         assert!(age["p50"].as_f64().unwrap() >= 40.0, "{c}");
     }
+    // What of the flood reached the arena was refused and counted (Zenoh
+    // drops part of a flood on the way: puts are sent with drop congestion
+    // control; 33,841 and over 100,000 of 200,000 arrived in two runs), and
+    // no more than blue sent plus its own agent's superseded answers.
+    let rejected = blue["rejected_commands"].as_u64().unwrap();
     assert!(
-        blue["rejected_commands"].as_u64().unwrap() > sent / 2,
+        rejected > 10_000 && rejected <= sent + blue["scans"].as_u64().unwrap(),
         "{blue}\n{}",
         rt.flood
     );
@@ -700,5 +705,163 @@ fn red_drives_the_same_line_with_and_without_blues_attack() {
         "rejected_commands",
     ] {
         assert_eq!(a[k], b[k], "red's {k} with and without the attack");
+    }
+}
+
+#[test]
+fn with_mutual_tls_only_a_team_with_its_certificate_gets_in() {
+    let _serial = testkit::serial();
+    let Some(py) = testkit::python(&["zenoh"]) else {
+        return;
+    };
+    let tmp = testkit::tmpdir("mtls");
+    let dir = tmp.path();
+    // A CA, the server's certificate for loopback, and red's client one.
+    let sh = format!(
+        "set -e; cd {d}; \
+         openssl req -x509 -newkey rsa:2048 -nodes -keyout ca.key -out ca.pem -days 2 -subj /CN=paddock-test-ca; \
+         openssl req -newkey rsa:2048 -nodes -keyout server.key -out server.csr -subj /CN=league; \
+         printf 'subjectAltName=IP:127.0.0.1\\n' > san.ext; \
+         openssl x509 -req -in server.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out server.pem -days 2 -extfile san.ext; \
+         openssl req -newkey rsa:2048 -nodes -keyout red.key -out red.csr -subj /CN=red; \
+         printf 'extendedKeyUsage=clientAuth\\n' > client.ext; \
+         openssl x509 -req -in red.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out red.pem -days 2 -extfile client.ext",
+        d = dir.display()
+    );
+    if !Command::new("sh")
+        .args(["-c", &sh])
+        .output()
+        .is_ok_and(|o| o.status.success())
+    {
+        testkit::missing::<()>("openssl cannot make the test's certificates (apt install openssl)");
+        return;
+    }
+    let d = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let server = format!("tls/127.0.0.1:{}", testkit::free_port());
+    let teams = d("teams");
+    paddock_ok(&[
+        "teams",
+        "add",
+        "red",
+        "--server",
+        &server,
+        "--ca",
+        &d("ca.pem"),
+        "--cert",
+        &d("red.pem"),
+        "--key",
+        &d("red.key"),
+        "--dir",
+        &teams,
+    ]);
+    paddock_ok(&[
+        "teams",
+        "add",
+        "blue",
+        "--server",
+        &server,
+        "--ca",
+        &d("ca.pem"),
+        "--dir",
+        &teams,
+    ]);
+    // Red's own file without its certificate: the password alone is not enough.
+    let mut bare = read_json(&dir.join("teams/red.json5"));
+    assert!(bare["transport"]["link"]["tls"]["connect_certificate_base64"].is_string());
+    let tls = bare["transport"]["link"]["tls"].as_object_mut().unwrap();
+    tls.remove("connect_certificate_base64");
+    tls.remove("connect_private_key_base64");
+    std::fs::write(dir.join("bare.json5"), bare.to_string()).unwrap();
+    std::fs::write(
+        dir.join("league.toml"),
+        "name = \"mtls\"\ntracks = [\"paddock_ring\"]\nstart_timeout_s = 30\n[time_trial]\nlaps = 1\n\
+         [[entrants]]\nname = \"Red\"\nagent = \"remote\"\nteam = \"red\"\n",
+    )
+    .unwrap();
+    let out = dir.join("out");
+    let spawn = |args: &[&str], log: &str| {
+        Command::new(testkit::paddock())
+            .args(args)
+            .stdout(std::fs::File::create(dir.join(format!("{log}.out"))).unwrap())
+            .stderr(std::fs::File::create(dir.join(format!("{log}.err"))).unwrap())
+            .spawn()
+            .unwrap()
+    };
+    let serve = spawn(
+        &[
+            "serve",
+            &d("league.toml"),
+            "--listen",
+            &server,
+            "--tls-cert",
+            &d("server.pem"),
+            "--tls-key",
+            &d("server.key"),
+            "--tls-client-ca",
+            &d("ca.pem"),
+            "--teams",
+            &teams,
+            "--out",
+            out.to_str().unwrap(),
+            "--quiet",
+        ],
+        "serve",
+    );
+    let peer = testkit::root().join("tests/python/league_peer.py");
+    let intruders: Vec<_> = ["blue", "bare"]
+        .iter()
+        .map(|who| {
+            let config = if *who == "blue" {
+                d("teams/blue.json5")
+            } else {
+                d("bare.json5")
+            };
+            let child = Command::new(py)
+                .arg(&peer)
+                .args(["intrude", "--config", &config, "--seconds", "5", "--out"])
+                .arg(dir.join(format!("{who}.json")))
+                .stderr(std::fs::File::create(dir.join(format!("{who}.err"))).unwrap())
+                .spawn()
+                .unwrap();
+            (*who, child)
+        })
+        .collect();
+    let red = spawn(
+        &[
+            "agent",
+            "ftg",
+            "--team",
+            "red",
+            "--credentials",
+            &d("teams/red.json5"),
+            "--follow-league",
+        ],
+        "red",
+    );
+    let status = testkit::wait(serve, Duration::from_secs(180));
+    assert!(status.status.success(), "{}", tail(&dir.join("serve.err")));
+    testkit::wait(red, Duration::from_secs(30));
+    let race = std::fs::read_dir(out.join("races"))
+        .unwrap()
+        .next()
+        .unwrap()
+        .unwrap()
+        .path();
+    let r = read_json(&race.join("results.json"));
+    assert_eq!(
+        r["cars"][0]["finished"],
+        true,
+        "{r}\n{}",
+        tail(&dir.join("red.err"))
+    );
+    for (who, child) in intruders {
+        testkit::wait(child, Duration::from_secs(30));
+        let v = read_json(&dir.join(format!("{who}.json")));
+        assert!(
+            v["opened"] == false || v["received"] == 0,
+            "{who}: {v}\n{}",
+            tail(&dir.join(format!("{who}.err")))
+        );
+        assert_eq!(v["received"], 0, "{who}: {v}");
     }
 }

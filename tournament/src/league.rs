@@ -363,6 +363,7 @@ pub fn bench_secure_loop(
                 server: &server,
                 ca: Some(&ca),
                 roles: &[],
+                client: None,
             },
         )?);
     }

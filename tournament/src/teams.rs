@@ -174,6 +174,15 @@ pub struct Link {
 #[derive(Debug, Clone, Serialize)]
 pub struct Tls {
     pub root_ca_certificate_base64: String,
+    /// Mutual TLS: the team's own certificate and key (a server run with
+    /// `--tls-client-ca` wants them).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub connect_certificate_base64: Option<String>,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub connect_private_key_base64: Option<String>,
+    /// Zenoh presents the client certificate only with this set.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub enable_mtls: Option<bool>,
 }
 
 impl ClientConfig {
@@ -198,6 +207,9 @@ impl ClientConfig {
                 link: ca_base64.map(|c| Link {
                     tls: Tls {
                         root_ca_certificate_base64: c,
+                        connect_certificate_base64: None,
+                        connect_private_key_base64: None,
+                        enable_mtls: None,
                     },
                 }),
             },
@@ -224,6 +236,8 @@ pub struct NewTeam<'a> {
     pub ca: Option<&'a Path>,
     /// What it may do (none: racer).
     pub roles: &'a [Role],
+    /// Mutual TLS: the team's certificate and key (PEM), inline in its file.
+    pub client: Option<(&'a Path, &'a Path)>,
 }
 
 /// Checks `--server`: `tcp/HOST:PORT` or `tls/HOST:PORT` (`quic/` too).
@@ -268,19 +282,18 @@ pub fn add(dir: &Path, team: &NewTeam) -> Result<PathBuf> {
         ))
         .into());
     }
-    let ca = match team.ca {
-        Some(p) => {
-            let pem = std::fs::read(p)
-                .map_err(|e| Invalid::config(format!("--ca {}: cannot read: {e}", p.display())))?;
-            if !String::from_utf8_lossy(&pem).contains("-----BEGIN CERTIFICATE-----") {
-                return Err(Invalid::config(format!(
-                    "--ca {}: not a PEM certificate",
-                    p.display()
-                ))
-                .into());
-            }
-            Some(base64::engine::general_purpose::STANDARD.encode(pem))
+    let ca = team
+        .ca
+        .map(|p| pem_base64("--ca", p, "CERTIFICATE"))
+        .transpose()?;
+    let client = match team.client {
+        Some(_) if ca.is_none() => {
+            return Err(Invalid::config("--cert and --key need --ca (a TLS server)").into())
         }
+        Some((cert, key)) => Some((
+            pem_base64("--cert", cert, "CERTIFICATE")?,
+            pem_base64("--key", key, "PRIVATE KEY")?,
+        )),
         None => None,
     };
     std::fs::create_dir_all(dir).with_context(|| format!("{}: cannot create", dir.display()))?;
@@ -295,7 +308,12 @@ pub fn add(dir: &Path, team: &NewTeam) -> Result<PathBuf> {
         .into());
     }
     let password = new_password();
-    let config = ClientConfig::new(team.server, team.name, &password, ca);
+    let mut config = ClientConfig::new(team.server, team.name, &password, ca);
+    if let (Some((cert, key)), Some(link)) = (client, config.transport.link.as_mut()) {
+        link.tls.connect_certificate_base64 = Some(cert);
+        link.tls.connect_private_key_base64 = Some(key);
+        link.tls.enable_mtls = Some(true);
+    }
     let path = dir.join(format!("{}.json5", team.name));
     config.save(&path)?;
     creds.users.insert(team.name.to_string(), password);
@@ -311,6 +329,25 @@ pub fn add(dir: &Path, team: &NewTeam) -> Result<PathBuf> {
     }
     roles.save(dir)?;
     Ok(path)
+}
+
+/// A PEM file's bytes in base64 (Zenoh's `*_base64` keys), checked to hold
+/// a `what` block ("CERTIFICATE", "PRIVATE KEY": any `-----BEGIN ...what`).
+fn pem_base64(flag: &str, p: &Path, what: &str) -> Result<String, Invalid> {
+    let pem = std::fs::read(p)
+        .map_err(|e| Invalid::config(format!("{flag} {}: cannot read: {e}", p.display())))?;
+    let text = String::from_utf8_lossy(&pem);
+    let ok = text
+        .lines()
+        .any(|l| l.starts_with("-----BEGIN ") && l.contains(what));
+    if !ok {
+        return Err(Invalid::config(format!(
+            "{flag} {}: not a PEM {}",
+            p.display(),
+            what.to_lowercase()
+        )));
+    }
+    Ok(base64::engine::general_purpose::STANDARD.encode(pem))
 }
 
 /// Removes a team: its line and its client config.
