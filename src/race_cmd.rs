@@ -163,6 +163,7 @@ pub fn race(a: RaceArgs) -> Result<()> {
         host: a.host(),
         quiet: a.quiet,
         stop: stop_flag()?,
+        router: None,
     };
     let results = run_local(&cfg, &o)?;
     race::results::print_table(&results);
@@ -234,6 +235,7 @@ pub fn arena(a: ArenaArgs) -> Result<()> {
         stop: stop_flag()?,
         log: true,
         startup_check: None,
+        session: None,
     };
     let results = race::arena::run(&race::arena::Prepared::new(&cfg)?, &opts)?;
     race::results::print_table(&results);

@@ -282,37 +282,6 @@ agent = "ftg"
         );
     }
 
-    // Every car of both races finished, with no missed deadline; the
-    // arena took exactly one command per scan from red (nothing of blue's
-    // on red's key reached it) and rejected none.
-    let mut races = 0;
-    for e in std::fs::read_dir(out.join("races")).unwrap() {
-        let r = read_json(&e.unwrap().path().join("results.json"));
-        races += 1;
-        let cars = r["cars"].as_array().unwrap();
-        assert_eq!(cars.len(), 3, "{r}");
-        for c in cars {
-            assert!(
-                c["finished"] == true && c["missed_deadlines"] == 0,
-                "{c}\nblue: {}",
-                tail(&dir.join("blue.err"))
-            );
-            assert_eq!(c["commands"], c["scans"], "{c}");
-            assert_eq!(c["rejected_commands"], 0, "{c}");
-        }
-    }
-    assert_eq!(races, 2);
-    let report = std::fs::read_to_string(out.join("results.md")).unwrap();
-    for team in ["Red", "Blue", "House FTG"] {
-        assert!(report.contains(team), "{report}");
-    }
-    let red_out = std::fs::read_to_string(dir.join("red.out")).unwrap();
-    assert_eq!(
-        red_out.lines().count(),
-        2,
-        "red drove both races: {red_out}"
-    );
-
     // Blue's subscriber on paddock/** saw its own scans and odometry and the
     // public keys, not one of red's, and none of its own fakes came back.
     let a = read_json(&dir.join("attack.json"));
@@ -357,6 +326,45 @@ agent = "ftg"
         by_host.get("hostA").is_none() && by_host.get("blue").is_none(),
         "{s}"
     );
+    // Red never saw blue's fakes (it would have logged ignoring an end
+    // stamped 0 s); blue's own agent, the same identity as the attacker,
+    // should not either, and the line is shown if a car fails below.
+    let red_err = std::fs::read_to_string(dir.join("red.err")).unwrap_or_default();
+    assert!(
+        !red_err.contains("ATTACK"),
+        "red saw blue's fakes: {red_err}"
+    );
+    // Every car of both races finished, with no missed deadline; the
+    // arena took exactly one command per scan from red (nothing of blue's
+    // on red's key reached it) and rejected none.
+    let mut races = 0;
+    for e in std::fs::read_dir(out.join("races")).unwrap() {
+        let r = read_json(&e.unwrap().path().join("results.json"));
+        races += 1;
+        let cars = r["cars"].as_array().unwrap();
+        assert_eq!(cars.len(), 3, "{r}");
+        for c in cars {
+            assert!(
+                c["finished"] == true && c["missed_deadlines"] == 0,
+                "{c}\nblue: {}\nattack: {a}",
+                tail(&dir.join("blue.err"))
+            );
+            assert_eq!(c["commands"], c["scans"], "{c}");
+            assert_eq!(c["rejected_commands"], 0, "{c}");
+        }
+    }
+    assert_eq!(races, 2);
+    let report = std::fs::read_to_string(out.join("results.md")).unwrap();
+    for team in ["Red", "Blue", "House FTG"] {
+        assert!(report.contains(team), "{report}");
+    }
+    let red_out = std::fs::read_to_string(dir.join("red.out")).unwrap();
+    assert_eq!(
+        red_out.lines().count(),
+        2,
+        "red drove both races: {red_out}"
+    );
+
     // Outsiders: no session, or one that receives nothing.
     for (name, k) in intruders {
         assert!(hosts.wait(k, Duration::from_secs(30)), "{name}");
@@ -518,7 +526,12 @@ team = "blue"
         cars: r["cars"].as_array().unwrap().clone(),
         timing: r["timing"].clone(),
         flood: read_json(&dir.join(format!("{}-{name}.json", peer.unwrap_or("none")))),
-        logs: format!("{}\narena: {}", logs(), tail(&race.join("race.log"))),
+        // The arena runs in the server's process: its log is the server's.
+        logs: format!(
+            "{}\nserver: {}",
+            logs(),
+            tail(&dir.join(format!("serve-{name}.err")))
+        ),
     }
 }
 

@@ -85,6 +85,9 @@ struct AgentState {
     stats: AgentStats,
     times: Vec<f64>,
     last_input: Instant,
+    /// The stamp of the latest scan (sim s): an event stamped before it is
+    /// not this race's end (see [`race_ended`]).
+    last_stamp: f64,
     error: Option<String>,
 }
 
@@ -101,6 +104,7 @@ impl AgentState {
         );
         self.times.push(t0.elapsed().as_secs_f64() * 1e6);
         self.stats.ticks += 1;
+        self.last_stamp = self.last_stamp.max(scan.header.stamp.as_secs());
         AckermannDriveStamped::new(scan.header.stamp, frame, drive)
     }
 
@@ -156,6 +160,7 @@ pub fn run(
         stats: AgentStats::default(),
         times: Vec::new(),
         last_input: Instant::now(),
+        last_stamp: 0.0,
         error: None,
     }));
     let st = state.clone();
@@ -210,7 +215,8 @@ pub fn run(
             .recv_timeout(Duration::from_millis(50))
             .map_err(zerr)?
         {
-            if race_ended(&ev.payload().to_bytes(), car) {
+            let seen = state.lock().unwrap_or_else(|e| e.into_inner()).last_stamp;
+            if race_ended(&ev.payload().to_bytes(), car, seen) {
                 break;
             }
         }
@@ -235,13 +241,33 @@ pub fn run(
 }
 
 /// Whether an event says the race is over, or this car is out of it.
-fn race_ended(payload: &[u8], car: &str) -> bool {
-    match serde_json::from_slice::<RaceEvent>(payload) {
-        Ok(RaceEvent::End { .. }) => true,
-        Ok(e @ (RaceEvent::Finish { .. } | RaceEvent::Retire { .. })) => e.car() == Some(car),
-        _ => false,
+///
+/// The arena stamps its end, and a car's finish or retirement, at or after
+/// the last scan it sent that car; an event stamped more than a tick before
+/// the latest scan seen (`seen`, sim s) belongs to an earlier race of the
+/// same name, or is not the arena's, and is ignored (with a warning). The
+/// league's access control is what keeps others off the events key; this
+/// only keeps a stale or stray event from stopping a car.
+fn race_ended(payload: &[u8], car: &str, seen: f64) -> bool {
+    let ended = match serde_json::from_slice::<RaceEvent>(payload) {
+        Ok(e @ RaceEvent::End { .. }) => e,
+        Ok(e @ (RaceEvent::Finish { .. } | RaceEvent::Retire { .. })) if e.car() == Some(car) => e,
+        _ => return false,
+    };
+    let stale = ended.time() + STALE_S < seen;
+    if stale {
+        tracing::warn!(
+            "ignored an event stamped {:.2} s, before this car's latest scan ({seen:.2} s): {}",
+            ended.time(),
+            String::from_utf8_lossy(payload)
+        );
     }
+    !stale
 }
+
+/// How far before the latest scan an ending event may be stamped (sim s):
+/// a few ticks of slack.
+const STALE_S: f64 = 0.05;
 
 #[cfg(test)]
 mod tests {
@@ -249,17 +275,30 @@ mod tests {
 
     #[test]
     fn the_race_ends_for_a_car_on_end_or_its_own_finish() {
-        assert!(race_ended(
-            br#"{"event":"end","time":1.0,"reason":"x"}"#,
-            "a"
-        ));
+        let end = br#"{"event":"end","time":1.0,"reason":"x"}"#;
+        assert!(race_ended(end, "a", 0.0));
+        assert!(race_ended(end, "a", 1.0));
         let fin = br#"{"event":"finish","car":"a","position":1,"total_time":2.0,"time":2.0}"#;
-        assert!(race_ended(fin, "a"));
-        assert!(!race_ended(fin, "b"));
-        assert!(!race_ended(b"garbage", "a"));
+        assert!(race_ended(fin, "a", 2.0));
+        assert!(!race_ended(fin, "b", 2.0));
+        assert!(!race_ended(b"garbage", "a", 0.0));
         assert!(!race_ended(
             br#"{"event":"lap","car":"a","lap":1,"lap_time":1.0,"time":1.0}"#,
-            "a"
+            "a",
+            0.0
         ));
+    }
+
+    #[test]
+    fn an_end_stamped_before_the_latest_scan_is_ignored() {
+        // A stray end at 0.0 s when the car has seen scans up to 64 s.
+        let end = br#"{"event":"end","time":0.0,"reason":"stray"}"#;
+        assert!(!race_ended(end, "a", 64.06));
+        let retire = br#"{"event":"retire","car":"a","reason":"stray","time":10.0}"#;
+        assert!(!race_ended(retire, "a", 64.06));
+        // Within a few ticks: the arena's own (its last scan and the end
+        // can share a tick).
+        let end = br#"{"event":"end","time":64.03,"reason":"all cars done"}"#;
+        assert!(race_ended(end, "a", 64.06));
     }
 }

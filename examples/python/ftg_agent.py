@@ -94,6 +94,7 @@ def drive_race(session, race, car):
     done = threading.Event()
     ticks = [0]
     why = ["timeout"]
+    seen = [0.0]  # the latest scan's stamp (sim s)
 
     def on_scan(sample):
         try:
@@ -103,6 +104,7 @@ def drive_race(session, race, car):
         steer, speed = ftg(ranges)
         drive.put(encode_drive(sec, nanosec, car, steer, speed))
         ticks[0] += 1
+        seen[0] = max(seen[0], sec + nanosec * 1e-9)
 
     def on_event(sample):
         try:
@@ -110,8 +112,16 @@ def drive_race(session, race, car):
         except ValueError:
             return
         if ev.get("event") == "end" or (ev.get("event") in ("finish", "retire") and ev.get("car") == car):
+            # The arena stamps these at or after the car's last scan: one
+            # stamped earlier is from an earlier race of this name, or not the
+            # arena's (access control keeps others off this key).
+            t = ev.get("time")
+            if not isinstance(t, (int, float)) or t + 0.05 < seen[0]:
+                print(f"{car}: ignored an event stamped before the latest scan ({seen[0]:.2f} s): {ev}",
+                      file=sys.stderr)
+                return
             if not done.is_set():
-                why[0] = ev.get("event")
+                why[0] = ev.get("event") + (f" ({ev['reason']})" if ev.get("reason") else "")
             done.set()
 
     def on_arena(sample):

@@ -47,6 +47,9 @@ pub struct ArenaOptions {
     /// Asked while waiting for the agents: a reason to give up at once (an
     /// agent process that could not start).
     pub startup_check: Option<Arc<dyn Fn() -> Option<String> + Send + Sync>>,
+    /// A session to race on instead of opening one from `endpoints`: a
+    /// league router's own, so that each agent is one hop from the arena.
+    pub session: Option<zenoh::Session>,
 }
 
 /// Per-car bookkeeping of the process (the simulator keeps the rest).
@@ -506,7 +509,10 @@ pub fn run(p: &Prepared, opts: &ArenaOptions) -> Result<RaceResults> {
         RaceLog::off()
     };
     let mut sim = Sim::new(cfg, track, log)?;
-    let session = open(&opts.endpoints)?;
+    let session = match &opts.session {
+        Some(s) => s.clone(),
+        None => open(&opts.endpoints)?,
+    };
     let io = Io::declare(&session, &cfg.name, &sim.names)?;
     let map = serve_map(&session, &cfg.name, sim.track.clone())?;
     let alive = session
@@ -670,6 +676,7 @@ mod tests {
             stop: Arc::new(AtomicBool::new(false)),
             log: true,
             startup_check: None,
+            session: None,
         };
         let r = run(&Prepared::new(&cfg).unwrap(), &opts).unwrap();
         let stats = agent.join().unwrap().unwrap();

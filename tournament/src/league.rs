@@ -10,10 +10,12 @@
 //!    off, so no link goes around it), plus a loopback listener for the
 //!    server's own processes.
 //! 3. The league's races one after another as a tournament's (same
-//!    schedule, results, logs, report), every process of a race started
-//!    with `--zenoh-config local.json5`, so that arena and built-in agents
-//!    meet remote agents at the router. A remote entrant is an external car
-//!    named after its team.
+//!    schedule, results, logs, report). Each race's arena runs in this
+//!    process on the router's own session, so that a remote agent is one
+//!    hop (its link to the router) from the arena; the built-in agents are
+//!    processes that join the router with `local.json5`. A remote entrant
+//!    is an external car named after its team. The router's links are
+//!    Zenoh's low-latency transport where the other end asks for it too.
 //! 4. Before each race, and while it runs, [`LeagueAnnouncement`] on
 //!    `paddock/league/next` twice a second: race, track, laps, the grid
 //!    and the start deadline. A team's agent that does not join within the
@@ -141,7 +143,13 @@ pub fn router_config(
         "listen": {"endpoints": listen},
         "connect": {"endpoints": []},
         "scouting": {"multicast": {"enabled": false}, "gossip": {"enabled": false}},
+        // Low latency (no TX queue, no QoS lanes) on every link whose other
+        // end asks for it too (Zenoh negotiates it per link): agents do; a
+        // recorder's or trainer's bulk session does not, and keeps the
+        // default transport, which fragments its sample batches (a
+        // low-latency link carries nothing over one 64 KiB batch).
         "transport": {
+            "unicast": {"lowlatency": true, "qos": {"enabled": false}},
             "auth": {"usrpwd": {"dictionary_file": dictionary}},
             "link": link,
         },
@@ -289,6 +297,7 @@ pub fn serve(c: &TournamentConfig, config_text: &str, o: &ServeOptions) -> Resul
         jobs: 1,
         before_race: Some(before),
         zenoh_config: Some(server.local.clone()),
+        router: Some(server.router.clone()),
         ..o.run.clone()
     };
     let summary = crate::run_tournament(c, config_text, &run);
@@ -305,20 +314,28 @@ pub fn serve(c: &TournamentConfig, config_text: &str, o: &ServeOptions) -> Resul
 }
 
 /// `paddock bench loop --secure`: the lockstep loop as a league runs it
-/// (each agent a team connecting over TLS with its password, the arena as
-/// the server, both through the router and its access control, on
-/// loopback) beside the plain loop (agents straight to the arena's port),
-/// in interleaved rounds.
+/// (each agent a team connecting over TLS with its password to the router
+/// and its access control, the arena in the router's process on its own
+/// session, on loopback) beside the plain loop (agents straight to the
+/// arena's port), in interleaved rounds; and, for comparison, the arena as
+/// a client of the router (an arena on another host than the router: two
+/// hops each way).
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct SecureLoopBench {
     pub plain: Vec<race::bench::lockstep::LoopBench>,
     pub secure: Vec<race::bench::lockstep::LoopBench>,
+    pub secure_arena_client: Vec<race::bench::lockstep::LoopBench>,
     /// Medians over the rounds of secure / plain.
     pub round_trip_p50_ratio: f64,
     pub round_trip_p99_ratio: f64,
     pub ticks_per_second_ratio: f64,
-    /// The secure loop's median round trip p99 (µs).
+    /// Median round trip p99s (µs).
     pub secure_round_trip_us_p99: f64,
+    pub plain_round_trip_us_p99: f64,
+    /// Medians over the rounds of secure_arena_client / plain.
+    pub arena_client_round_trip_p50_ratio: f64,
+    pub arena_client_round_trip_p99_ratio: f64,
+    pub arena_client_ticks_per_second_ratio: f64,
 }
 
 /// A CA and a certificate for 127.0.0.1 signed by it, as PEM files in
@@ -383,21 +400,28 @@ pub fn bench_secure_loop(
             quiet: true,
             before_race: None,
             zenoh_config: None,
+            router: None,
         },
     };
     let roster = teams::roster(&teams_dir)?;
     let srv = open(&roster, &so, &dir.join("server"))?;
-    let secure_o = race::bench::lockstep::LoopOptions {
+    let client_o = race::bench::lockstep::LoopOptions {
         network: Some(race::bench::lockstep::Network {
             arena: srv.local.clone(),
             agents,
+            router: None,
         }),
         ..o.clone()
     };
-    let (mut plain, mut secure) = (Vec::new(), Vec::new());
+    let mut secure_o = client_o.clone();
+    if let Some(n) = &mut secure_o.network {
+        n.router = Some(srv.router.clone());
+    }
+    let (mut plain, mut secure, mut client) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..rounds.max(1) {
         plain.push(race::bench::lockstep::run(o, None)?);
         secure.push(race::bench::lockstep::run(&secure_o, None)?);
+        client.push(race::bench::lockstep::run(&client_o, None)?);
     }
     drop(srv);
     let _ = std::fs::remove_dir_all(&dir);
@@ -405,12 +429,23 @@ pub fn bench_secure_loop(
         let mut v: Vec<f64> = (0..plain.len()).map(f).collect();
         wire::stats::percentile(&mut v, 0.5)
     };
+    use race::bench::lockstep::LoopBench as B;
+    type Figure = fn(&B) -> f64;
+    let ratio = |b: &[B], f: Figure| median(&|i| f(&b[i]) / f(&plain[i]));
+    let p50: Figure = |b| b.round_trip_us_p50;
+    let p99: Figure = |b| b.round_trip_us_p99;
+    let tps: Figure = |b| b.ticks_per_second;
     Ok(SecureLoopBench {
-        round_trip_p50_ratio: median(&|i| secure[i].round_trip_us_p50 / plain[i].round_trip_us_p50),
-        round_trip_p99_ratio: median(&|i| secure[i].round_trip_us_p99 / plain[i].round_trip_us_p99),
-        ticks_per_second_ratio: median(&|i| secure[i].ticks_per_second / plain[i].ticks_per_second),
+        round_trip_p50_ratio: ratio(&secure, p50),
+        round_trip_p99_ratio: ratio(&secure, p99),
+        ticks_per_second_ratio: ratio(&secure, tps),
         secure_round_trip_us_p99: median(&|i| secure[i].round_trip_us_p99),
+        plain_round_trip_us_p99: median(&|i| plain[i].round_trip_us_p99),
+        arena_client_round_trip_p50_ratio: ratio(&client, p50),
+        arena_client_round_trip_p99_ratio: ratio(&client, p99),
+        arena_client_ticks_per_second_ratio: ratio(&client, tps),
         plain,
         secure,
+        secure_arena_client: client,
     })
 }

@@ -40,6 +40,9 @@ pub struct LoopOptions {
 pub struct Network {
     pub arena: PathBuf,
     pub agents: Vec<PathBuf>,
+    /// The router's own session, for an arena in the router's process (one
+    /// hop to each agent) instead of a client of it from `arena` (two).
+    pub router: Option<zenoh::Session>,
 }
 
 /// A third party watching the race.
@@ -286,6 +289,7 @@ pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
         stop: Default::default(),
         log: o.log,
         startup_check: None,
+        session: o.network.as_ref().and_then(|n| n.router.clone()),
     };
     let results = arena::run(&prepared, &opts);
     // Agents stop at the race's end event and print their stats.

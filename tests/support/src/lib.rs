@@ -71,10 +71,12 @@ pub fn chromium() -> Option<&'static str> {
     missing("chromium is not installed (apt-get install chromium; .ci/run does)")
 }
 
-/// A fresh temporary folder, removed when dropped.
+/// A fresh temporary folder, removed when dropped (kept when
+/// `PADDOCK_KEEP_TMP` is set, to read a failed run's logs).
 pub fn tmpdir(name: &str) -> tempfile::TempDir {
     tempfile::Builder::new()
         .prefix(&format!("paddock-{name}-"))
+        .disable_cleanup(std::env::var_os("PADDOCK_KEEP_TMP").is_some())
         .tempdir()
         .expect("a temporary folder")
 }
