@@ -41,6 +41,7 @@ fn log_tail(p: &Path) -> String {
 
 #[test]
 fn three_hosts_collect_train_and_follow_through_a_link_outage() {
+    let _serial = testkit::serial();
     let Some(mut hosts) = testkit::netns::Hosts::new("").or_else(|| {
         testkit::missing("`ip netns add` is not permitted here (needs root and CAP_SYS_ADMIN)")
     }) else {
@@ -326,6 +327,7 @@ fn three_hosts_collect_train_and_follow_through_a_link_outage() {
 /// same batches sent again are duplicates) and its last checkpoint.
 #[test]
 fn a_python_recorder_streams_to_the_trainer() {
+    let _serial = testkit::serial();
     if testkit::python(&["zenoh", "numpy"]).is_none() {
         return;
     }
@@ -370,7 +372,8 @@ fn a_python_recorder_streams_to_the_trainer() {
             .unwrap();
         assert!(
             out.status.success(),
-            "{}",
+            "{}{}",
+            String::from_utf8_lossy(&out.stdout),
             String::from_utf8_lossy(&out.stderr)
         );
         let r: Value = serde_json::from_slice(&out.stdout).unwrap();

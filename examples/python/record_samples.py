@@ -120,12 +120,23 @@ def main():
     conf.insert_json5("connect/endpoints", json.dumps([a.connect]))
     conf.insert_json5("scouting/multicast/enabled", "false")
     session = zenoh.open(conf)
-    pub = session.declare_publisher(f"paddock/samples/{a.stream}")
+    # Blocking congestion control: this script has no control loop to keep
+    # on time (an agent's recorder drops instead and resends), and a batch
+    # a resumed trainer already acknowledges is never resent, so each put
+    # should arrive.
+    pub = session.declare_publisher(f"paddock/samples/{a.stream}",
+                                    congestion_control=zenoh.CongestionControl.BLOCK)
     # Wait for the trainer to answer (samples published before it subscribes
     # would only come back as resends).
     deadline = time.time() + a.timeout
     while query_acks(session, a.stream) is None and time.time() < deadline:
         time.sleep(0.2)
+    # ... and until this publisher has a matching subscriber: a put before
+    # Zenoh knows the trainer's subscription goes nowhere, and a batch the
+    # trainer already holds (a resumed trainer acknowledges it at once) is
+    # never resent.
+    while not pub.matching_status.matching and time.time() < deadline:
+        time.sleep(0.05)
     pending = {}  # first_seq -> (end, bytes, last sent)
     for first in range(0, a.samples, a.batch):
         end = min(first + a.batch, a.samples)
