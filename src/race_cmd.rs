@@ -163,7 +163,6 @@ pub fn race(a: RaceArgs) -> Result<()> {
         host: a.host(),
         quiet: a.quiet,
         stop: stop_flag()?,
-        router: None,
     };
     let results = run_local(&cfg, &o)?;
     race::results::print_table(&results);

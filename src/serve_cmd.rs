@@ -60,7 +60,6 @@ pub fn serve(a: ServeArgs) -> Result<()> {
             quiet: a.quiet,
             before_race: None,
             zenoh_config: None,
-            router: None,
         },
     };
     let text = std::fs::read_to_string(&a.league)?;

@@ -31,7 +31,6 @@ pub fn tournament(a: TournamentArgs) -> Result<()> {
         quiet: a.quiet,
         before_race: None,
         zenoh_config: None,
-        router: None,
     };
     let text = std::fs::read_to_string(&a.config)?;
     let summary = tournament::run_tournament(&c, &text, &o)?;

@@ -62,12 +62,19 @@ fn a_league_of_two_remote_teams_runs_over_tls_and_every_attack_fails() {
     let d = |f: &str| dir.join(f).to_str().unwrap().to_string();
     let teams = d("teams");
     let ca = d("ca.pem");
-    // Red reaches the hub from A, blue and the watcher from B.
+    // Red reaches the hub from A over TLS; blue and the watchers from B over
+    // QUIC (TLS 1.3 inside): the Python processes' zenoh-link-tls, the same
+    // unsound one as ours (eclipse-zenoh/zenoh#2557, docs/teams.md), lost
+    // or garbled blue's full-duplex link in about one run of four.
     for (team, server, roles) in [
         ("red", "tls/10.77.1.1:7447", vec![]),
-        ("blue", "tls/10.77.2.1:7447", vec![]),
-        ("watch", "tls/10.77.2.1:7447", vec!["spectator", "follower"]),
-        ("rec", "tls/10.77.2.1:7447", vec!["recorder"]),
+        ("blue", "quic/10.77.2.1:7447", vec![]),
+        (
+            "watch",
+            "quic/10.77.2.1:7447",
+            vec!["spectator", "follower"],
+        ),
+        ("rec", "quic/10.77.2.1:7447", vec!["recorder"]),
     ] {
         let mut args = vec!["teams", "add", team, "--server", server, "--ca", &ca];
         for r in &roles {
@@ -76,11 +83,12 @@ fn a_league_of_two_remote_teams_runs_over_tls_and_every_attack_fails() {
         args.extend(["--dir", &teams]);
         paddock_ok(&args);
     }
-    // Outsiders: blue's file with a wrong password, with no credentials, and
-    // a plain-TCP client of the TLS port.
+    // Outsiders: blue's file with a wrong password (over TLS), with no
+    // credentials (over QUIC), and a plain-TCP client of the TLS port.
     let blue: Value = read_json(&dir.join("teams/blue.json5"));
     let mut wrong = blue.clone();
     wrong["transport"]["auth"]["usrpwd"]["password"] = "0".repeat(32).into();
+    wrong["connect"]["endpoints"] = serde_json::json!(["tls/10.77.2.1:7447"]);
     let mut none = blue.clone();
     none["transport"].as_object_mut().unwrap().remove("auth");
     let mut plain = blue.clone();
@@ -120,6 +128,8 @@ agent = "ftg"
             &d("league.toml"),
             "--listen",
             "tls/0.0.0.0:7447",
+            "--listen",
+            "quic/0.0.0.0:7447",
             "--tls-cert",
             &d("server.pem"),
             "--tls-key",

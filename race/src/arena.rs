@@ -65,8 +65,10 @@ pub struct CarLink {
     pub scans: u64,
     /// Commands the arena took (at most one a tick).
     pub commands: u64,
-    /// Each taken command's age (ms of sim time from the scan it answers).
-    pub ages_ms: Vec<f64>,
+    /// Each taken command's age (ns of sim time from the scan it answers),
+    /// counted by value; the age of this tick's command, if taken.
+    pub ages_ns: wire::stats::Counts,
+    pub last_age_ns: u64,
     last_warning: Option<Instant>,
 }
 
@@ -310,12 +312,14 @@ pub fn collect_commands(
                     // Real time: the car's earlier command of this tick is superseded.
                     sim.race.count_rejected(i);
                     links[i].commands -= 1;
-                    links[i].ages_ms.pop();
+                    let last = links[i].last_age_ns;
+                    links[i].ages_ns.remove(last);
                 }
                 answered[i] = true;
                 links[i].commands += 1;
                 let age_ns = stamp.as_nanos().saturating_sub(answers.as_nanos());
-                links[i].ages_ms.push(age_ns as f64 / 1e6);
+                links[i].ages_ns.add(age_ns);
+                links[i].last_age_ns = age_ns;
                 if let Some(t) = sent[i] {
                     round_trips.push(t.elapsed().as_secs_f64() * 1e6);
                 }

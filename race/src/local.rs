@@ -7,11 +7,6 @@
 //! port of its own: it and its agents (which inherit the file) all join the
 //! network the file describes.
 //!
-//! On a league router ([`OnRouter`]: `paddock serve`), the arena runs on
-//! the router's own session, in the router's process, so that each remote
-//! agent is one hop (its link to the router) from the arena; the built-in
-//! agents join the router with the server's client config.
-//!
 //! With `connect`, the race also joins a wider network through a gateway
 //! `paddock router` on loopback: the arena and the recorders connect to it,
 //! and only it holds the links that leave this host (a dead link's blocking
@@ -44,16 +39,6 @@ pub struct LocalOptions {
     pub host: String,
     pub quiet: bool,
     pub stop: Arc<AtomicBool>,
-    /// Race on a router's own session instead of a session of its own.
-    pub router: Option<OnRouter>,
-}
-
-/// A league router this process holds: the arena races on its session, and
-/// the agent processes join it with `agent_config` (a Zenoh client config).
-#[derive(Clone)]
-pub struct OnRouter {
-    pub session: zenoh::Session,
-    pub agent_config: PathBuf,
 }
 
 /// Makes `cmd`'s process end when this thread's process does: on Linux,
@@ -240,7 +225,7 @@ pub fn run_local(cfg: &RaceConfig, o: &LocalOptions) -> Result<RaceResults> {
         None => wire::session::free_port()?,
     };
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let via_file = wire::session::config_file().is_some() || o.router.is_some();
+    let via_file = wire::session::config_file().is_some();
     let mut gateways = Children::new();
     let wide: Vec<String> = if o.connect.is_empty() {
         Vec::new()
@@ -260,11 +245,7 @@ pub fn run_local(cfg: &RaceConfig, o: &LocalOptions) -> Result<RaceResults> {
             }
             continue;
         };
-        let mut cmd = agent_command(cfg, car, kind, (!via_file).then_some(&*endpoint), o, &wide)?;
-        if let Some(r) = &o.router {
-            cmd.env(wire::session::CONFIG_ENV, &r.agent_config);
-        }
-        let child = cmd
+        let child = agent_command(cfg, car, kind, (!via_file).then_some(&*endpoint), o, &wide)?
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
             .spawn()
@@ -286,7 +267,7 @@ pub fn run_local(cfg: &RaceConfig, o: &LocalOptions) -> Result<RaceResults> {
         startup_check: Some(Arc::new(move || {
             watched.lock().unwrap_or_else(|e| e.into_inner()).failure()
         })),
-        session: o.router.as_ref().map(|r| r.session.clone()),
+        session: None,
     };
     let mut results = arena::run(&prepared, &opts)?;
     // Each agent's own report (compute per tick, CBF changes) joins its car.

@@ -32,7 +32,7 @@ pub fn car_results(
             rejected_commands: r.rejected_commands,
             scans: links[i].scans,
             commands: links[i].commands,
-            command_age_ms: wire::json::Spread::of(&links[i].ages_ms),
+            command_age_ms: wire::json::Spread::of_counts(&links[i].ages_ns, 1e-6),
             progress_m: r.progress,
             overtakes: duel.overtakes[i],
             car_contacts: duel.contacts[i],

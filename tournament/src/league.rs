@@ -10,12 +10,12 @@
 //!    off, so no link goes around it), plus a loopback listener for the
 //!    server's own processes.
 //! 3. The league's races one after another as a tournament's (same
-//!    schedule, results, logs, report). Each race's arena runs in this
-//!    process on the router's own session, so that a remote agent is one
-//!    hop (its link to the router) from the arena; the built-in agents are
-//!    processes that join the router with `local.json5`. A remote entrant
-//!    is an external car named after its team. The router's links are
-//!    Zenoh's low-latency transport where the other end asks for it too.
+//!    schedule, results, logs, report), every process of a race started
+//!    with `--zenoh-config local.json5`, so that arena and built-in agents
+//!    meet remote agents at the router. A remote entrant is an external car
+//!    named after its team. (An arena in this process, on the router's own
+//!    session, would be one hop from each team instead of two; see
+//!    [`bench_secure_loop`] for why it is not.)
 //! 4. Before each race, and while it runs, [`LeagueAnnouncement`] on
 //!    `paddock/league/next` twice a second: race, track, laps, the grid
 //!    and the start deadline. A team's agent that does not join within the
@@ -143,13 +143,7 @@ pub fn router_config(
         "listen": {"endpoints": listen},
         "connect": {"endpoints": []},
         "scouting": {"multicast": {"enabled": false}, "gossip": {"enabled": false}},
-        // Low latency (no TX queue, no QoS lanes) on every link whose other
-        // end asks for it too (Zenoh negotiates it per link): agents do; a
-        // recorder's or trainer's bulk session does not, and keeps the
-        // default transport, which fragments its sample batches (a
-        // low-latency link carries nothing over one 64 KiB batch).
         "transport": {
-            "unicast": {"lowlatency": true, "qos": {"enabled": false}},
             "auth": {"usrpwd": {"dictionary_file": dictionary}},
             "link": link,
         },
@@ -297,7 +291,6 @@ pub fn serve(c: &TournamentConfig, config_text: &str, o: &ServeOptions) -> Resul
         jobs: 1,
         before_race: Some(before),
         zenoh_config: Some(server.local.clone()),
-        router: Some(server.router.clone()),
         ..o.run.clone()
     };
     let summary = crate::run_tournament(c, config_text, &run);
@@ -315,16 +308,23 @@ pub fn serve(c: &TournamentConfig, config_text: &str, o: &ServeOptions) -> Resul
 
 /// `paddock bench loop --secure`: the lockstep loop as a league runs it
 /// (each agent a team connecting over TLS with its password to the router
-/// and its access control, the arena in the router's process on its own
-/// session, on loopback) beside the plain loop (agents straight to the
-/// arena's port), in interleaved rounds; and, for comparison, the arena as
-/// a client of the router (an arena on another host than the router: two
-/// hops each way).
+/// and its access control, the arena a client of the router as the server,
+/// on loopback) beside the plain loop (agents straight to the arena's
+/// port), and the same with the arena in the router's process on the
+/// router's own session (one hop each way instead of two), in interleaved
+/// rounds.
+///
+/// The league does not run its arenas in the router's process, though that
+/// is faster: there, in lockstep races, a team's TLS link was lost in about
+/// one league test of three (the agent's token went, its car retired "agent
+/// left"), which I put down to zenoh-link-tls's concurrent use of one
+/// rustls connection for reading and writing (eclipse-zenoh/zenoh#2557): the
+/// arena's next scan then goes out the moment the team's command is read.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct SecureLoopBench {
     pub plain: Vec<race::bench::lockstep::LoopBench>,
     pub secure: Vec<race::bench::lockstep::LoopBench>,
-    pub secure_arena_client: Vec<race::bench::lockstep::LoopBench>,
+    pub secure_arena_in_router: Vec<race::bench::lockstep::LoopBench>,
     /// Medians over the rounds of secure / plain.
     pub round_trip_p50_ratio: f64,
     pub round_trip_p99_ratio: f64,
@@ -332,10 +332,11 @@ pub struct SecureLoopBench {
     /// Median round trip p99s (µs).
     pub secure_round_trip_us_p99: f64,
     pub plain_round_trip_us_p99: f64,
-    /// Medians over the rounds of secure_arena_client / plain.
-    pub arena_client_round_trip_p50_ratio: f64,
-    pub arena_client_round_trip_p99_ratio: f64,
-    pub arena_client_ticks_per_second_ratio: f64,
+    /// Medians over the rounds of secure_arena_in_router / plain.
+    pub in_router_round_trip_p50_ratio: f64,
+    pub in_router_round_trip_p99_ratio: f64,
+    pub in_router_ticks_per_second_ratio: f64,
+    pub in_router_round_trip_us_p99: f64,
 }
 
 /// A CA and a certificate for 127.0.0.1 signed by it, as PEM files in
@@ -400,12 +401,11 @@ pub fn bench_secure_loop(
             quiet: true,
             before_race: None,
             zenoh_config: None,
-            router: None,
         },
     };
     let roster = teams::roster(&teams_dir)?;
     let srv = open(&roster, &so, &dir.join("server"))?;
-    let client_o = race::bench::lockstep::LoopOptions {
+    let secure_o = race::bench::lockstep::LoopOptions {
         network: Some(race::bench::lockstep::Network {
             arena: srv.local.clone(),
             agents,
@@ -413,15 +413,15 @@ pub fn bench_secure_loop(
         }),
         ..o.clone()
     };
-    let mut secure_o = client_o.clone();
-    if let Some(n) = &mut secure_o.network {
+    let mut in_router_o = secure_o.clone();
+    if let Some(n) = &mut in_router_o.network {
         n.router = Some(srv.router.clone());
     }
-    let (mut plain, mut secure, mut client) = (Vec::new(), Vec::new(), Vec::new());
+    let (mut plain, mut secure, mut in_router) = (Vec::new(), Vec::new(), Vec::new());
     for _ in 0..rounds.max(1) {
         plain.push(race::bench::lockstep::run(o, None)?);
         secure.push(race::bench::lockstep::run(&secure_o, None)?);
-        client.push(race::bench::lockstep::run(&client_o, None)?);
+        in_router.push(race::bench::lockstep::run(&in_router_o, None)?);
     }
     drop(srv);
     let _ = std::fs::remove_dir_all(&dir);
@@ -441,11 +441,12 @@ pub fn bench_secure_loop(
         ticks_per_second_ratio: ratio(&secure, tps),
         secure_round_trip_us_p99: median(&|i| secure[i].round_trip_us_p99),
         plain_round_trip_us_p99: median(&|i| plain[i].round_trip_us_p99),
-        arena_client_round_trip_p50_ratio: ratio(&client, p50),
-        arena_client_round_trip_p99_ratio: ratio(&client, p99),
-        arena_client_ticks_per_second_ratio: ratio(&client, tps),
+        in_router_round_trip_p50_ratio: ratio(&in_router, p50),
+        in_router_round_trip_p99_ratio: ratio(&in_router, p99),
+        in_router_ticks_per_second_ratio: ratio(&in_router, tps),
+        in_router_round_trip_us_p99: median(&|i| in_router[i].round_trip_us_p99),
         plain,
         secure,
-        secure_arena_client: client,
+        secure_arena_in_router: in_router,
     })
 }

@@ -261,7 +261,6 @@ fn race_all(o: &ReproduceOptions, plan: &Plan, say: &dyn Fn(&str)) -> Result<Sum
         quiet: o.quiet,
         before_race: None,
         zenoh_config: None,
-        router: None,
     };
     let (mut races, mut rows) = run_races(&cfg, &run);
     let h2h = TournamentConfig {

@@ -34,11 +34,6 @@ pub struct RunOptions {
     /// The Zenoh config file every race process (and its agents) starts
     /// from (`--zenoh-config`): a league server's, whose router they meet at.
     pub zenoh_config: Option<PathBuf>,
-    /// A league router this process holds: each race's arena runs here, on
-    /// the router's own session (one hop from every remote agent), its
-    /// agents joining with `zenoh_config`; None: each race is a `paddock
-    /// race` process.
-    pub router: Option<zenoh::Session>,
 }
 
 /// One entrant's row of one race.
@@ -168,7 +163,6 @@ fn start_commands(
     rc: &RaceConfig,
     endpoint: &str,
     dir: &Path,
-    zenoh_config: Option<&Path>,
 ) -> Result<Vec<Child>> {
     let mut out = Vec::new();
     for en in s.grid.iter().map(|&e| &c.entrants[e]) {
@@ -185,11 +179,7 @@ fn start_commands(
             })
             .collect();
         let elog = std::fs::File::create(dir.join(format!("{}.log", en.car())))?;
-        let mut cmd = Command::new(&args[0]);
-        if let Some(f) = zenoh_config {
-            cmd.env(wire::session::CONFIG_ENV, f);
-        }
-        match race::local::die_with_parent(&mut cmd)
+        match race::local::die_with_parent(&mut Command::new(&args[0]))
             .args(&args[1..])
             .stdout(Stdio::null())
             .stderr(elog)
@@ -220,37 +210,6 @@ pub fn run_race(
     std::fs::write(&cfg_path, toml::to_string(&rc)?)?;
     let port = wire::session::free_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let config = o.zenoh_config.as_deref();
-    if let Some(session) = &o.router {
-        let agent_config = config.context("a race on a router needs the agents' Zenoh config")?;
-        let externals = start_commands(c, s, &rc, &endpoint, &dir, config)?;
-        let lo = race::local::LocalOptions {
-            exe: o.exe.clone(),
-            out: dir.clone(),
-            port: None,
-            listen: Vec::new(),
-            connect: Vec::new(),
-            record: false,
-            host: "league".into(),
-            quiet: true,
-            stop: Default::default(),
-            router: Some(race::local::OnRouter {
-                session: session.clone(),
-                agent_config: agent_config.to_path_buf(),
-            }),
-        };
-        // A race's failure, even a panic, is its own DNF rows: the server
-        // and the league go on.
-        let res = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-            race::local::run_local(&rc, &lo)
-        }))
-        .unwrap_or_else(|_| Err(anyhow::anyhow!("the race panicked (see the server's log)")));
-        for mut ch in externals {
-            let _ = ch.kill();
-            let _ = ch.wait();
-        }
-        return res;
-    }
     let log = std::fs::File::create(dir.join("race.log"))?;
     let mut cmd = Command::new(&o.exe);
     if let Some(f) = &o.zenoh_config {
@@ -265,7 +224,7 @@ pub fn run_race(
         .stderr(log)
         .spawn()
         .context("starting paddock race")?;
-    let externals = start_commands(c, s, &rc, &endpoint, &dir, config)?;
+    let externals = start_commands(c, s, &rc, &endpoint, &dir)?;
     let limit = Duration::from_secs_f64(c.time_limit * 4.0 + c.start_timeout_s + 120.0);
     let start = Instant::now();
     let status = loop {

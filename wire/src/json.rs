@@ -264,6 +264,16 @@ impl Spread {
             max: v.iter().cloned().fold(f64::MIN, f64::max),
         })
     }
+
+    /// The same of counted integers, each times `scale` (ns to ms: 1e-6).
+    pub fn of_counts(c: &crate::stats::Counts, scale: f64) -> Option<Self> {
+        let at = |q| c.percentile(q).map(|v| v as f64 * scale);
+        Some(Self {
+            p50: at(0.5)?,
+            p99: at(0.99)?,
+            max: c.max()? as f64 * scale,
+        })
+    }
 }
 
 /// One car of a race's `results.json`.

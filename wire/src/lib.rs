@@ -11,7 +11,7 @@
 //! - [`session`]: Zenoh configuration and sessions;
 //! - [`json`]: status, events, results, agent stats, acks, checkpoints, trainer status;
 //! - [`log`]: MCAP writing and reading;
-//! - [`stats`]: percentiles, means.
+//! - [`stats`]: percentiles, means, counts of integer values.
 
 pub mod cdr;
 pub mod json;
