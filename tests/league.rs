@@ -536,12 +536,7 @@ team = "blue"
         cars: r["cars"].as_array().unwrap().clone(),
         timing: r["timing"].clone(),
         flood: read_json(&dir.join(format!("{}-{name}.json", peer.unwrap_or("none")))),
-        // The arena runs in the server's process: its log is the server's.
-        logs: format!(
-            "{}\nserver: {}",
-            logs(),
-            tail(&dir.join(format!("serve-{name}.err")))
-        ),
+        logs: format!("{}\narena: {}", logs(), tail(&race.join("race.log"))),
     }
 }
 

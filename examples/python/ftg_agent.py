@@ -113,8 +113,9 @@ def drive_race(session, race, car):
             return
         if ev.get("event") == "end" or (ev.get("event") in ("finish", "retire") and ev.get("car") == car):
             # The arena stamps these at or after the car's last scan: one
-            # stamped earlier is from an earlier race of this name, or not the
-            # arena's (access control keeps others off this key).
+            # stamped earlier (0.05 s of slack, as agents::runtime's STALE_S)
+            # is from an earlier race of this name, or not the arena's
+            # (access control keeps others off this key).
             t = ev.get("time")
             if not isinstance(t, (int, float)) or t + 0.05 < seen[0]:
                 print(f"{car}: ignored an event stamped before the latest scan ({seen[0]:.2f} s): {ev}",

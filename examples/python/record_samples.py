@@ -121,9 +121,8 @@ def main():
     conf.insert_json5("scouting/multicast/enabled", "false")
     session = zenoh.open(conf)
     # Blocking congestion control: this script has no control loop to keep
-    # on time (an agent's recorder drops instead and resends), and a batch
-    # a resumed trainer already acknowledges is never resent, so each put
-    # should arrive.
+    # on time (an agent's recorder drops instead, and resends what is not
+    # acknowledged; a resumed trainer acknowledges what it holds at once).
     pub = session.declare_publisher(f"paddock/samples/{a.stream}",
                                     congestion_control=zenoh.CongestionControl.BLOCK)
     # Wait for the trainer to answer (samples published before it subscribes
@@ -132,9 +131,7 @@ def main():
     while query_acks(session, a.stream) is None and time.time() < deadline:
         time.sleep(0.2)
     # ... and until this publisher has a matching subscriber: a put before
-    # Zenoh knows the trainer's subscription goes nowhere, and a batch the
-    # trainer already holds (a resumed trainer acknowledges it at once) is
-    # never resent.
+    # Zenoh knows the trainer's subscription goes nowhere.
     while not pub.matching_status.matching and time.time() < deadline:
         time.sleep(0.05)
     pending = {}  # first_seq -> (end, bytes, last sent)

@@ -47,8 +47,9 @@ pub struct ArenaOptions {
     /// Asked while waiting for the agents: a reason to give up at once (an
     /// agent process that could not start).
     pub startup_check: Option<Arc<dyn Fn() -> Option<String> + Send + Sync>>,
-    /// A session to race on instead of opening one from `endpoints`: a
-    /// league router's own, so that each agent is one hop from the arena.
+    /// A session to race on instead of opening one from `endpoints` (`bench
+    /// loop --secure` races on its router's own session: one hop from each
+    /// agent; the league does not, see `tournament::league::bench_secure_loop`).
     pub session: Option<zenoh::Session>,
 }
 
@@ -66,8 +67,10 @@ pub struct CarLink {
     /// Commands the arena took (at most one a tick).
     pub commands: u64,
     /// Each taken command's age (ns of sim time from the scan it answers),
-    /// counted by value; the age of this tick's command, if taken.
+    /// counted by value.
     pub ages_ns: wire::stats::Counts,
+    /// The age of the last command taken: what a later one in the same
+    /// real-time tick takes back out of `ages_ns` when it supersedes it.
     pub last_age_ns: u64,
     last_warning: Option<Instant>,
 }
