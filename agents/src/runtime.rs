@@ -210,6 +210,7 @@ pub fn run(
         .history(true)
         .wait()
         .map_err(zerr)?;
+    let mut last_ask = Instant::now();
     while !stop.load(Ordering::Relaxed) {
         if let Some(ev) = events
             .recv_timeout(Duration::from_millis(50))
@@ -226,18 +227,43 @@ pub fn run(
                 break;
             }
         }
-        let s = state.lock().unwrap_or_else(|e| e.into_inner());
-        if let Some(e) = &s.error {
-            anyhow::bail!("{e}");
-        }
-        if s.last_input.elapsed() > idle_timeout {
-            tracing::info!("no input for {idle_timeout:?}: stopping");
-            break;
+        let quiet = {
+            let s = state.lock().unwrap_or_else(|e| e.into_inner());
+            if let Some(e) = &s.error {
+                anyhow::bail!("{e}");
+            }
+            if s.last_input.elapsed() > idle_timeout {
+                tracing::info!("no input for {idle_timeout:?}: stopping");
+                break;
+            }
+            s.last_input.elapsed()
+        };
+        // A link lost and made again can miss the token's removal: after
+        // 2 s without input, ask once a second whether the arena is there.
+        if quiet > Duration::from_secs(2) && last_ask.elapsed() > Duration::from_secs(1) {
+            last_ask = Instant::now();
+            if !arena_alive(&session, race) {
+                tracing::info!("the arena of race {race} is gone (asked): stopping");
+                break;
+            }
         }
     }
     drop(inputs);
     let stats = state.lock().unwrap_or_else(|e| e.into_inner()).finish();
     Ok(stats)
+}
+
+/// Whether the arena's liveliness token is there now (a liveliness query).
+fn arena_alive(session: &zenoh::Session, race: &str) -> bool {
+    match session
+        .liveliness()
+        .get(keys::arena_token(race))
+        .timeout(Duration::from_millis(500))
+        .wait()
+    {
+        Ok(replies) => replies.recv().is_ok(),
+        Err(_) => true,
+    }
 }
 
 /// Whether an event says the race is over, or this car is out of it.
