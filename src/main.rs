@@ -119,7 +119,7 @@ enum BenchCommand {
 
 #[derive(Subcommand)]
 enum TrackCommand {
-    /// Generates a closed 2.2 m wide track with straights, hairpins and a chicane.
+    /// Generates a closed track (2.2 m wide, or --width) with straights, hairpins and a chicane.
     Generate(tools_cmd::GenerateArgs),
     /// Lists the built-in tracks.
     List,
@@ -136,7 +136,7 @@ fn main() {
         )
         .with_writer(std::io::stderr)
         .init();
-    let cli = Cli::parse();
+    let cli = Cli::try_parse().unwrap_or_else(|e| usage_error(e));
     if let Err(e) = zenoh_config(cli.zenoh_config.as_deref()).and_then(|_| run(cli.command)) {
         // A config or flag that cannot be used: its one line, exit code 2
         // (as clap's usage errors), and nothing was started.
@@ -152,6 +152,27 @@ fn main() {
             }
         }
     }
+}
+
+/// A usage error (an unknown flag or value) as one line naming the flag,
+/// the value and what is accepted, exit code 2; help and version as clap
+/// prints them.
+fn usage_error(e: clap::Error) -> ! {
+    use clap::error::ErrorKind;
+    if matches!(e.kind(), ErrorKind::DisplayHelp | ErrorKind::DisplayVersion)
+        || e.kind() == ErrorKind::DisplayHelpOnMissingArgumentOrSubcommand
+    {
+        e.exit();
+    }
+    let text = e.render().to_string();
+    let line: Vec<&str> = text
+        .lines()
+        .map(str::trim)
+        .take_while(|l| !l.starts_with("Usage:") && !l.starts_with("For more information"))
+        .filter(|l| !l.is_empty())
+        .collect();
+    eprintln!("{}", line.join(" "));
+    std::process::exit(2);
 }
 
 /// `--zenoh-config` (or `ZENOH_CONFIG`) checked once, before anything starts,

@@ -62,6 +62,7 @@ pub fn scan(a: ScanArgs) -> Result<()> {
         max_range: a.max_range,
         noise_std: a.noise_std,
         mount_offset: 0.0,
+        model: arena::LidarModel::Exact,
     };
     config.validate(&bounds::Fields::new(""))?;
     let map = load_map(&a.map)?;
@@ -113,6 +114,28 @@ pub struct RolloutArgs {
     integrator: Integrator,
     #[arg(long, default_value_t = 0.01)]
     dt: f64,
+    /// Drive on a map (a map yaml, centerline csv, folder or built-in
+    /// track): the car starts at --start and a `collision` column (0/1, in
+    /// contact with a wall after the step) follows the state.
+    #[arg(long)]
+    map: Option<String>,
+    /// Start pose X,Y,YAW on the map (the car at rest there).
+    #[arg(
+        long,
+        allow_hyphen_values = true,
+        requires = "map",
+        default_value = "0,0,0"
+    )]
+    start: String,
+    /// The collision rule on the map (gym: f1tenth_gym's).
+    #[arg(long, requires = "map", default_value = "gym", value_parser = choice::<arena::CollisionPolicy>())]
+    collision: arena::CollisionPolicy,
+    /// LiDAR range noise on the map (m; the collision test reads the scan).
+    #[arg(long, requires = "map", default_value_t = 0.0)]
+    noise_std: f64,
+    /// Seed of the noise.
+    #[arg(long, requires = "map", default_value_t = 0)]
+    seed: u64,
 }
 
 /// One `steer,speed` row.
@@ -143,6 +166,9 @@ pub fn rollout(a: RolloutArgs) -> Result<()> {
     bounds::Fields::new("").positive("dt", a.dt, 1.0)?;
     let text = std::fs::read_to_string(&a.commands)
         .with_context(|| format!("{}: cannot read", a.commands.display()))?;
+    if let Some(map) = &a.map {
+        return rollout_on_map(&a, map, &text);
+    }
     let mut car = Vehicle::new(VehicleParams::default(), State::default());
     let stdout = std::io::stdout();
     let mut w = std::io::BufWriter::new(stdout.lock());
@@ -159,6 +185,64 @@ pub fn rollout(a: RolloutArgs) -> Result<()> {
             w,
             "{},{},{},{},{},{},{}",
             s.x, s.y, s.steer, s.v, s.yaw, s.yaw_rate, s.slip
+        )?;
+    }
+    Ok(())
+}
+
+/// `sim rollout --map`: one car of a race on the map, stepped by the
+/// commands; the state and whether it touches a wall after each step.
+fn rollout_on_map(a: &RolloutArgs, map: &str, text: &str) -> Result<()> {
+    let start = crate::common::pose(&a.start).map_err(|e| anyhow::anyhow!("--start {e}"))?;
+    let f = bounds::Fields::new("");
+    f.float("--noise-std", a.noise_std, 0.0, 10.0)?;
+    race::config::check_start(&f, start)?;
+    let track = arena::resolve_track_at(map, Some(start))
+        .map_err(|e| bounds::Invalid::config(format!("--map {map} --start {}: {e}", a.start)))?;
+    let settings = arena::RaceSettings {
+        laps: u32::MAX,
+        time_limit: f64::MAX,
+        dt: a.dt,
+        integrator: a.integrator,
+        seed: a.seed,
+        collision: a.collision,
+        lidar: LidarConfig {
+            noise_std: a.noise_std,
+            ..LidarConfig::default()
+        },
+        wrong_way_retire_m: None,
+    };
+    let mut race = arena::Race::new(
+        std::sync::Arc::new(track),
+        settings,
+        vec![arena::CarSpec::new("car")],
+    )
+    .map_err(|e| bounds::Invalid::config(format!("--start {}: {e}", a.start)))?;
+    let stdout = std::io::stdout();
+    let mut w = std::io::BufWriter::new(stdout.lock());
+    writeln!(w, "x,y,steer,v,yaw,yaw_rate,slip,collision")?;
+    for (i, line) in text.lines().enumerate() {
+        let line = line.trim();
+        if line.is_empty() {
+            continue;
+        }
+        let (steer, speed) = command_row(&a.commands, i, line)?;
+        if race.status(0) != arena::race::CarStatus::Racing {
+            break;
+        }
+        race.step(&[arena::Command { steer, speed }]);
+        let s = race.state(0);
+        writeln!(
+            w,
+            "{},{},{},{},{},{},{},{}",
+            s.x,
+            s.y,
+            s.steer,
+            s.v,
+            s.yaw,
+            s.yaw_rate,
+            s.slip,
+            u8::from(race.in_collision(0))
         )?;
     }
     Ok(())
@@ -214,6 +298,10 @@ pub struct GenerateArgs {
     /// Output folder; the files are named after it (DIR/NAME_map.yaml, ...).
     #[arg(long)]
     out: PathBuf,
+    /// Track width in metres, `M` or a range along the track `MIN..MAX`
+    /// (each in [0.6, 5]); default 2.2.
+    #[arg(long)]
+    width: Option<String>,
 }
 
 pub fn generate(a: GenerateArgs) -> Result<()> {
@@ -223,8 +311,21 @@ pub fn generate(a: GenerateArgs) -> Result<()> {
         .and_then(|s| s.to_str())
         .unwrap_or("track")
         .to_string();
+    let width = match &a.width {
+        Some(w) => arena::generate::Width::parse(w).map_err(bounds::Invalid::config)?,
+        None => arena::generate::Width::default(),
+    };
     let (track, stats) =
-        arena::generate::generate(&name, a.seed, a.length).map_err(anyhow::Error::msg)?;
+        arena::generate::generate(&name, a.seed, a.length, width).map_err(anyhow::Error::msg)?;
+    let widths: Vec<f64> = track
+        .centerline
+        .points
+        .iter()
+        .map(|p| p.w_left + p.w_right)
+        .collect();
+    let (min_w, max_w) = widths.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), w| {
+        (lo.min(*w), hi.max(*w))
+    });
     arena::generate::write_track(&track, &a.out)?;
     println!(
         "{}",
@@ -232,6 +333,7 @@ pub fn generate(a: GenerateArgs) -> Result<()> {
             "out": a.out, "name": name, "seed": a.seed, "length_m": stats.length,
             "longest_straight_m": stats.longest_straight, "max_turn_in_16m_deg": stats.max_turn_in_16m_deg,
             "min_radius_m": stats.min_radius, "attempts": stats.attempts,
+            "min_width_m": min_w, "max_width_m": max_w,
         })
     );
     Ok(())

@@ -31,11 +31,26 @@ fn sim_scan_prints_ranges_for_one_pose_and_scans_for_many() {
         &pose,
     ]))
     .unwrap();
-    let ranges = v["ranges"].as_array().unwrap();
+    let ranges: Vec<f64> = serde_json::from_value(v["ranges"].clone()).unwrap();
     assert_eq!(ranges.len(), 1080);
-    // On the centerline of a 2.2 m wide track: the side beams see walls about 1.1 m away.
-    let side = ranges[80].as_f64().unwrap();
-    assert!((0.9..1.4).contains(&side), "right beam {side}");
+    // Every beam equals the map's plain f64 grid traversal (the exact
+    // caster's own reference) to f32 rounding.
+    let inc = 4.7 / 1079.0;
+    for (i, r) in ranges.iter().enumerate() {
+        let a = yaw - 2.35 + i as f64 * inc;
+        let want = track.map.cast_reference(x, y, a.cos(), a.sin(), 30.0);
+        assert!((r - want).abs() < 1e-4, "beam {i}: {r} vs {want}");
+    }
+    // On the centerline, the beam nearest the right-hand normal sees the
+    // wall at the centerline's right width, to the map's pixel (0.05 m).
+    let (_, _, _, w) = track.centerline.sample(10.0);
+    let right = ((-std::f64::consts::FRAC_PI_2 + 2.35) / inc).round() as usize;
+    let side = ranges[right];
+    assert!(
+        (side - w.w_right).abs() <= 0.05 + 1e-6,
+        "right beam {side} for a {} m half-width",
+        w.w_right
+    );
     let tmp = testkit::tmpdir("poses");
     let dir = tmp.path().to_path_buf();
     let poses = dir.join("poses.json");
@@ -114,14 +129,31 @@ fn sim_scan_prints_ranges_for_one_pose_and_scans_for_many() {
 
 #[test]
 fn sim_rollout_prints_one_state_row_per_command() {
+    let Some(reference) = testkit::shared("reference/f1tenth_gym_reference.json") else {
+        return;
+    };
+    let reference: Value =
+        serde_json::from_str(&std::fs::read_to_string(reference).unwrap()).unwrap();
     let tmp = testkit::tmpdir("rollout");
     let dir = tmp.path().to_path_buf();
     let cmds = dir.join("cmds.csv");
-    let rows: Vec<String> = (0..200)
-        .map(|i| format!("{},{}", if i < 100 { 0.2 } else { -0.2 }, 3.0))
-        .collect();
-    std::fs::write(&cmds, rows.join("\n")).unwrap();
-    for integrator in ["rk4", "euler"] {
+    // f1tenth_gym's own rollouts, one of each integrator: every state of
+    // every step as f1tenth_gym printed it (the library's parity figure).
+    let mut integrators = Vec::new();
+    for r in reference["rollouts"].as_array().unwrap() {
+        let integrator = r["integrator"].as_str().unwrap();
+        if integrators.contains(&integrator) {
+            continue;
+        }
+        integrators.push(integrator);
+        let commands: Vec<[f64; 2]> = serde_json::from_value(r["commands"].clone()).unwrap();
+        let states: Vec<[f64; 7]> = serde_json::from_value(r["states"].clone()).unwrap();
+        assert!(!states.is_empty() && states.len() == commands.len());
+        let rows: Vec<String> = commands
+            .iter()
+            .map(|c| format!("{},{}", c[0], c[1]))
+            .collect();
+        std::fs::write(&cmds, rows.join("\n")).unwrap();
         let out = ok(&[
             "sim",
             "rollout",
@@ -130,15 +162,23 @@ fn sim_rollout_prints_one_state_row_per_command() {
             "--integrator",
             integrator,
             "--dt",
-            "0.01",
+            &r["dt"].to_string(),
         ]);
         let lines: Vec<&str> = out.lines().collect();
         assert_eq!(lines[0], "x,y,steer,v,yaw,yaw_rate,slip");
-        assert_eq!(lines.len(), 201);
-        let last: Vec<f64> = lines[200].split(',').map(|x| x.parse().unwrap()).collect();
-        assert_eq!(last.len(), 7);
-        assert!(last[0] > 2.0 && (last[3] - 3.0).abs() < 0.2, "{last:?}");
+        assert_eq!(lines.len(), states.len() + 1);
+        for (k, (line, want)) in lines[1..].iter().zip(&states).enumerate() {
+            let got: Vec<f64> = line.split(',').map(|x| x.parse().unwrap()).collect();
+            assert_eq!(got.len(), 7);
+            for (j, (a, b)) in got.iter().zip(want).enumerate() {
+                assert!(
+                    (a - b).abs() <= testkit::ROLLOUT_TOLERANCE,
+                    "{integrator} step {k} state {j}: {a} vs f1tenth_gym's {b}"
+                );
+            }
+        }
     }
+    assert_eq!(integrators.len(), 2, "{integrators:?}");
     // A malformed row is an error naming the line.
     std::fs::write(&cmds, "0.1,2\nfast,2\n").unwrap();
     let (success, _, stderr) =
@@ -199,6 +239,68 @@ fn track_generate_writes_a_loadable_closed_track_of_the_requested_length() {
     for p in track.centerline.points.iter().step_by(10) {
         assert!(!track.footprint_hits_wall(p.x, p.y, 0.0, 0.31, 0.31));
     }
+    // A width range along the track: the same shape (the same points), its
+    // widths from 0.9 to 2.2 m, and the map's corridor as narrow there.
+    let narrow = tmp2.path().join("narrow");
+    let v: Value = serde_json::from_str(&ok(&[
+        "track",
+        "generate",
+        "--seed",
+        "5",
+        "--length",
+        "180",
+        "--width",
+        "0.9..2.2",
+        "--out",
+        narrow.to_str().unwrap(),
+    ]))
+    .unwrap();
+    assert!(
+        (v["min_width_m"].as_f64().unwrap() - 0.9).abs() < 0.01,
+        "{v}"
+    );
+    assert!(
+        (v["max_width_m"].as_f64().unwrap() - 2.2).abs() < 0.01,
+        "{v}"
+    );
+    let n = arena::Track::load(&narrow.join("narrow_map.yaml")).unwrap();
+    assert_eq!(n.centerline.points.len(), track.centerline.points.len());
+    for (a, b) in n.centerline.points.iter().zip(&track.centerline.points) {
+        assert!((a.x - b.x).abs() < 1e-9 && (a.y - b.y).abs() < 1e-9);
+    }
+    let i = n
+        .centerline
+        .points
+        .iter()
+        .enumerate()
+        .min_by(|a, b| a.1.w_left.total_cmp(&b.1.w_left))
+        .unwrap()
+        .0;
+    let p = n.centerline.points[i];
+    let clear = n.map.clearance(p.x, p.y);
+    assert!(clear < 0.55, "{clear} m of room at the narrowest point");
+    // Bad widths: one line naming the flag and the value, exit 2, nothing written.
+    for (w, want) in [
+        ("0.3", "0.3 m is outside [0.6, 5]"),
+        ("2..1", "min 2 m is above max 1 m"),
+        ("wide", "\"wide\" is not a number"),
+    ] {
+        let out = tmp2.path().join(format!("bad{}", w.len()));
+        let o = std::process::Command::new(testkit::paddock())
+            .args([
+                "track", "generate", "--seed", "1", "--length", "100", "--width", w, "--out",
+            ])
+            .arg(&out)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{err}");
+        assert!(
+            err.trim().lines().count() == 1 && err.contains("--width") && err.contains(want),
+            "{err}"
+        );
+        assert!(!out.exists());
+    }
 }
 
 #[test]
@@ -234,9 +336,26 @@ fn bench_sim_prints_its_figures() {
     ]))
     .unwrap();
     assert_eq!(v["cars"], 2);
-    for key in ["steps_per_second", "scan_us_p50", "step_us_p50"] {
-        assert!(v[key].as_f64().unwrap() > 0.0, "{key}: {v}");
-    }
+    assert_eq!(v["beams"], 1080);
+    // 300 ticks of 0.01 s.
+    assert!(
+        (v["sim_seconds"].as_f64().unwrap() - 3.0).abs() < 1e-9,
+        "{v}"
+    );
+    // Plausible on any machine that runs the suite, loaded or not (here:
+    // about 9,000 steps/s, 40 us a scan, 110 us a tick): a figure outside
+    // these is a broken timer or unit, not a slow machine.
+    let f = |k: &str| v[k].as_f64().unwrap();
+    let (sps, scan, step) = (f("steps_per_second"), f("scan_us_p50"), f("step_us_p50"));
+    assert!((20.0..2e6).contains(&sps), "steps_per_second: {v}");
+    assert!((0.5..50_000.0).contains(&scan), "scan_us_p50: {v}");
+    // A tick holds both cars' scans.
+    assert!(step >= scan && step < 500_000.0, "step_us_p50: {v}");
+    // The median tick is no slower than the mean one by much.
+    assert!(
+        sps * step / 1e6 < 2.0,
+        "steps_per_second against step_us_p50: {v}"
+    );
 }
 
 #[test]
@@ -337,6 +456,9 @@ fn track_centerline_writes_the_extracted_loop_and_bad_starts_are_refused() {
 
 #[test]
 fn teams_are_added_listed_and_removed_with_private_files_zenoh_reads() {
+    let Some(py) = testkit::python(&["zenoh"]) else {
+        return;
+    };
     use std::os::unix::fs::PermissionsExt;
     let tmp = testkit::tmpdir("teams");
     let dir = tmp.path().join("teams");
@@ -400,17 +522,15 @@ fn teams_are_added_listed_and_removed_with_private_files_zenoh_reads() {
         assert_eq!(mode, 0o600, "{f}");
     }
     // Zenoh's own config parser takes the file (it refuses unknown keys).
-    if let Some(py) = testkit::python(&["zenoh"]) {
-        let o = std::process::Command::new(py)
-            .args([
-                "-c",
-                "import sys, zenoh; zenoh.Config.from_file(sys.argv[1]); print('ok')",
-            ])
-            .arg(dir.join("red.json5"))
-            .output()
-            .unwrap();
-        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
-    }
+    let o = std::process::Command::new(py)
+        .args([
+            "-c",
+            "import sys, zenoh; zenoh.Config.from_file(sys.argv[1]); print('ok')",
+        ])
+        .arg(dir.join("red.json5"))
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
     // Bad input: one line each, exit code 2, nothing written.
     let before = std::fs::read_to_string(dir.join("credentials.txt")).unwrap();
     let missing = tmp.path().join("nope.pem");

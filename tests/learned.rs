@@ -54,6 +54,7 @@ fn model_predict_reproduces_the_published_pinp_through_its_learned_prior() {
         for key in ["y_mu", "y_sigma"] {
             let a: Vec<f64> = serde_json::from_value(g[key].clone()).unwrap();
             let b: Vec<f64> = serde_json::from_value(w[key].clone()).unwrap();
+            assert_eq!((a.len(), b.len()), (2, 2), "{key}: both target points");
             for (x, y) in a.iter().zip(&b) {
                 assert!((x - y).abs() < 1e-5, "{key}: {x} vs {y}");
             }
@@ -102,7 +103,9 @@ fn collect_train_predict_on_our_own_checkpoint() {
         "--data",
         data.to_str().unwrap(),
         "--steps",
-        "60",
+        "200",
+        "--eval-every",
+        "100",
         "--out",
         out.to_str().unwrap(),
         "--quiet",
@@ -112,13 +115,15 @@ fn collect_train_predict_on_our_own_checkpoint() {
         stdout.contains("attnp") && stdout.contains("lowest MAE"),
         "{stdout}"
     );
-    // metrics.csv: a header, 60 training rows, held-out rows at 50 and 60.
+    // metrics.csv: a header, 200 training rows, held-out rows at 0 (the
+    // untrained start), 100 and 200.
     let csv = std::fs::read_to_string(out.join("metrics.csv")).unwrap();
     let lines: Vec<&str> = csv.lines().collect();
     assert_eq!(lines[0], "step,split,loss,mae,nll");
-    assert_eq!(lines.iter().filter(|l| l.contains(",train,")).count(), 60);
+    assert_eq!(lines.iter().filter(|l| l.contains(",train,")).count(), 200);
     let val: Vec<&&str> = lines.iter().filter(|l| l.contains(",val,")).collect();
-    assert_eq!(val.len(), 2, "{val:?}");
+    assert_eq!(val.len(), 3, "{val:?}");
+    assert!(val[0].starts_with("0,val,"), "{val:?}");
     for l in &lines[1..] {
         let v: Vec<f64> = l.split(',').skip(2).map(|x| x.parse().unwrap()).collect();
         assert!(v.iter().all(|x| x.is_finite()), "{l}");
@@ -127,10 +132,21 @@ fn collect_train_predict_on_our_own_checkpoint() {
     assert!(svg.starts_with("<svg") && svg.contains("MAE"), "curves.svg");
     let summary: Value =
         serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
-    let first: f64 = lines[1].split(',').nth(3).unwrap().parse().unwrap();
+    // Learning, judged on rows it never trained on: the trained model's
+    // held-out MAE well below its untrained start's (same rows, same
+    // seed; measured 0.0170 untrained, 0.0076 after 200 steps).
+    let mae = |l: &str| -> f64 { l.split(',').nth(3).unwrap().parse().unwrap() };
+    let (start, end) = (mae(val[0]), mae(val[2]));
+    assert_eq!(
+        summary["initial_val_mae"].as_f64(),
+        Some(start),
+        "{summary}"
+    );
+    assert_eq!(summary["final_val_mae"].as_f64(), Some(end), "{summary}");
+    eprintln!("held-out MAE {start} untrained, {end} after 200 steps");
     assert!(
-        summary["lowest_train_mae"].as_f64().unwrap() < first,
-        "training lowered the MAE: {summary}"
+        end < 0.7 * start,
+        "training did not lower the held-out MAE: {start} at step 0, {end} at step 200"
     );
     // Our checkpoint carries its config: no --kind needed.
     let case = dir.join("case.json");

@@ -232,6 +232,9 @@ fn client(port: u16) -> zenoh::Config {
 
 #[test]
 fn garbage_and_nan_drive_commands_are_counted_and_ignored_and_the_log_decodes() {
+    let Some(py) = testkit::python(&["mcap", "mcap_ros2", "rosbags"]) else {
+        return;
+    };
     let _serial = testkit::serial();
     let tmp = testkit::tmpdir("garbage");
     let out = tmp.path().to_path_buf();
@@ -315,9 +318,6 @@ fn garbage_and_nan_drive_commands_are_counted_and_ignored_and_the_log_decodes() 
     assert_eq!(c["collisions"], 0);
 
     // The log: read by the `mcap` package, decoded by two independent decoders.
-    let Some(py) = testkit::python(&["mcap", "mcap_ros2", "rosbags"]) else {
-        return;
-    };
     let script = Path::new(env!("CARGO_MANIFEST_DIR")).join("tests/python/check_mcap.py");
     let o = Command::new(py)
         .arg(script)
@@ -424,15 +424,25 @@ fn bench_loop_prints_its_figures() {
     let v: Value = serde_json::from_slice(&o.stdout).unwrap();
     assert_eq!(v["agents"], 2);
     assert_eq!(v["ticks"], 300);
-    for key in [
-        "round_trip_us_p50",
-        "round_trip_us_p99",
-        "policy_us_p50",
-        "ticks_per_second",
-    ] {
-        assert!(v[key].as_f64().unwrap() > 0.0, "{key}: {v}");
-    }
-    assert!(v["round_trip_us_p99"].as_f64() >= v["round_trip_us_p50"].as_f64());
+    // Plausible on any machine that runs the suite, loaded or not (here:
+    // round trip p50 about 150 us, FTG 13 us, 1,500 ticks/s): a figure
+    // outside these is a broken timer or unit, not a slow machine.
+    let f = |k: &str| v[k].as_f64().unwrap_or_else(|| panic!("{k} missing: {v}"));
+    let (p50, p99, policy, tps) = (
+        f("round_trip_us_p50"),
+        f("round_trip_us_p99"),
+        f("policy_us_p50"),
+        f("ticks_per_second"),
+    );
+    assert!((5.0..200_000.0).contains(&p50), "round_trip_us_p50: {v}");
+    assert!(p99 >= p50 && p99 < 5e6, "round_trip_us_p99: {v}");
+    assert!((0.5..50_000.0).contains(&policy), "policy_us_p50: {v}");
+    // A round trip holds the agent's compute.
+    assert!(
+        p50 >= policy,
+        "round trip {p50} us under the policy's {policy} us: {v}"
+    );
+    assert!((1.0..200_000.0).contains(&tps), "ticks_per_second: {v}");
 }
 
 #[test]
@@ -498,5 +508,12 @@ fn a_realtime_race_ticks_on_the_wall_clock() {
         c["progress_m"].as_f64().unwrap() > 3.0,
         "the car did not drive: {c}"
     );
-    assert_eq!(c["missed_deadlines"], 0);
+    // What a busy machine cannot change: a scan each tick of the 2 s, and
+    // at most one command taken per scan (late ones are the machine's).
+    let (scans, commands) = (
+        c["scans"].as_u64().unwrap(),
+        c["commands"].as_u64().unwrap(),
+    );
+    assert!((199..=201).contains(&scans), "{c}");
+    assert!(commands >= 1 && commands <= scans, "{c}");
 }

@@ -109,6 +109,9 @@ command = ["false"]
 
 #[test]
 fn reproduce_quick_writes_a_report_that_renders_in_chromium() {
+    let Some(chrome) = testkit::chromium() else {
+        return;
+    };
     let _s = testkit::serial();
     let tmp = testkit::tmpdir("reproduce");
     let dir = tmp.path().to_path_buf();
@@ -197,9 +200,6 @@ fn reproduce_quick_writes_a_report_that_renders_in_chromium() {
         !html.contains("<script src") && !html.contains("<link"),
         "self-contained: no external resources"
     );
-    let Some(chrome) = testkit::chromium() else {
-        return;
-    };
     let shot = dir.join("shot.png");
     let o = headless(chrome, &dir)
         .arg(format!("--screenshot={}", shot.display()))

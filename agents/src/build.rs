@@ -87,7 +87,8 @@ pub struct PolicyParams {
 impl PolicyParams {
     /// Parses `--params` JSON.
     pub fn from_json(text: &str) -> Result<Self, Invalid> {
-        serde_json::from_str(text).map_err(|e| Invalid::config(format!("--params {text}: {e}")))
+        serde_path_to_error::deserialize(&mut serde_json::Deserializer::from_str(text))
+            .map_err(|e| Invalid::config(format!("{} (in --params {text})", named(&e))))
     }
 
     /// The CBF configuration, when the CBF is on, checked.
@@ -96,8 +97,8 @@ impl PolicyParams {
             return Ok(None);
         }
         let config: CbfConfig = match &self.cbf_params {
-            Some(v) => serde_json::from_value(v.clone())
-                .map_err(|e| Invalid::config(format!("cbf_params: {e}")))?,
+            Some(v) => serde_path_to_error::deserialize(v.clone())
+                .map_err(|e| Invalid::config(format!("cbf_params.{}", named(&e))))?,
             None => CbfConfig::default(),
         };
         config.validate(&bounds::Fields::new("cbf_params"))?;
@@ -107,8 +108,8 @@ impl PolicyParams {
     /// FTG's configuration from the parameters, checked.
     pub fn ftg_config(&self) -> Result<FtgConfig, Invalid> {
         let mut config: FtgConfig =
-            serde_json::from_value(serde_json::Value::Object(self.rest.clone()))
-                .map_err(|e| Invalid::config(format!("FTG parameters: {e}")))?;
+            serde_path_to_error::deserialize(serde_json::Value::Object(self.rest.clone()))
+                .map_err(|e| Invalid::config(format!("{} (FTG parameters)", named(&e))))?;
         if let Some(s) = self.speed {
             config.speed = s;
         }
@@ -151,6 +152,18 @@ impl PolicyParams {
             }
         }
         Ok(())
+    }
+}
+
+/// A parse error led by the path of the field it is about (`speed.fast:
+/// invalid type: null, ...`), so that every refusal names its field.
+fn named(e: &serde_path_to_error::Error<serde_json::Error>) -> String {
+    let path = e.path().to_string();
+    let inner = e.inner().to_string();
+    if path == "." {
+        inner
+    } else {
+        format!("{path}: {inner}")
     }
 }
 

@@ -332,6 +332,11 @@ mod tests {
             let (mut p, mut out) = (Vec::new(), Vec::new());
             moving_average_same(&x, w, &mut p, &mut out);
             let want = convolve_same(&x, w);
+            assert_eq!(
+                (out.len(), want.len()),
+                (x.len(), x.len()),
+                "w {w}: lengths"
+            );
             for (a, b) in out.iter().zip(&want) {
                 assert!((a - b).abs() < 1e-5, "w {w}: {a} vs {b}");
             }

@@ -254,12 +254,22 @@ mod tests {
             kind: Preprocess::Paper,
             ..Default::default()
         });
+        // Bin 135 holds cropped beams 405..=407 (scan beams 540..=542):
+        // open only there, it is the widest, and phi* is the true angle of
+        // its middle beam, 541: -2.35 + 541 * 4.7 / 1079 = 0.00653 rad.
         let mut ranges = vec![1.0f32; 1080];
-        ranges[540] = 5.0; // straight ahead: angle -2.35 + 540 * inc = 0.0022 rad
+        ranges[540..=542].fill(5.0);
         let mut f = Features::default();
         let (a0, inc) = scan_angles();
         p.features(&ranges, a0, inc, &mut f).unwrap();
-        assert!(f.phi_star.abs() < 0.02, "{}", f.phi_star);
+        let want = a0 + 541.0 * inc;
+        assert!((want - 0.006534).abs() < 1e-5, "{want}");
+        assert!((f.phi_star - want).abs() < 1e-6, "{} vs {want}", f.phi_star);
+        // The reference layout's angle of the same bin: (135 + 0.5) * 270/256 - 135 degrees.
+        let mut r = Preprocessor::new(PreprocessConfig::default());
+        r.features(&ranges, a0, inc, &mut f).unwrap();
+        let want = ((135.5 * 270.0 / 256.0 - 135.0) as f32).to_radians();
+        assert!((f.phi_star - want).abs() < 1e-6, "{} vs {want}", f.phi_star);
     }
 
     #[test]

@@ -31,7 +31,10 @@ fn check(kind: ModelKind, key: &str, weights: &str) {
     )
     .unwrap();
     let mut worst: f64 = 0.0;
-    for (i, c) in cases[key].as_array().unwrap().iter().enumerate() {
+    let all = cases[key].as_array().unwrap();
+    assert!(!all.is_empty(), "{key}: no cases in the fixture");
+    let mut compared = 0;
+    for (i, c) in all.iter().enumerate() {
         let case: Case = serde_json::from_value(c.clone()).unwrap();
         let p = predict(&model, None, &case).unwrap();
         let mut d = Vec::new();
@@ -66,11 +69,22 @@ fn check(kind: ModelKind, key: &str, weights: &str) {
                 max_diff(q.y_mu.as_ref().unwrap(), &c["y_mu"]),
             ));
         }
+        assert_eq!(
+            d.len(),
+            match kind {
+                ModelKind::Pinp => 6,
+                ModelKind::Attnp => 4,
+                _ => 2,
+            },
+            "{key} case {i}: outputs compared"
+        );
         for (name, v) in d {
             assert!(v < 1e-5, "{key} case {i}: {name} differs by {v:e}");
             worst = worst.max(v);
         }
+        compared += 1;
     }
+    assert_eq!(compared, all.len());
     println!(
         "{key}: worst |diff| {worst:.2e} over {} cases",
         cases[key].as_array().unwrap().len()
@@ -146,11 +160,14 @@ fn fast_plans_match_the_published_outputs() {
     .unwrap();
     let f = |v: &serde_json::Value| -> Vec<f32> { serde_json::from_value(v.clone()).unwrap() };
     let mut worst: f64 = 0.0;
+    let mut compared = 0usize;
     let mut diff = |a: f32, b: f32, what: &str| {
         let d = (a as f64 - b as f64).abs();
         assert!(d < 1e-5, "{what}: {a} vs {b}");
         worst = worst.max(d);
+        compared += 1;
     };
+    let mut expected = 0usize;
     let prior = Model::load(
         &dir.join("weights/np_prior_weights.pth"),
         Some(ModelKind::Prior),
@@ -167,15 +184,19 @@ fn fast_plans_match_the_published_outputs() {
         let m = Model::load(&dir.join("weights").join(file), Some(kind)).unwrap();
         let Net::Np(np) = &m.net else { unreachable!() };
         let mut plan = FastNp::from(np).unwrap();
-        for c in cases[key].as_array().unwrap() {
+        let all = cases[key].as_array().unwrap();
+        assert!(!all.is_empty(), "{key}: no cases in the fixture");
+        for c in all {
             let (cx, cy) = (f(&c["context_x"]), f(&c["context_y"])[0]);
             let tx: Vec<Vec<f32>> = serde_json::from_value(c["target_x"].clone()).unwrap();
             let pc = f(&c["pred_control"]);
             let (y_mu, y_sigma, z_mu) = (f(&c["y_mu"]), f(&c["y_sigma"]), f(&c["z_mu"]));
             let lat = plan.prior(&cx, cy, true);
+            assert_eq!((lat.mu.len(), z_mu.len()), (128, 128), "{key}: z_mu length");
             for (a, b) in lat.mu.iter().zip(&z_mu) {
                 diff(*a, *b, "z_mu");
             }
+            expected += 128 + 4 + usize::from(kind == ModelKind::Pinp);
             for t in 0..2 {
                 let (mu, sigma) = plan.decode(cy, &tx[t], pc[t], None);
                 diff(mu, y_mu[t], &format!("{key} y_mu[{t}]"));
@@ -197,10 +218,14 @@ fn fast_plans_match_the_published_outputs() {
         unreachable!()
     };
     let mut plan = FastResMlp::from(r).unwrap();
-    for c in cases["resmlp"].as_array().unwrap() {
+    let all = cases["resmlp"].as_array().unwrap();
+    assert!(!all.is_empty(), "resmlp: no cases in the fixture");
+    for c in all {
         let (mu, std) = plan.predict(&f(&c["x"]));
         diff(mu, f(&c["mu"])[0], "resmlp mu");
         diff(std, f(&c["std"])[0], "resmlp std");
+        expected += 2;
     }
-    println!("fast plans: worst |diff| {worst:.2e}");
+    assert_eq!(compared, expected, "every output compared");
+    println!("fast plans: worst |diff| {worst:.2e} over {compared} outputs");
 }

@@ -1,6 +1,7 @@
-//! Procedural tracks: closed, non-self-intersecting, 2.2 m wide loops with
-//! straights, hairpins and a chicane, written in the f1tenth_racetracks
-//! three-file format (`NAME_map.yaml`, `NAME_map.png`, `NAME_centerline.csv`).
+//! Procedural tracks: closed, non-self-intersecting loops (2.2 m wide, or
+//! any [`Width`]) with straights, hairpins and a chicane, written in the
+//! f1tenth_racetracks three-file format (`NAME_map.yaml`, `NAME_map.png`,
+//! `NAME_centerline.csv`).
 //!
 //! A candidate is a star-shaped polygon (random radii at sorted angles, so it
 //! never crosses itself) smoothed by a closed centripetal Catmull-Rom spline,
@@ -10,6 +11,13 @@
 //! parts of the centerline (the walls never merge), a straight >= 12 m, a
 //! hairpin (>= 150 degrees of turn within 16 m). The start line is put in the
 //! middle of the longest straight.
+//!
+//! Width: constant, or a range `min..max` along the track,
+//! `w(s) = min + (max - min) (1 + cos(2 pi (2 s / L + phi))) / 2`: twice
+//! from widest to narrowest and back round the loop, the phase phi drawn
+//! from the seed after the shape (so a width never changes the shape). The
+//! clearance between non-neighbouring parts grows with the widest part:
+//! max(4 m, max + 1.8 m).
 
 use crate::centerline::{CenterPoint, Centerline};
 use crate::track::Track;
@@ -19,6 +27,69 @@ use std::f64::consts::PI;
 use std::path::Path;
 
 pub const HALF_WIDTH: f64 = 1.1;
+
+/// A generated track's width (m): `min == max` for a constant one.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Width {
+    pub min: f64,
+    pub max: f64,
+}
+
+impl Default for Width {
+    fn default() -> Self {
+        Self {
+            min: 2.0 * HALF_WIDTH,
+            max: 2.0 * HALF_WIDTH,
+        }
+    }
+}
+
+impl Width {
+    /// The range `--width` takes.
+    pub const LIMITS: (f64, f64) = (0.6, 5.0);
+
+    /// `M` or `MIN..MAX` (metres), each in [0.6, 5], min <= max.
+    pub fn parse(text: &str) -> Result<Self, String> {
+        let num = |t: &str| -> Result<f64, String> {
+            let v: f64 = t
+                .trim()
+                .parse()
+                .map_err(|_| format!("--width {text}: {t:?} is not a number (M or MIN..MAX)"))?;
+            let (lo, hi) = Self::LIMITS;
+            if !(lo..=hi).contains(&v) {
+                return Err(format!("--width {text}: {v} m is outside [{lo}, {hi}] m"));
+            }
+            Ok(v)
+        };
+        let w = match text.split_once("..") {
+            Some((a, b)) => Self {
+                min: num(a)?,
+                max: num(b)?,
+            },
+            None => {
+                let v = num(text)?;
+                Self { min: v, max: v }
+            }
+        };
+        if w.min > w.max {
+            return Err(format!(
+                "--width {text}: min {} m is above max {} m",
+                w.min, w.max
+            ));
+        }
+        Ok(w)
+    }
+
+    fn clearance(&self) -> f64 {
+        MIN_CLEARANCE.max(self.max + 1.8)
+    }
+
+    /// The width at arc length `s` of a loop of `length`.
+    fn at(&self, s: f64, length: f64, phase: f64) -> f64 {
+        let t = 2.0 * PI * (2.0 * s / length + phase);
+        self.min + (self.max - self.min) * 0.5 * (1.0 + t.cos())
+    }
+}
 const SPACING: f64 = 0.2;
 const MIN_RADIUS: f64 = 2.0;
 const MIN_CLEARANCE: f64 = 4.0;
@@ -35,7 +106,12 @@ pub struct GeneratedStats {
 }
 
 /// Generates a track of about `length` metres from `seed`.
-pub fn generate(name: &str, seed: u64, length: f64) -> Result<(Track, GeneratedStats), String> {
+pub fn generate(
+    name: &str,
+    seed: u64,
+    length: f64,
+    width: Width,
+) -> Result<(Track, GeneratedStats), String> {
     if !(60.0..=2000.0).contains(&length) {
         return Err(format!(
             "--length must be between 60 and 2000 m, got {length}"
@@ -44,14 +120,23 @@ pub fn generate(name: &str, seed: u64, length: f64) -> Result<(Track, GeneratedS
     let mut rng = ChaCha8Rng::seed_from_u64(seed);
     for attempt in 1..=20000u32 {
         let pts = candidate(&mut rng, length);
-        if let Some((pts, stats)) = finish(pts, attempt, &mut rng) {
+        if let Some((pts, stats)) = finish(pts, attempt, &mut rng, width.clearance()) {
+            let phase: f64 = rng.random_range(0.0..1.0);
+            let mut s = 0.0;
             let cl_points = pts
                 .iter()
-                .map(|&(x, y)| CenterPoint {
-                    x,
-                    y,
-                    w_right: HALF_WIDTH,
-                    w_left: HALF_WIDTH,
+                .enumerate()
+                .map(|(i, &(x, y))| {
+                    if i > 0 {
+                        s += (x - pts[i - 1].0).hypot(y - pts[i - 1].1);
+                    }
+                    let half = width.at(s, stats.length, phase) / 2.0;
+                    CenterPoint {
+                        x,
+                        y,
+                        w_right: half,
+                        w_left: half,
+                    }
                 })
                 .collect();
             let cl = Centerline::new(Path::new(name), cl_points).map_err(|e| e.to_string())?;
@@ -133,6 +218,7 @@ fn finish(
     mut pts: Vec<(f64, f64)>,
     attempt: u32,
     rng: &mut ChaCha8Rng,
+    clearance: f64,
 ) -> Option<(Vec<(f64, f64)>, GeneratedStats)> {
     let mut runs = straights(&pts);
     if runs.len() < 2 {
@@ -164,7 +250,7 @@ fn finish(
     let pts = resample(&pts, SPACING);
     // Checks.
     let radius = min_radius(&pts);
-    if radius < MIN_RADIUS || !clear_of_itself(&pts) {
+    if radius < MIN_RADIUS || !clear_of_itself(&pts, clearance) {
         return None;
     }
     let mut runs = straights(&pts);
@@ -321,19 +407,19 @@ fn max_turn(p: &[(f64, f64)], window: f64) -> f64 {
     best
 }
 
-/// No two points more than 3 * MIN_CLEARANCE apart along the loop are closer
-/// than MIN_CLEARANCE (checked on a coarse hash grid).
-fn clear_of_itself(p: &[(f64, f64)]) -> bool {
+/// No two points more than 3 * `clearance` apart along the loop are closer
+/// than `clearance` (checked on a coarse hash grid).
+fn clear_of_itself(p: &[(f64, f64)], clearance: f64) -> bool {
     use std::collections::HashMap;
     let n = p.len();
-    let cell = MIN_CLEARANCE;
+    let cell = clearance;
     let mut grid: HashMap<(i64, i64), Vec<usize>> = HashMap::new();
     for (i, &(x, y)) in p.iter().enumerate() {
         grid.entry(((x / cell).floor() as i64, (y / cell).floor() as i64))
             .or_default()
             .push(i);
     }
-    let min_sep = (3.0 * MIN_CLEARANCE / SPACING) as usize;
+    let min_sep = (3.0 * clearance / SPACING) as usize;
     for (i, &(x, y)) in p.iter().enumerate() {
         let (cx, cy) = ((x / cell).floor() as i64, (y / cell).floor() as i64);
         for gx in cx - 1..=cx + 1 {
@@ -341,7 +427,7 @@ fn clear_of_itself(p: &[(f64, f64)]) -> bool {
                 for &j in grid.get(&(gx, gy)).map(Vec::as_slice).unwrap_or(&[]) {
                     let sep = (i as i64 - j as i64).unsigned_abs() as usize;
                     let sep = sep.min(n - sep);
-                    if sep > min_sep && (p[j].0 - x).hypot(p[j].1 - y) < MIN_CLEARANCE {
+                    if sep > min_sep && (p[j].0 - x).hypot(p[j].1 - y) < clearance {
                         return false;
                     }
                 }

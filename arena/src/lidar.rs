@@ -1,7 +1,10 @@
 //! The 2-D LiDAR: beam i points at `yaw - fov/2 + i * fov/(beams - 1)` (right
 //! to left, the ROS LaserScan order), returns the distance to the first wall
-//! cell (see [`OccupancyMap::cast`]) or other car, at most `max_range`, plus
-//! optional Gaussian noise.
+//! cell (see [`OccupancyMap::cast`]) plus optional Gaussian noise, clamped to
+//! [0, `max_range`], then shortened to any other car it meets (exact, no
+//! noise). That is f1tenth_gym's order: the walls' scan with its noise
+//! first (its collision test reads that one, see [`crate::ttc`]), the other
+//! cars cast in after.
 
 use crate::collision::Footprint;
 use crate::map::OccupancyMap;
@@ -10,6 +13,31 @@ use parry2d_f64::query::{Ray, RayCast};
 use rand::Rng;
 use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
+
+/// How the walls' ranges are computed.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    Serialize,
+    Deserialize,
+    strum::EnumString,
+    strum::Display,
+    strum::VariantNames,
+)]
+#[serde(rename_all = "lowercase")]
+#[strum(serialize_all = "lowercase")]
+pub enum LidarModel {
+    /// The exact first wall cell a beam enters ([`OccupancyMap::cast_fan`]).
+    #[default]
+    Exact,
+    /// f1tenth_gym's ray marching ([`crate::gym_scan`]): about half a cell
+    /// longer, beam angles quantised; no mount offset.
+    Gym,
+}
 
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
@@ -22,6 +50,8 @@ pub struct LidarConfig {
     pub noise_std: f64,
     /// Sensor position ahead of the car's pose along its heading, metres.
     pub mount_offset: f64,
+    /// The walls' ranges: `exact` or `gym` (f1tenth_gym's ray marching).
+    pub model: LidarModel,
 }
 
 impl Default for LidarConfig {
@@ -32,6 +62,7 @@ impl Default for LidarConfig {
             max_range: 30.0,
             noise_std: 0.01,
             mount_offset: 0.0,
+            model: LidarModel::Exact,
         }
     }
 }
@@ -101,22 +132,56 @@ impl Lidar {
         rng: &mut R,
         out: &mut Vec<f32>,
     ) {
-        let [x, y, yaw] = pose;
+        self.scan_walls(map, pose, rng, out);
+        self.add_cars(pose, cars, out);
+    }
+
+    /// The sensor's position for a car pose.
+    fn sensor(&self, [x, y, yaw]: [f64; 3]) -> (f64, f64) {
         let (s, c) = yaw.sin_cos();
-        let (sx, sy) = (
+        (
             x + self.config.mount_offset * c,
             y + self.config.mount_offset * s,
-        );
-        let max_range = self.config.max_range;
-        map.cast_fan(sx, sy, yaw, &self.dirs, max_range, out);
-        for car in cars {
-            self.add_car(sx, sy, yaw, car, out);
-        }
+        )
+    }
+
+    /// The walls alone (the exact caster), with the noise.
+    pub fn scan_walls<R: Rng>(
+        &self,
+        map: &OccupancyMap,
+        pose: [f64; 3],
+        rng: &mut R,
+        out: &mut Vec<f32>,
+    ) {
+        self.cast_walls(map, pose, out);
         if let Some(noise) = &self.noise {
-            let max_range = max_range as f32;
+            let max_range = self.config.max_range as f32;
             for r in out.iter_mut() {
                 *r = (*r + noise.sample(rng)).clamp(0.0, max_range);
             }
+        }
+    }
+
+    /// The walls alone, exact, no noise.
+    pub fn cast_walls(&self, map: &OccupancyMap, pose: [f64; 3], out: &mut Vec<f32>) {
+        let (sx, sy) = self.sensor(pose);
+        map.cast_fan(sx, sy, pose[2], &self.dirs, self.config.max_range, out);
+    }
+
+    /// One noise sample per beam into `out` (empty without noise), drawn
+    /// as [`Self::scan_walls`] draws them.
+    pub fn draw_noise<R: Rng>(&self, rng: &mut R, out: &mut Vec<f32>) {
+        out.clear();
+        if let Some(noise) = &self.noise {
+            out.extend((0..self.dirs.len()).map(|_| noise.sample(rng)));
+        }
+    }
+
+    /// Shortens a scan taken from `pose` to the footprints in `cars`.
+    pub fn add_cars(&self, pose: [f64; 3], cars: &[Footprint], out: &mut [f32]) {
+        let (sx, sy) = self.sensor(pose);
+        for car in cars {
+            self.add_car(sx, sy, pose[2], car, out);
         }
     }
 

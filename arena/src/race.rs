@@ -6,11 +6,20 @@
 //! it lasts) and applies the race's collision policy, updates progress and
 //! laps, and scans every racing car's LiDAR from its new pose. Finished and
 //! retired cars leave the track: they are no longer simulated, seen or hit.
+//!
+//! Under the `gym` rule walls are f1tenth_gym's instead: no footprint test;
+//! each car's scan of the tick (walls and noise, before the other cars are
+//! cast in) goes through the time-to-collision test of [`crate::ttc`], and a
+//! car it fires on is stopped the way f1tenth_gym stops it (speed, yaw, yaw
+//! rate and slip to 0) and may drive off. Car-to-car contacts are counted,
+//! as f1tenth_gym flags them, and change nothing.
 
 use crate::centerline::Projection;
 use crate::collision::{footprint_hits_wall, footprints_overlap, Footprint};
-use crate::lidar::{Lidar, LidarConfig};
+use crate::gym_scan::GymScan;
+use crate::lidar::{Lidar, LidarConfig, LidarModel};
 use crate::track::Track;
+use crate::ttc::Ttc;
 use crate::vehicle::{Integrator, State, Vehicle, VehicleParams};
 use rand::SeedableRng;
 use rand_chacha::ChaCha8Rng;
@@ -43,6 +52,10 @@ pub enum CollisionPolicy {
     Stop,
     /// Out of the race.
     Retire,
+    /// f1tenth_gym's: the time-to-collision test on the scan, then speed,
+    /// yaw, yaw rate and slip set to 0 (see [`crate::ttc`]); the car may
+    /// drive off. Car-to-car contacts are counted only.
+    Gym,
 }
 
 /// Race-wide settings.
@@ -232,7 +245,11 @@ struct CarRuntime {
     lap_times: Vec<f64>,
     end_time: Option<f64>,
     collisions: u32,
+    /// In contact with a wall after the last tick (under `gym`: the
+    /// time-to-collision test fired on its scan).
     wall_contact: bool,
+    /// The `gym` rule's per-beam constants for this car's body.
+    ttc: Option<Ttc>,
     last_cmd: Command,
     prev_steer: Option<f64>,
     rate_abs_sum: f64,
@@ -254,6 +271,11 @@ pub struct Race {
     finish_order: usize,
     events: Vec<Event>,
     footprints: Vec<Footprint>,
+    /// f1tenth_gym's scanner of the map, when the `gym` rule or the `gym`
+    /// LiDAR model needs it, and the buffers a scan goes through.
+    gym: Option<GymScan>,
+    gym_ranges: Vec<f64>,
+    noise: Vec<f32>,
 }
 
 impl Race {
@@ -267,6 +289,9 @@ impl Race {
             (l.max(c.params.length), w.max(c.params.width))
         });
         let grid = track.start_grid(cars.len(), length, width)?;
+        // A given start pose is taken as it is (f1tenth_gym_ros's reset: its
+        // yaw unwrapped; the first step wraps it once, as f1tenth_gym does).
+        let exact_pole = track.start.is_some();
         let lidar = Lidar::new(settings.lidar);
         let n = cars.len();
         let cars = cars
@@ -276,13 +301,25 @@ impl Race {
             .map(|(i, (spec, slot))| {
                 let proj = track.centerline.project(slot.x, slot.y);
                 let progress = track.centerline.delta(0.0, proj.s);
+                let ttc = (settings.collision == CollisionPolicy::Gym).then(|| {
+                    Ttc::new(
+                        settings.lidar.beams,
+                        settings.lidar.angle_min(),
+                        settings.lidar.angle_increment(),
+                        &spec.params,
+                    )
+                });
                 CarRuntime {
                     vehicle: Vehicle::new(
                         spec.params,
                         State::at_pose(
                             slot.x,
                             slot.y,
-                            slot.yaw.rem_euclid(2.0 * std::f64::consts::PI),
+                            if exact_pole && i == 0 {
+                                slot.yaw
+                            } else {
+                                slot.yaw.rem_euclid(2.0 * std::f64::consts::PI)
+                            },
                         ),
                     ),
                     spec,
@@ -307,6 +344,7 @@ impl Race {
                     end_time: None,
                     collisions: 0,
                     wall_contact: false,
+                    ttc,
                     last_cmd: Command::default(),
                     prev_steer: None,
                     rate_abs_sum: 0.0,
@@ -327,7 +365,15 @@ impl Race {
             finish_order: 0,
             events: Vec::new(),
             footprints: Vec::with_capacity(n),
+            gym: None,
+            gym_ranges: Vec::new(),
+            noise: Vec::new(),
         };
+        if race.settings.collision == CollisionPolicy::Gym
+            || race.settings.lidar.model == LidarModel::Gym
+        {
+            race.gym = Some(GymScan::new(&race.track.map));
+        }
         race.scan_all();
         Ok(race)
     }
@@ -362,6 +408,11 @@ impl Race {
     }
     pub fn state(&self, car: usize) -> State {
         self.cars[car].vehicle.state
+    }
+    /// Whether the car was in contact with a wall after the last tick
+    /// (under `gym`: the time-to-collision test fired on its scan).
+    pub fn in_collision(&self, car: usize) -> bool {
+        self.cars[car].wall_contact
     }
     /// The command in force for a car (the last valid one, clamped).
     pub fn command(&self, car: usize) -> Command {
@@ -519,9 +570,9 @@ impl Race {
     fn collide(&mut self) {
         let n = self.cars.len();
         let policy = self.settings.collision;
-        // Walls.
+        // Walls (under `gym`, on the scan: see `scan_all`).
         for i in 0..n {
-            if self.cars[i].status != CarStatus::Racing {
+            if self.cars[i].status != CarStatus::Racing || policy == CollisionPolicy::Gym {
                 continue;
             }
             let fp = self.footprint(i);
@@ -564,6 +615,8 @@ impl Race {
                     });
                 }
                 match policy {
+                    // f1tenth_gym flags car-to-car contacts and changes nothing.
+                    CollisionPolicy::Gym => {}
                     CollisionPolicy::Respawn => {
                         let behind = if self.cars[i].progress < self.cars[j].progress {
                             i
@@ -592,6 +645,7 @@ impl Race {
                 st.slip = 0.0;
             }
             CollisionPolicy::Retire => self.retire(i, "collision"),
+            CollisionPolicy::Gym => self.cars[i].vehicle.stop_as_f1tenth_gym(),
         }
     }
 
@@ -680,7 +734,8 @@ impl Race {
         }
         let mut racing_index = 0;
         let mut others: Vec<Footprint> = Vec::with_capacity(self.footprints.len());
-        for car in self.cars.iter_mut() {
+        for i in 0..self.cars.len() {
+            let car = &mut self.cars[i];
             if car.status != CarStatus::Racing {
                 continue;
             }
@@ -693,13 +748,56 @@ impl Race {
                     .map(|(_, f)| *f),
             );
             let s = car.vehicle.state;
-            self.lidar.scan(
-                &self.track.map,
-                [s.x, s.y, s.yaw],
-                &others,
-                &mut car.rng,
-                &mut car.scan,
+            let pose = [s.x, s.y, s.yaw];
+            let cfg = &self.lidar.config;
+            let Some(gym) = &self.gym else {
+                self.lidar
+                    .scan_walls(&self.track.map, pose, &mut car.rng, &mut car.scan);
+                self.lidar.add_cars(pose, &others, &mut car.scan);
+                racing_index += 1;
+                continue;
+            };
+            // f1tenth_gym's scan of the walls, one noise sample a beam for it
+            // and for the scan the agent gets (the same draws as the exact
+            // path makes), then its collision test on it.
+            gym.scan(
+                pose,
+                cfg.beams,
+                cfg.fov,
+                cfg.max_range,
+                &mut self.gym_ranges,
             );
+            self.lidar.draw_noise(&mut car.rng, &mut self.noise);
+            let max_range = cfg.max_range as f32;
+            match cfg.model {
+                LidarModel::Gym => {
+                    car.scan.clear();
+                    car.scan.extend(self.gym_ranges.iter().map(|&r| r as f32));
+                }
+                LidarModel::Exact => self.lidar.cast_walls(&self.track.map, pose, &mut car.scan),
+            }
+            for (k, e) in self.noise.iter().enumerate() {
+                car.scan[k] = (car.scan[k] + e).clamp(0.0, max_range);
+                self.gym_ranges[k] += *e as f64;
+            }
+            if let Some(ttc) = &car.ttc {
+                let hit = ttc.collides(&self.gym_ranges, s.v);
+                if hit && !car.wall_contact {
+                    car.collisions += 1;
+                    self.events.push(Event::Collision {
+                        car: i,
+                        with: Obstacle::Wall,
+                        x: s.x,
+                        y: s.y,
+                        time: self.time,
+                    });
+                }
+                if hit {
+                    car.vehicle.stop_as_f1tenth_gym();
+                }
+                car.wall_contact = hit;
+            }
+            self.lidar.add_cars(pose, &others, &mut car.scan);
             racing_index += 1;
         }
     }

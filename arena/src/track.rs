@@ -19,6 +19,10 @@ pub struct Track {
     pub name: String,
     pub map: OccupancyMap,
     pub centerline: Centerline,
+    /// The start pose given (`--start`, `start = [x, y, yaw]`): the pole
+    /// car starts exactly there, as f1tenth_gym_ros puts its car. None:
+    /// the grid is laid behind the centerline's first point.
+    pub start: Option<[f64; 3]>,
 }
 
 /// A start slot on the grid.
@@ -54,6 +58,7 @@ impl Track {
                     name: track_name(&map_path),
                     map,
                     centerline,
+                    start,
                 });
             }
         };
@@ -66,6 +71,7 @@ impl Track {
     /// Moves the start/finish line (and the direction of racing) to `start`.
     pub fn start_at(&mut self, start: [f64; 3]) -> Result<(), LoadError> {
         self.centerline = self.centerline.starting_at(Path::new(&self.name), start)?;
+        self.start = Some(start);
         Ok(())
     }
 
@@ -82,6 +88,7 @@ impl Track {
             name,
             map,
             centerline,
+            start: None,
         })
     }
 
@@ -101,6 +108,7 @@ impl Track {
             name: name.to_string(),
             map,
             centerline,
+            start: None,
         })
     }
 
@@ -111,12 +119,16 @@ impl Track {
             name: name.to_string(),
             map,
             centerline,
+            start: None,
         })
     }
 
-    /// The start grid for `cars` cars: staggered behind the line, two abreast
-    /// where the track has room, single file otherwise. Errors if a slot's
-    /// car footprint would start in a wall.
+    /// The start grid for `cars` cars. With a start pose: the pole car
+    /// exactly there, the others single file behind it along the
+    /// centerline (at the pole's offset from it, heading along the track).
+    /// Without: staggered behind the line, two abreast where the track has
+    /// room, single file otherwise. Errors if a slot's car footprint would
+    /// start in a wall.
     pub fn start_grid(
         &self,
         cars: usize,
@@ -125,6 +137,31 @@ impl Track {
     ) -> Result<Vec<GridSlot>, LoadError> {
         let cl = &self.centerline;
         let mut slots = Vec::with_capacity(cars);
+        if let Some([x0, y0, yaw0]) = self.start {
+            let p = cl.project(x0, y0);
+            for i in 0..cars {
+                let slot = if i == 0 {
+                    GridSlot {
+                        x: x0,
+                        y: y0,
+                        yaw: yaw0,
+                        s: p.s,
+                    }
+                } else {
+                    let s = cl.wrap(p.s - (car_length + 0.5) * i as f64);
+                    let (cx, cy, heading, _) = cl.sample(s);
+                    GridSlot {
+                        x: cx - heading.sin() * p.lateral,
+                        y: cy + heading.cos() * p.lateral,
+                        yaw: heading,
+                        s,
+                    }
+                };
+                self.check_slot(i, &slot, car_length, car_width)?;
+                slots.push(slot);
+            }
+            return Ok(slots);
+        }
         let first_gap = 0.5 * car_length + 0.2;
         for i in 0..cars {
             let s_probe = cl.wrap(-first_gap);
@@ -150,18 +187,31 @@ impl Track {
                 yaw: heading,
                 s,
             };
-            if self.footprint_hits_wall(x, y, heading, car_length, car_width) {
-                return Err(LoadError::invalid(
-                    Path::new(&self.name),
-                    format!(
-                        "start pose {} ({x:.3}, {y:.3}, {heading:.3}) is inside a wall",
-                        i + 1
-                    ),
-                ));
-            }
+            self.check_slot(i, &slot, car_length, car_width)?;
             slots.push(slot);
         }
         Ok(slots)
+    }
+
+    /// A slot whose car footprint is off the map or in a wall is an error.
+    fn check_slot(
+        &self,
+        i: usize,
+        slot: &GridSlot,
+        car_length: f64,
+        car_width: f64,
+    ) -> Result<(), LoadError> {
+        let GridSlot { x, y, yaw, .. } = *slot;
+        if self.footprint_hits_wall(x, y, yaw, car_length, car_width) {
+            return Err(LoadError::invalid(
+                Path::new(&self.name),
+                format!(
+                    "start pose {} ({x:.3}, {y:.3}, {yaw:.3}) is inside a wall or off the map",
+                    i + 1
+                ),
+            ));
+        }
+        Ok(())
     }
 
     /// Whether a car footprint at this pose overlaps a wall cell.

@@ -91,7 +91,7 @@ impl VehicleParams {
     /// | c_sf, c_sr | (0, 100] |
     /// | lf, lr, h | lf, lr (0, 2]; h [0, 2] m |
     /// | m | (0, 100] kg |
-    /// | i | (0, 100] kg m^2 |
+    /// | i | (0, 100] kg m^2, and i >= 0.001 m^2 x m |
     /// | s_min < s_max | [-1.57, 1.57] rad |
     /// | sv_min < sv_max | [-100, 100] rad/s |
     /// | v_switch, a_max | (0, 100] |
@@ -107,6 +107,20 @@ impl VehicleParams {
         f.float("h", self.h, 0.0, 2.0)?;
         f.positive("m", self.m, 100.0)?;
         f.positive("i", self.i, 100.0)?;
+        // A yaw radius of gyration sqrt(i / m) under about 2.3 cm makes the
+        // single-track model diverge at dt = 0.01 (found by the property
+        // test: m = 87 kg with the default i); 3.2 cm keeps a 2x margin.
+        if self.i < MIN_GYRATION_SQ * self.m {
+            return Err(f.invalid(
+                "i",
+                self.i,
+                format!(
+                    "at least {MIN_GYRATION_SQ} m^2 times m = {} kg, {} (a yaw radius of gyration under 3.2 cm makes the model diverge)",
+                    self.m,
+                    MIN_GYRATION_SQ * self.m
+                ),
+            ));
+        }
         f.float("s_min", self.s_min, -1.57, 1.57)?;
         f.float("s_max", self.s_max, -1.57, 1.57)?;
         f.ordered("s_min", self.s_min, "s_max", self.s_max)?;
@@ -123,6 +137,9 @@ impl VehicleParams {
         f.int("steer_delay_steps", self.steer_delay_steps, 0, 100)
     }
 }
+
+/// The least `i / m` (m^2) a vehicle may have (see [`VehicleParams::validate`]).
+pub const MIN_GYRATION_SQ: f64 = 1e-3;
 
 /// Numerical integrator of one physics step.
 #[derive(
@@ -213,6 +230,18 @@ impl Vehicle {
     pub fn reset(&mut self, state: State) {
         self.state = state;
         self.steer_buffer.clear();
+    }
+
+    /// f1tenth_gym's response to a collision (`state[3:] = 0`): speed, yaw,
+    /// yaw rate and slip become 0; position, steering angle and the
+    /// steering delay buffer stay. The yaw too is f1tenth_gym's own quirk,
+    /// kept for parity (see [`crate::ttc`]).
+    pub fn stop_as_f1tenth_gym(&mut self) {
+        let s = &mut self.state;
+        s.v = 0.0;
+        s.yaw = 0.0;
+        s.yaw_rate = 0.0;
+        s.slip = 0.0;
     }
 
     /// Advances the car by `dt` seconds under the command (target steering angle,

@@ -31,19 +31,22 @@ fn scans_match_f1tenth_gym_on_the_six_shared_tracks() {
             max_range: entry["max_range"].as_f64().unwrap(),
             noise_std: 0.0,
             mount_offset: 0.0,
+            model: arena::LidarModel::Exact,
         });
         let mut diffs = Vec::new();
-        for (pose, scan) in entry["poses"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .zip(entry["scans"].as_array().unwrap())
-        {
+        let (poses, scans) = (
+            entry["poses"].as_array().unwrap(),
+            entry["scans"].as_array().unwrap(),
+        );
+        assert!(!poses.is_empty() && poses.len() == scans.len(), "{track}");
+        for (pose, scan) in poses.iter().zip(scans) {
             let p: Vec<f64> = serde_json::from_value(pose.clone()).unwrap();
             let want: Vec<f64> = serde_json::from_value(scan.clone()).unwrap();
             lidar.scan(&map, [p[0], p[1], p[2]], &[], &mut rng, &mut out);
+            assert_eq!((out.len(), want.len()), (1080, 1080), "{track}");
             diffs.extend(out.iter().zip(&want).map(|(a, b)| (*a as f64 - b).abs()));
         }
+        assert_eq!(diffs.len(), 1080 * poses.len());
         diffs.sort_by(f64::total_cmp);
         let median = diffs[diffs.len() / 2];
         let p90 = diffs[diffs.len() * 9 / 10];
@@ -62,11 +65,69 @@ fn scans_match_f1tenth_gym_on_the_six_shared_tracks() {
     }
 }
 
+/// f1tenth_gym's own ray marching (what its collision test reads) on the
+/// same poses: its ranges, not the exact ones, to the fixture's rounding
+/// (4 decimals: 5e-5 m).
+#[test]
+fn the_gym_scan_is_f1tenth_gyms_scan() {
+    const ROUNDING: f64 = 5e-5 + 1e-9;
+    let Some(reference) = reference() else { return };
+    let shared = common::shared().unwrap();
+    let mut out = Vec::new();
+    let entries = reference["scans"].as_array().unwrap();
+    assert_eq!(entries.len(), 6);
+    let mut all = Vec::new();
+    for entry in entries {
+        let track = entry["track"].as_str().unwrap();
+        let map =
+            OccupancyMap::load(&shared.join(format!("tracks/{track}/{track}_map.yaml"))).unwrap();
+        let gym = arena::gym_scan::GymScan::new(&map);
+        let (poses, scans) = (
+            entry["poses"].as_array().unwrap(),
+            entry["scans"].as_array().unwrap(),
+        );
+        assert!(!poses.is_empty() && poses.len() == scans.len(), "{track}");
+        let mut diffs = Vec::new();
+        for (pose, scan) in poses.iter().zip(scans) {
+            let p: Vec<f64> = serde_json::from_value(pose.clone()).unwrap();
+            let want: Vec<f64> = serde_json::from_value(scan.clone()).unwrap();
+            gym.scan([p[0], p[1], p[2]], 1080, 4.7, 30.0, &mut out);
+            assert_eq!((out.len(), want.len()), (1080, 1080), "{track}");
+            diffs.extend(out.iter().zip(&want).map(|(a, b)| (a - b).abs()));
+        }
+        diffs.sort_by(f64::total_cmp);
+        let exact = diffs.iter().filter(|d| **d <= ROUNDING).count() as f64 / diffs.len() as f64;
+        eprintln!(
+            "{track}: {:.3} % of beams within the fixture's rounding, p99 {:.2e}, worst {:.2e}",
+            exact * 100.0,
+            diffs[diffs.len() * 99 / 100],
+            diffs[diffs.len() - 1]
+        );
+        all.extend(diffs);
+    }
+    all.sort_by(f64::total_cmp);
+    let exact = all.iter().filter(|d| **d <= ROUNDING).count() as f64 / all.len() as f64;
+    let over = all.iter().filter(|d| **d > 0.01).count();
+    eprintln!(
+        "all: {:.3} % of {} beams equal f1tenth_gym's to its rounding, {over} off by more than 1 cm, worst {:.3} m",
+        exact * 100.0,
+        all.len(),
+        all[all.len() - 1]
+    );
+    assert!(
+        exact >= 0.99,
+        "{:.3} % of beams equal f1tenth_gym's",
+        exact * 100.0
+    );
+}
+
 #[test]
 fn rollouts_match_f1tenth_gym_with_rk4_and_euler() {
     let Some(reference) = reference() else { return };
     let rollouts = reference["rollouts"].as_array().unwrap();
+    assert!(!rollouts.is_empty());
     let mut integrators = std::collections::BTreeSet::new();
+    let mut overall: f64 = 0.0;
     for r in rollouts {
         let integrator: Integrator = r["integrator"].as_str().unwrap().parse().unwrap();
         integrators.insert(r["integrator"].as_str().unwrap().to_string());
@@ -78,29 +139,36 @@ fn rollouts_match_f1tenth_gym_with_rk4_and_euler() {
         let mut car = Vehicle::new(params, State::default());
         let commands: Vec<[f64; 2]> = serde_json::from_value(r["commands"].clone()).unwrap();
         let states: Vec<[f64; 7]> = serde_json::from_value(r["states"].clone()).unwrap();
+        assert!(!states.is_empty() && states.len() == commands.len());
+        // Every state variable at every step, to the parity tolerance.
         let mut worst: f64 = 0.0;
-        for (cmd, want) in commands.iter().zip(&states) {
+        for (k, (cmd, want)) in commands.iter().zip(&states).enumerate() {
             car.step(cmd[0], cmd[1], dt, integrator);
             let s = car.state;
             let got = [s.x, s.y, s.steer, s.v, s.yaw, s.yaw_rate, s.slip];
-            worst = got
-                .iter()
-                .zip(want)
-                .map(|(a, b)| (a - b).abs())
-                .fold(worst, f64::max);
+            for (j, (a, b)) in got.iter().zip(want).enumerate() {
+                let d = (a - b).abs();
+                assert!(
+                    d <= testkit::ROLLOUT_TOLERANCE,
+                    "seed {} {integrator:?} step {k} state {j}: {a} vs f1tenth_gym's {b}",
+                    r["seed"]
+                );
+                worst = worst.max(d);
+            }
         }
-        let last = states.last().unwrap();
-        let err = (car.state.x - last[0]).hypot(car.state.y - last[1]);
         eprintln!(
-            "seed {} {:?}: final position error {err:.2e} m, worst state error {worst:.2e}",
-            r["seed"], integrator
+            "seed {} {:?}: {} steps, worst state error {worst:.2e}",
+            r["seed"],
+            integrator,
+            states.len()
         );
-        assert!(
-            err <= 1e-3,
-            "seed {}: final position error {err}",
-            r["seed"]
-        );
+        overall = overall.max(worst);
     }
+    eprintln!(
+        "{} rollouts: worst state error {overall:.2e} (tolerance {:.0e})",
+        rollouts.len(),
+        testkit::ROLLOUT_TOLERANCE
+    );
     assert_eq!(
         integrators.into_iter().collect::<Vec<_>>(),
         ["euler", "rk4"]

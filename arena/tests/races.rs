@@ -439,3 +439,78 @@ fn a_forward_lap_never_counts_as_the_wrong_way() {
     let r = &race.results()[0];
     assert!(r.finished && r.wrong_way_m < 1.0, "{r:?}");
 }
+
+/// A start pose puts the pole car exactly there, as f1tenth_gym_ros does;
+/// the others line up behind it along the track, and it laps from there.
+#[test]
+fn the_pole_car_starts_exactly_at_the_start_pose() {
+    // The paper's track from f1tenth_gym_ros's (0, 0, 0).
+    let icra = arena::resolve_track_at("icra2025", Some([0.0, 0.0, 0.0])).unwrap();
+    let race = Race::new(
+        Arc::new(icra),
+        RaceSettings::default(),
+        vec![CarSpec::new("pole")],
+    )
+    .unwrap();
+    let o = race.odometry(0);
+    assert_eq!((o.x, o.y, o.yaw, o.v), (0.0, 0.0, 0.0, 0.0));
+    // Off the centerline, heading off the track's direction, yaw negative.
+    let t = wide_ring();
+    let (cx, cy, heading, _) = t.centerline.sample(30.0);
+    let start = [
+        cx - heading.sin() * 0.7,
+        cy + heading.cos() * 0.7,
+        heading - 0.4 - 2.0 * std::f64::consts::PI,
+    ];
+    let mut track = (*t).clone();
+    track.start_at(start).unwrap();
+    let track = Arc::new(track);
+    let settings = RaceSettings {
+        laps: 1,
+        ..Default::default()
+    };
+    let cars = vec![CarSpec::new("a"), CarSpec::new("b"), CarSpec::new("c")];
+    let race = Race::new(track.clone(), settings, cars).unwrap();
+    let o = race.odometry(0);
+    for (got, want) in [o.x, o.y, o.yaw].iter().zip(start) {
+        assert!((got - want).abs() <= 1e-9, "{got} vs {want}");
+    }
+    // The line is the cross-section through the start: progress 0 there.
+    assert!(race.progress(0).abs() < 1e-9, "{}", race.progress(0));
+    // The others behind, one after another, heading along the track.
+    let (p1, p2) = (race.progress(1), race.progress(2));
+    assert!(p1 < -0.5 && p2 < p1 - 0.5, "{p1} {p2}");
+    for car in 1..3 {
+        let st = race.state(car);
+        let s = track.centerline.project(st.x, st.y).s;
+        let (_, _, h, _) = track.centerline.sample(s);
+        assert!((h - st.yaw).sin().abs() < 1e-6 && (h - st.yaw).cos() > 0.0);
+    }
+}
+
+#[test]
+fn a_start_pose_in_a_wall_or_off_the_map_is_refused() {
+    let t = wide_ring();
+    for start in [
+        [1e4, 1e4, 0.0],
+        [
+            t.centerline.points[0].x + 6.0,
+            t.centerline.points[0].y,
+            0.0,
+        ],
+    ] {
+        let mut track = (*t).clone();
+        track.start_at(start).unwrap();
+        let e = Race::new(
+            Arc::new(track),
+            RaceSettings::default(),
+            vec![CarSpec::new("a")],
+        )
+        .err()
+        .expect("refused");
+        assert!(
+            e.to_string().contains("inside a wall or off the map"),
+            "{e}"
+        );
+    }
+}

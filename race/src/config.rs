@@ -440,7 +440,10 @@ mod tests {
         assert!(bad("[lidar]\nbeams = 0").starts_with("lidar.beams = 0"));
         assert!(bad("[vehicle]\nm = 0").starts_with("cars[0].vehicle.m = 0"));
         let e = bad("[[cars]]\nname = \"a\"\nagent = \"ftg\"\nparams = { bubble = -3 }");
-        assert!(e.contains("cars[0].params: FTG parameters"), "{e}");
+        assert!(
+            e.contains("cars[0].params: bubble: invalid value: integer `-3`"),
+            "{e}"
+        );
         let e =
             bad("[[cars]]\nname = \"a\"\nagent = \"ftg\"\n[[cars]]\nname = \"a\"\nagent = \"ftg\"");
         assert!(e.contains("a name no other car has"), "{e}");

@@ -89,6 +89,9 @@ pub struct Summary {
     pub lowest_train_nll: f64,
     #[serde(with = "wire::json::nan_as_null")]
     pub final_train_nll: f64,
+    /// The untrained model's held-out MAE (step 0; NaN without held-out rows).
+    #[serde(default = "nan", with = "wire::json::nan_as_null")]
+    pub initial_val_mae: f64,
     #[serde(with = "wire::json::nan_as_null")]
     pub final_val_mae: f64,
     #[serde(with = "wire::json::nan_as_null")]
@@ -99,6 +102,10 @@ pub struct Summary {
     pub train_seconds: f64,
     pub steps_per_second: f64,
     pub weights: PathBuf,
+}
+
+fn nan() -> f64 {
+    f64::NAN
 }
 
 /// The model to train: `init`'s weights, or a seeded fresh one.
@@ -182,6 +189,13 @@ fn train_steps(
     let mut csv = MetricsWriter::open(&c.out.join("metrics.csv"), Layout::Offline, false)?;
     let mut curves = Curves::default();
     bar.set_length(c.steps as u64);
+    // The untrained start on the held-out rows: the row every later one is
+    // judged against (evaluation draws nothing from the training RNG).
+    if !val.is_empty() {
+        let v = t.evaluate(data, val, 500, 1000)?;
+        csv.write(&row(0, Split::Val, &v))?;
+        curves.val.push((0.0, v));
+    }
     for step in 1..=c.steps {
         let t0 = std::time::Instant::now();
         let m = t.step(data, cand, c.batch)?;
@@ -255,6 +269,7 @@ pub fn run(c: &TrainConfig, bar: &ProgressBar) -> Result<Summary> {
         final_train_mae: last.mae,
         lowest_train_nll: curves.lowest(|m| m.nll),
         final_train_nll: last.nll,
+        initial_val_mae: curves.val.first().map_or(f64::NAN, |v| v.1.mae),
         final_val_mae: last_val.mae,
         final_val_nll: last_val.nll,
         seconds,

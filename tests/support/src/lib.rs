@@ -17,6 +17,11 @@ use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Output};
 use std::time::{Duration, Instant};
 
+/// How far any state variable of a rollout may be from f1tenth_gym's at
+/// any step (`../shared/reference` rollouts; measured worst: see
+/// arena/tests/f1tenth_gym_parity.rs).
+pub const ROLLOUT_TOLERANCE: f64 = 1e-12;
+
 /// The workspace root.
 pub fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
