@@ -406,6 +406,105 @@ fn bad_input_gives_a_clear_error() {
     let (success, _, stderr) =
         testkit::run(&["sim", "scan", "--map", &ring_yaml(), "--pose", "1,2"]);
     assert!(!success && stderr.contains("X,Y,YAW"), "{stderr}");
+    // An unknown collision rule, a start off the map or in a wall: one
+    // line naming the flag or field and the value, exit 2, nothing started.
+    let tmp = testkit::tmpdir("cli-bad");
+    for (args, want) in [
+        (
+            vec!["race", "--collision", "warp"],
+            vec!["--collision", "warp", "gym"],
+        ),
+        (
+            vec!["race", "--track", "icra2025", "--start", "100,100,0"],
+            vec!["start = [100, 100, 0]", "off the map"],
+        ),
+        (
+            vec!["race", "--track", "icra2025", "--start", "0,0.6,0"],
+            vec!["start = [0, 0.6, 0]", "inside a wall"],
+        ),
+    ] {
+        let out = tmp.path().join("out");
+        let o = std::process::Command::new(testkit::paddock())
+            .args(&args)
+            .args(["--quiet", "--out"])
+            .arg(&out)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{args:?}: {err}");
+        assert_eq!(err.trim().lines().count(), 1, "{args:?}: {err}");
+        for w in want {
+            assert!(err.contains(w), "{args:?}: {err}");
+        }
+        assert!(!out.exists(), "{args:?}: nothing may start");
+    }
+}
+
+/// `sim rollout --map --collision gym` against f1tenth_gym's own rollouts
+/// into walls: the collision column's first 1 at f1tenth_gym's step, the
+/// states before it as f1tenth_gym's (its fixture rounds to 1e-9).
+#[test]
+fn sim_rollout_on_a_map_prints_f1tenth_gyms_collisions() {
+    let Some(file) = testkit::shared("reference/f1tenth_gym_collisions.json") else {
+        return;
+    };
+    let reference: Value = serde_json::from_str(&std::fs::read_to_string(file).unwrap()).unwrap();
+    let tmp = testkit::tmpdir("rollout-map");
+    let cmds = tmp.path().join("cmds.csv");
+    let rollouts = reference["rollouts"].as_array().unwrap();
+    // The first rollout of each of two tracks.
+    let picked: Vec<&Value> = ["Spielberg", "Monza"]
+        .iter()
+        .map(|t| rollouts.iter().find(|r| r["track"] == *t).unwrap())
+        .collect();
+    for r in picked {
+        let track = r["track"].as_str().unwrap();
+        let map = testkit::shared(&format!("tracks/{track}/{track}_map.yaml")).unwrap();
+        let start: Vec<f64> = serde_json::from_value(r["start"].clone()).unwrap();
+        let commands: Vec<[f64; 2]> = serde_json::from_value(r["commands"].clone()).unwrap();
+        let states: Vec<[f64; 7]> = serde_json::from_value(r["states"].clone()).unwrap();
+        let flags: Vec<u8> = serde_json::from_value(r["collisions"].clone()).unwrap();
+        let rows: Vec<String> = commands
+            .iter()
+            .map(|c| format!("{},{}", c[0], c[1]))
+            .collect();
+        std::fs::write(&cmds, rows.join("\n")).unwrap();
+        let out = ok(&[
+            "sim",
+            "rollout",
+            "--map",
+            map.to_str().unwrap(),
+            "--start",
+            &format!("{},{},{}", start[0], start[1], start[2]),
+            "--collision",
+            "gym",
+            "--commands",
+            cmds.to_str().unwrap(),
+        ]);
+        let lines: Vec<&str> = out.lines().collect();
+        assert_eq!(lines[0], "x,y,steer,v,yaw,yaw_rate,slip,collision");
+        assert_eq!(lines.len(), commands.len() + 1, "{track}");
+        let got: Vec<Vec<f64>> = lines[1..]
+            .iter()
+            .map(|l| l.split(',').map(|x| x.parse().unwrap()).collect())
+            .collect();
+        assert!(got.iter().all(|row| row.len() == 8));
+        let theirs = flags.iter().position(|&c| c == 1).unwrap();
+        let ours = got.iter().position(|row| row[7] == 1.0);
+        assert_eq!(ours, Some(theirs), "{track}: first collision step");
+        for (k, (row, want)) in got.iter().zip(&states).take(theirs + 1).enumerate() {
+            for j in 0..7 {
+                assert!(
+                    (row[j] - want[j]).abs() < 1e-6,
+                    "{track} step {k} state {j}: {} vs {}",
+                    row[j],
+                    want[j]
+                );
+            }
+        }
+        // At the collision f1tenth_gym zeroes speed, yaw, yaw rate and slip.
+        assert_eq!(&got[theirs][3..7], &[0.0, 0.0, 0.0, 0.0]);
+    }
 }
 
 #[test]

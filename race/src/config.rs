@@ -286,9 +286,29 @@ pub fn check_name(f: &Fields, field: &str, name: &str) -> Result<(), Invalid> {
 
 impl RaceConfig {
     /// The race's track, with its start pose applied.
+    /// Its start grid is checked here, before anything starts: a start
+    /// pose off the map or in a wall is refused naming `start`.
     pub fn load_track(&self) -> Result<arena::Track, Invalid> {
-        arena::resolve_track_at(&self.track, self.start)
-            .map_err(|e| Invalid::config(format!("track: {e}")))
+        let track = arena::resolve_track_at(&self.track, self.start)
+            .map_err(|e| Invalid::config(format!("track: {e}")))?;
+        let specs = self.car_specs()?;
+        let (length, width) = specs.iter().fold((0.0f64, 0.0f64), |(l, w), c| {
+            (l.max(c.params.length), w.max(c.params.width))
+        });
+        if let Err(e) = track.start_grid(specs.len().max(1), length, width) {
+            return Err(match self.start {
+                Some([x, y, yaw]) => Fields::new("").invalid(
+                    "start",
+                    format!("[{x}, {y}, {yaw}]"),
+                    format!(
+                        "a pose on {}'s track, the grid clear of walls ({e})",
+                        self.track
+                    ),
+                ),
+                None => Invalid::config(format!("track: {e}")),
+            });
+        }
+        Ok(track)
     }
 
     /// Reads and checks a race config.

@@ -225,8 +225,21 @@ impl TournamentConfig {
     /// Every track loads and every command entrant's program exists.
     pub fn check_files(&self) -> Result<(), Invalid> {
         for (i, t) in self.tracks.iter().enumerate() {
-            arena::resolve_track_at(t, self.starts.get(t).copied())
+            let start = self.starts.get(t).copied();
+            let track = arena::resolve_track_at(t, start)
                 .map_err(|e| Invalid::config(format!("tracks[{i}]: {e}")))?;
+            // The pole car's place: a start off the map or in a wall is
+            // refused here, before any race starts.
+            let body = arena::VehicleParams::default();
+            if let (Some([x, y, yaw]), Err(e)) =
+                (start, track.start_grid(1, body.length, body.width))
+            {
+                return Err(bounds::Fields::new("").invalid(
+                    &format!("starts.{t:?}"),
+                    format!("[{x}, {y}, {yaw}]"),
+                    format!("a pose on the track clear of walls ({e})"),
+                ));
+            }
         }
         for (i, e) in self.entrants.iter().enumerate() {
             if let Some(program) = e.command.first() {
