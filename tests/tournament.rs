@@ -178,10 +178,59 @@ fn reproduce_quick_writes_a_report_that_renders_in_chromium() {
         .find(|e| e["name"] == "PI-AttNP+CBF")
         .unwrap();
     assert!(cbf["time_trial"]["cbf_changed"].is_number(), "{cbf}");
-    // The paper's five rows on each time-trial track: icra2025 (the paper's) and paddock_grand.
+    // The paper's five rows on each time-trial track: icra2025 (the
+    // paper's) and paddock_grand, then icra2025 again under f1tenth_gym's
+    // rule and LiDAR; a sentence for every figure 2x off the paper's.
     let racing = r["paper"]["racing"].as_array().unwrap();
-    assert_eq!(racing.len(), 10);
+    assert_eq!(racing.len(), 15);
     assert_eq!(racing[0]["track"], "icra2025");
+    assert_eq!(racing[10]["track"], tournament::reproduce::GYM_TABLE);
+    let notes = r["paper"]["notes"].as_array().cloned().unwrap_or_default();
+    for n in &notes {
+        let n = n.as_str().unwrap();
+        assert!(n.contains(" on ") && n.contains("paper"), "{n}");
+    }
+    // Every racing row 2x off the paper's in collisions has its sentence.
+    for row in racing {
+        let (ours, paper) = (
+            row["ours_collisions"].as_f64().unwrap_or(f64::NAN),
+            row["paper_collisions"].as_f64().unwrap(),
+        );
+        if ours.is_finite() && (ours == 0.0 || ours / paper > 2.0 || paper / ours > 2.0) {
+            let who = format!(
+                "{} on {}: ",
+                row["name"].as_str().unwrap(),
+                row["track"].as_str().unwrap()
+            );
+            assert!(
+                notes.iter().any(|n| n.as_str().unwrap().starts_with(&who)
+                    && n.as_str().unwrap().contains("collisions")),
+                "no sentence for {who}{ours} collisions: {notes:?}"
+            );
+        }
+    }
+    // The paper's track is raced from its simulator's start: the first
+    // odometry of an icra2025 time trial is (0, 0, 0).
+    let race = r["races"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|x| x["track"] == "icra2025")
+        .expect("an icra2025 race");
+    let first = dir.join("races").join(race["name"].as_str().unwrap());
+    let path = first.join("race.mcap");
+    let bytes = wire::log::read(&path).unwrap();
+    let odom = wire::log::messages(&path, &bytes)
+        .unwrap()
+        .map(|m| m.unwrap())
+        .find(|m| m.channel.topic.ends_with("/odom"))
+        .expect("odometry in the log");
+    let o = wire::Odometry::decode(&odom.data).unwrap();
+    let p = o.position;
+    assert!(
+        p[0].abs() < 1e-9 && p[1].abs() < 1e-9,
+        "{first:?}: first odometry at {p:?}"
+    );
     assert_eq!(r["paper"]["training"].as_array().unwrap().len(), 3);
     let html = std::fs::read_to_string(dir.join("index.html")).unwrap();
     assert!(html.contains("<table>") && html.matches("<svg").count() >= 4);

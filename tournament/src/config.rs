@@ -152,6 +152,10 @@ pub struct TournamentConfig {
     /// LiDAR noise std (m) for every race (default: the arena's).
     #[serde(default)]
     pub noise_std: Option<f64>,
+    /// Every race's LiDAR model: `exact` or `gym` (f1tenth_gym's ray
+    /// marching; default: the arena's, exact).
+    #[serde(default)]
+    pub lidar_model: Option<arena::LidarModel>,
     /// Seconds a race waits for its agents to join.
     #[serde(default = "default_start_timeout")]
     pub start_timeout_s: f64,

@@ -10,7 +10,12 @@
 //!    `paddock_grand` (or the `--tracks` given), the paper's published
 //!    weights too when `../shared` has them, and a head-to-head field of the
 //!    five on `paddock_grand` (or `--h2h-tracks`);
-//! 4. the report, with the paper's tables beside ours.
+//!    `icra2025` is raced from (0, 0, 0), where the paper's simulator
+//!    starts, and once more under f1tenth_gym's collision rule with its
+//!    LiDAR and noise (the paper's simulator), a racing table of its own
+//!    (those races in `out/gym/races/`);
+//! 4. the report, with the paper's tables beside ours, and a sentence for
+//!    each figure more than 2x from the paper's saying what differs.
 //!
 //! The PI-AttNP trains with the `ftg` control prior, the one the published
 //! training code feeds its decoder (see docs/learned.md). `--quick` runs
@@ -37,6 +42,12 @@ pub const H2H_TRACKS: [&str; 1] = ["paddock_grand"];
 /// icra2025: one is pinned at a hairpin, one turns round and drives the
 /// wrong way (docs/tournament.md, "The paper's track").
 pub const COLLISION: arena::CollisionPolicy = arena::CollisionPolicy::Respawn;
+/// The paper's evaluation track and where its simulator starts the car
+/// there (f1tenth_gym_ros's `sim.yaml`: x = 0, y = 0, yaw = 0).
+pub const PAPER_TRACK: &str = "icra2025";
+pub const PAPER_START: [f64; 3] = [0.0, 0.0, 0.0];
+/// The paper's simulator's LiDAR noise (f1tenth_gym's default std, m).
+pub const PAPER_NOISE: f64 = 0.01;
 /// The evaluation races' logs: scans at 5 Hz (the driven lines and the
 /// collisions come from odometry and events), so that the whole run stays
 /// under 500 MB; the collected training data keeps every scan.
@@ -220,7 +231,11 @@ fn entrants(out: &Path) -> (Vec<Entrant>, usize) {
 
 /// Time trials of every entrant, then a head-to-head field of the paper's
 /// five; the summary of both.
-fn race_all(o: &ReproduceOptions, plan: &Plan, say: &dyn Fn(&str)) -> Result<Summary> {
+fn race_all(
+    o: &ReproduceOptions,
+    plan: &Plan,
+    say: &dyn Fn(&str),
+) -> Result<(Summary, Option<Summary>)> {
     let (entrants, paper_entrants) = entrants(&o.out);
     let cfg = TournamentConfig {
         mode: None,
@@ -238,10 +253,17 @@ fn race_all(o: &ReproduceOptions, plan: &Plan, say: &dyn Fn(&str)) -> Result<Sum
         head_to_head: None,
         time_limit: 200.0 * plan.tt_laps as f64,
         noise_std: None,
+        lidar_model: None,
         start_timeout_s: 30.0,
         collision: o.collision,
         log: LOG,
-        starts: Default::default(),
+        // The paper's track from its simulator's start pose, exactly.
+        starts: o
+            .tracks
+            .iter()
+            .filter(|t| t.as_str() == PAPER_TRACK)
+            .map(|t| (t.clone(), PAPER_START))
+            .collect(),
     };
     cfg.validate()?;
     if cfg.entrants.len() > paper_entrants {
@@ -263,6 +285,43 @@ fn race_all(o: &ReproduceOptions, plan: &Plan, say: &dyn Fn(&str)) -> Result<Sum
         zenoh_config: None,
     };
     let (mut races, mut rows) = run_races(&cfg, &run);
+    // The paper's track raced as the paper's simulator races it: under
+    // f1tenth_gym's collision rule, with its LiDAR and noise, a table of its own.
+    let gym = if o.collision != arena::CollisionPolicy::Gym
+        && o.tracks.iter().any(|t| t == PAPER_TRACK)
+    {
+        let g = TournamentConfig {
+            name: format!("{}-gym", cfg.name),
+            tracks: vec![PAPER_TRACK.to_string()],
+            collision: arena::CollisionPolicy::Gym,
+            lidar_model: Some(arena::LidarModel::Gym),
+            noise_std: Some(PAPER_NOISE),
+            // A car f1tenth_gym's rule pins against a wall makes no lap:
+            // 100 s a lap is more than twice anyone's.
+            time_limit: 100.0 * plan.tt_laps as f64,
+            ..cfg.clone()
+        };
+        g.validate()?;
+        say(&format!(
+            "time trials under f1tenth_gym's rule: {} entrants, {} laps of {PAPER_TRACK}",
+            g.entrants.len(),
+            plan.tt_laps
+        ));
+        // Its races land in out/gym/races/ (their names are the main
+        // time trials' own).
+        let gym_run = RunOptions {
+            exe: o.exe.clone(),
+            out: o.out.join("gym"),
+            jobs: o.jobs,
+            quiet: o.quiet,
+            before_race: None,
+            zenoh_config: None,
+        };
+        let (r, w) = run_races(&g, &gym_run);
+        Some(crate::summary::summarise(&g, &r, &w))
+    } else {
+        None
+    };
     let h2h = TournamentConfig {
         mode: None,
         deadline_ms: None,
@@ -275,6 +334,12 @@ fn race_all(o: &ReproduceOptions, plan: &Plan, say: &dyn Fn(&str)) -> Result<Sum
             rounds: plan.rounds,
         }),
         time_limit: 200.0 * plan.h2h_laps as f64,
+        starts: cfg
+            .starts
+            .iter()
+            .filter(|(t, _)| o.h2h_tracks.contains(t))
+            .map(|(t, s)| (t.clone(), *s))
+            .collect(),
         ..cfg.clone()
     };
     say(&format!(
@@ -303,7 +368,7 @@ fn race_all(o: &ReproduceOptions, plan: &Plan, say: &dyn Fn(&str)) -> Result<Sum
         tracks,
         ..cfg
     };
-    Ok(crate::summary::summarise(&full, &races, &rows))
+    Ok((crate::summary::summarise(&full, &races, &rows), gym))
 }
 
 pub fn run(o: &ReproduceOptions) -> Result<Summary> {
@@ -344,8 +409,14 @@ pub fn run(o: &ReproduceOptions) -> Result<Summary> {
     if !o.quiet {
         trainer::offline::print_summary(&trained);
     }
-    let mut summary = race_all(o, &plan, &say)?;
-    summary.paper = Some(paper_tables(&summary, &trained, &o.tracks)?);
+    let (mut summary, gym) = race_all(o, &plan, &say)?;
+    summary.paper = Some(paper_tables(
+        &summary,
+        gym.as_ref(),
+        &trained,
+        &o.tracks,
+        o.collision,
+    )?);
     summary.training = trained;
     summary.collected = collected;
     summary.provenance = Provenance::here(
@@ -361,7 +432,7 @@ pub fn run(o: &ReproduceOptions) -> Result<Summary> {
 
 fn describe(o: &ReproduceOptions, p: &Plan) -> String {
     format!(
-        "paddock reproduce{}\ncollect: {} laps on {}\ntrain: {} steps, batch 100, Adam 1e-3, seed 0; PI-AttNP control prior ftg\ntime trials: {} laps of {} (collision: {})\nhead-to-head: field, {} round(s), {} lap(s) on {}\n",
+        "paddock reproduce{}\ncollect: {} laps on {}\ntrain: {} steps, batch 100, Adam 1e-3, seed 0; PI-AttNP control prior ftg\ntime trials: {} laps of {} (collision: {}; {PAPER_TRACK} from (0, 0, 0), and under f1tenth_gym's rule and LiDAR unless that is the rule)\nhead-to-head: field, {} round(s), {} lap(s) on {}\n",
         if o.quick { " --quick" } else { "" },
         p.collect_laps,
         TRAIN_TRACKS.join(", "),
@@ -375,22 +446,86 @@ fn describe(o: &ReproduceOptions, p: &Plan) -> String {
     )
 }
 
+/// The label of the racing table under f1tenth_gym's rule.
+pub const GYM_TABLE: &str = "icra2025 (gym rule and LiDAR, noise 0.01 m)";
+
+/// One racing row of ours beside the paper's.
+fn racing_row(s: &Summary, name: &str, track: &str, label: &str) -> Option<RacingRow> {
+    let &(_, ttf, collisions, rate) = PAPER_RACING.iter().find(|p| p.0 == name)?;
+    let m = s
+        .entrant(name)
+        .and_then(|e| e.time_trial_per_track.get(track).cloned())
+        .unwrap_or_default();
+    Some(RacingRow {
+        name: name.into(),
+        track: label.into(),
+        paper_ttf: ttf,
+        paper_collisions: collisions,
+        paper_steer_rate: rate,
+        ours_lap: m.lap_time_mean_s,
+        ours_collisions: m.collisions_per_run,
+        ours_steer_rate: m.steer_rate_abs_of_mean_rad_s,
+        ours_steer_rate_abs: m.steer_rate_mean_of_abs_rad_s,
+        ours_completion: m.completion_rate,
+    })
+}
+
+/// A sentence for each racing row where ours and the paper's collisions or
+/// lap time differ by more than 2x: what differs, as far as it is known.
+fn racing_notes(rows: &[RacingRow], rule: arena::CollisionPolicy) -> Vec<String> {
+    let far = |a: f64, b: f64| {
+        let (lo, hi) = (a.min(b), a.max(b));
+        hi > 0.0 && (lo <= 0.0 || hi / lo > 2.0)
+    };
+    let mut notes = Vec::new();
+    // The paper's figures are of its track: only there is a difference
+    // worth a sentence.
+    for r in rows
+        .iter()
+        .filter(|r| r.track == PAPER_TRACK || r.track == GYM_TABLE)
+    {
+        let gym = r.track == GYM_TABLE || rule == arena::CollisionPolicy::Gym;
+        let how = if gym {
+            "under f1tenth_gym's own rule (time to collision on its ray-marched scan, then speed, yaw, yaw rate and slip set to 0), from (0, 0, 0) as the paper's simulator starts"
+                .to_string()
+        } else {
+            format!("under Paddock's {rule} rule (footprint against walls) from (0, 0, 0), where the paper's simulator counts f1tenth_gym's time-to-collision events and stops the car")
+        };
+        let collisions = r.ours_collisions;
+        if collisions.is_finite() && far(collisions, r.paper_collisions) {
+            notes.push(format!(
+                "{} on {}: {collisions:.1} collisions per 5-lap run against the paper's {:.1}, {how}; both count a contact once however long it lasts, the paper's over its five recorded laps.",
+                r.name, r.track, r.paper_collisions
+            ));
+        }
+        let lap = r.ours_lap;
+        if lap.is_finite() && far(lap, r.paper_ttf) {
+            notes.push(format!(
+                "{} on {}: {lap:.1} s a lap against the paper's {:.1} s TTF (its mean lap time), {how}.",
+                r.name, r.track, r.paper_ttf
+            ));
+        } else if !lap.is_finite() {
+            notes.push(format!(
+                "{} on {}: no lap completed (the paper: {:.1} s), {how}.",
+                r.name, r.track, r.paper_ttf
+            ));
+        }
+    }
+    notes
+}
+
 /// The paper's three tables with our figures beside them.
 fn paper_tables(
     summary: &Summary,
+    gym: Option<&Summary>,
     trained: &[TrainSummary],
     tracks: &[String],
+    rule: arena::CollisionPolicy,
 ) -> Result<PaperTables> {
     let tt = |n: &str| {
         summary
             .entrant(n)
             .map(|e| e.time_trial.clone())
-            .unwrap_or_default()
-    };
-    let tt_on = |n: &str, t: &str| {
-        summary
-            .entrant(n)
-            .and_then(|e| e.time_trial_per_track.get(t).cloned())
             .unwrap_or_default()
     };
     let obs = race::bench::policy::simulated_observations(
@@ -431,31 +566,29 @@ fn paper_tables(
         }
     })
     .collect();
-    // The paper's table beside ours on each time-trial track.
-    let racing = tracks
+    // The paper's table beside ours on each time-trial track, then on its
+    // own track under its simulator's rule.
+    let mut racing: Vec<RacingRow> = tracks
         .iter()
         .flat_map(|t| {
-            PAPER_RACING.iter().map(move |&(n, ttf, collisions, rate)| {
-                let m = tt_on(n, t);
-                RacingRow {
-                    name: n.into(),
-                    track: t.clone(),
-                    paper_ttf: ttf,
-                    paper_collisions: collisions,
-                    paper_steer_rate: rate,
-                    ours_lap: m.lap_time_mean_s,
-                    ours_collisions: m.collisions_per_run,
-                    ours_steer_rate: m.steer_rate_abs_of_mean_rad_s,
-                    ours_steer_rate_abs: m.steer_rate_mean_of_abs_rad_s,
-                    ours_completion: m.completion_rate,
-                }
-            })
+            PAPER_RACING
+                .iter()
+                .filter_map(move |p| racing_row(summary, p.0, t, t))
         })
         .collect();
+    if let Some(g) = gym {
+        racing.extend(
+            PAPER_RACING
+                .iter()
+                .filter_map(|p| racing_row(g, p.0, PAPER_TRACK, GYM_TABLE)),
+        );
+    }
+    let notes = racing_notes(&racing, rule);
     Ok(PaperTables {
         compute,
         training,
         racing,
+        notes,
     })
 }
 

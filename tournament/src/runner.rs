@@ -146,6 +146,9 @@ pub fn race_config(c: &TournamentConfig, s: &Scheduled) -> Result<RaceConfig> {
     if let Some(n) = c.noise_std {
         rc.lidar.noise_std = n;
     }
+    if let Some(m) = c.lidar_model {
+        rc.lidar.model = m;
+    }
     if let Some(m) = c.mode {
         rc.mode = m;
     }
@@ -359,6 +362,7 @@ mod tests {
             head_to_head: None,
             time_limit: 100.0,
             noise_std: Some(0.01),
+            lidar_model: None,
             start_timeout_s: 5.0,
             collision: Default::default(),
             log: Default::default(),

@@ -97,6 +97,7 @@ mod tests {
             }),
             time_limit: 100.0,
             noise_std: None,
+            lidar_model: None,
             start_timeout_s: 5.0,
             collision: Default::default(),
             log: Default::default(),

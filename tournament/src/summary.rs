@@ -115,6 +115,10 @@ pub struct PaperTables {
     pub compute: Vec<ComputeRow>,
     pub training: Vec<TrainingRow>,
     pub racing: Vec<RacingRow>,
+    /// Where ours and the paper's racing figures differ by more than 2x,
+    /// what differs (rule, start, definition), one sentence each.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub notes: Vec<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]

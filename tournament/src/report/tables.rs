@@ -9,6 +9,8 @@ pub struct Table {
     pub title: String,
     pub header: Vec<&'static str>,
     pub rows: Vec<Vec<String>>,
+    /// Sentences printed under the table.
+    pub notes: Vec<String>,
 }
 
 /// A number with `digits` decimals, `-` when undefined.
@@ -99,6 +101,7 @@ fn standings_row(rank: usize, e: &EntrantSummary) -> Vec<String> {
 
 pub fn standings(summary: &Summary) -> Table {
     Table {
+        notes: Vec::new(),
         title: "Standings".into(),
         header: STANDINGS.to_vec(),
         rows: summary
@@ -113,6 +116,7 @@ pub fn standings(summary: &Summary) -> Table {
 pub fn paper(p: &PaperTables) -> Vec<Table> {
     vec![
         Table {
+            notes: Vec::new(),
             title: "Control-loop compute time".into(),
             header: vec!["controller", "paper (ms)", "ours p50 (µs)", "ours p99 (µs)"],
             rows: p
@@ -129,6 +133,7 @@ pub fn paper(p: &PaperTables) -> Vec<Table> {
                 .collect(),
         },
         Table {
+            notes: Vec::new(),
             title: "Lowest training MAE and NLL".into(),
             header: vec![
                 "model",
@@ -154,6 +159,7 @@ pub fn paper(p: &PaperTables) -> Vec<Table> {
                 .collect(),
         },
         Table {
+            notes: p.notes.clone(),
             title: "Racing on an unseen track".into(),
             header: vec![
                 "controller",
@@ -196,6 +202,12 @@ pub fn markdown(t: &Table) -> String {
     for r in &t.rows {
         let _ = writeln!(s, "| {} |", r.join(" | "));
     }
+    if !t.notes.is_empty() {
+        s.push('\n');
+        for n in &t.notes {
+            let _ = writeln!(s, "- {n}");
+        }
+    }
     s
 }
 
@@ -219,6 +231,13 @@ pub fn html(t: &Table) -> String {
         s.push_str("</tr>");
     }
     s.push_str("</tbody></table></div>");
+    if !t.notes.is_empty() {
+        s.push_str("<ul class=\"notes\">");
+        for n in &t.notes {
+            let _ = write!(s, "<li>{}</li>", escape(n));
+        }
+        s.push_str("</ul>");
+    }
     s
 }
 
