@@ -10,6 +10,15 @@ fn ok(args: &[&str]) -> String {
     stdout
 }
 
+/// A rollout's `[steer, speed]` commands as `sim rollout --commands` reads them.
+fn write_commands(path: &Path, commands: &[[f64; 2]]) {
+    let rows: Vec<String> = commands
+        .iter()
+        .map(|c| format!("{},{}", c[0], c[1]))
+        .collect();
+    std::fs::write(path, rows.join("\n")).unwrap();
+}
+
 fn ring_yaml() -> String {
     testkit::root()
         .join("configs/tracks/paddock_ring/paddock_ring_map.yaml")
@@ -149,11 +158,7 @@ fn sim_rollout_prints_one_state_row_per_command() {
         let commands: Vec<[f64; 2]> = serde_json::from_value(r["commands"].clone()).unwrap();
         let states: Vec<[f64; 7]> = serde_json::from_value(r["states"].clone()).unwrap();
         assert!(!states.is_empty() && states.len() == commands.len());
-        let rows: Vec<String> = commands
-            .iter()
-            .map(|c| format!("{},{}", c[0], c[1]))
-            .collect();
-        std::fs::write(&cmds, rows.join("\n")).unwrap();
+        write_commands(&cmds, &commands);
         let out = ok(&[
             "sim",
             "rollout",
@@ -464,11 +469,7 @@ fn sim_rollout_on_a_map_prints_f1tenth_gyms_collisions() {
         let commands: Vec<[f64; 2]> = serde_json::from_value(r["commands"].clone()).unwrap();
         let states: Vec<[f64; 7]> = serde_json::from_value(r["states"].clone()).unwrap();
         let flags: Vec<u8> = serde_json::from_value(r["collisions"].clone()).unwrap();
-        let rows: Vec<String> = commands
-            .iter()
-            .map(|c| format!("{},{}", c[0], c[1]))
-            .collect();
-        std::fs::write(&cmds, rows.join("\n")).unwrap();
+        write_commands(&cmds, &commands);
         let out = ok(&[
             "sim",
             "rollout",

@@ -190,8 +190,12 @@ fn reproduce_quick_writes_a_report_that_renders_in_chromium() {
         let n = n.as_str().unwrap();
         assert!(n.contains(" on ") && n.contains("paper"), "{n}");
     }
-    // Every racing row 2x off the paper's in collisions has its sentence.
-    for row in racing {
+    // Every row of the paper's track 2x off the paper's in collisions has
+    // its sentence.
+    for row in racing
+        .iter()
+        .filter(|r| r["track"] == "icra2025" || r["track"] == tournament::reproduce::GYM_TABLE)
+    {
         let (ours, paper) = (
             row["ours_collisions"].as_f64().unwrap_or(f64::NAN),
             row["paper_collisions"].as_f64().unwrap(),

@@ -113,19 +113,7 @@ fn first_collisions_match_f1tenth_gym_on_the_six_shared_tracks() {
 #[test]
 fn a_car_stopped_by_the_gym_rule_faces_east_and_drives_off() {
     // A ring of radius 10 m, 8 m wide; the car at (-10, 0) heading south.
-    let pts = (0..120)
-        .map(|i| {
-            let a = i as f64 / 120.0 * std::f64::consts::TAU;
-            arena::centerline::CenterPoint {
-                x: 10.0 * a.cos(),
-                y: 10.0 * a.sin(),
-                w_right: 4.0,
-                w_left: 4.0,
-            }
-        })
-        .collect();
-    let cl = arena::centerline::Centerline::new(std::path::Path::new("ring"), pts).unwrap();
-    let mut track = Track::from_centerline("ring", cl).unwrap();
+    let mut track = Track::from_centerline("ring", common::ring_centerline()).unwrap();
     track
         .start_at([-10.0, 0.0, -std::f64::consts::FRAC_PI_2])
         .unwrap();

@@ -350,19 +350,7 @@ fn four_cars_start_two_abreast_clear_of_walls_and_each_other() {
 
 /// A wide ring (radius 10 m, 8 m wide): room to turn round.
 fn wide_ring() -> Arc<Track> {
-    let pts = (0..120)
-        .map(|i| {
-            let a = i as f64 / 120.0 * std::f64::consts::TAU;
-            arena::centerline::CenterPoint {
-                x: 10.0 * a.cos(),
-                y: 10.0 * a.sin(),
-                w_right: 4.0,
-                w_left: 4.0,
-            }
-        })
-        .collect();
-    let cl = arena::centerline::Centerline::new(std::path::Path::new("wide"), pts).unwrap();
-    Arc::new(Track::from_centerline("wide", cl).unwrap())
+    Arc::new(Track::from_centerline("wide", common::ring_centerline()).unwrap())
 }
 
 #[test]

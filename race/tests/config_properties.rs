@@ -181,6 +181,23 @@ fn names(msg: &str, field: &str) -> Result<(), TestCaseError> {
     Ok(())
 }
 
+/// A refusal of a moved field: never of a value inside its range, and
+/// naming it. `Ok(true)`: refused (the branch counted).
+fn refused(
+    m: &Moved,
+    x: f64,
+    inside: bool,
+    e: &dyn std::fmt::Display,
+) -> Result<bool, TestCaseError> {
+    prop_assert!(
+        !inside,
+        "{} = {x} is inside its range but refused: {e}",
+        m.name
+    );
+    names(&e.to_string(), m.name)?;
+    Ok(true)
+}
+
 #[test]
 fn vehicle_checks_hold_up_what_they_let_through() {
     let d = VehicleParams::default();
@@ -224,15 +241,7 @@ fn vehicle_checks_hold_up_what_they_let_through() {
             _ => &mut v.v_min,
         } = x;
         match v.validate(&bounds::Fields::new("")) {
-            Err(e) => {
-                prop_assert!(
-                    !inside,
-                    "{} = {x} is inside its range but refused: {e}",
-                    m.name
-                );
-                names(&e.to_string(), m.name)?;
-                Ok(true)
-            }
+            Err(e) => refused(m, x, inside, &e),
             Ok(()) => {
                 prop_assert!(
                     x >= m.lo && x <= m.hi,
@@ -306,15 +315,7 @@ fn lidar_checks_hold_up_what_they_let_through() {
             _ => l.mount_offset = x,
         }
         match l.validate(&bounds::Fields::new("")) {
-            Err(e) => {
-                prop_assert!(
-                    !inside,
-                    "{} = {x} is inside its range but refused: {e}",
-                    m.name
-                );
-                names(&e.to_string(), m.name)?;
-                Ok(true)
-            }
+            Err(e) => refused(m, x, inside, &e),
             Ok(()) => {
                 let lidar = arena::Lidar::new(l);
                 let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(0);
@@ -389,15 +390,7 @@ fn agent_parameters_are_refused_by_name_or_drive() {
             .map_err(|e| e.to_string())
             .and_then(|p| agents::build_policy(agents::Kind::Ftg, &p).map_err(|e| e.to_string()));
         match built {
-            Err(e) => {
-                prop_assert!(
-                    !inside,
-                    "{} = {x} is inside its range but refused: {e}",
-                    m.name
-                );
-                names(&e.to_string(), m.name)?;
-                Ok(true)
-            }
+            Err(e) => refused(m, x, inside, &e),
             Ok(mut policy) => {
                 let scan = wire::LaserScan {
                     angle_min: -2.35,

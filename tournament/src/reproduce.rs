@@ -296,9 +296,17 @@ fn race_all(
             collision: arena::CollisionPolicy::Gym,
             lidar_model: Some(arena::LidarModel::Gym),
             noise_std: Some(PAPER_NOISE),
+            // The paper's five: its table's rows.
+            entrants: cfg.entrants[..paper_entrants].to_vec(),
             // A car f1tenth_gym's rule pins against a wall makes no lap:
-            // 100 s a lap is more than twice anyone's.
-            time_limit: 100.0 * plan.tt_laps as f64,
+            // 60 s a lap is half as much again as the paper's 40 s.
+            time_limit: 60.0 * plan.tt_laps as f64,
+            // Scans at 1 Hz: its table is read from the results, and pinned
+            // cars log to the time limit (the whole run stays in budget).
+            log: race::config::LogConfig {
+                scan_hz: 1.0,
+                ..LOG
+            },
             ..cfg.clone()
         };
         g.validate()?;
@@ -494,7 +502,7 @@ fn racing_notes(rows: &[RacingRow], rule: arena::CollisionPolicy) -> Vec<String>
         let collisions = r.ours_collisions;
         if collisions.is_finite() && far(collisions, r.paper_collisions) {
             notes.push(format!(
-                "{} on {}: {collisions:.1} collisions per 5-lap run against the paper's {:.1}, {how}; both count a contact once however long it lasts, the paper's over its five recorded laps.",
+                "{} on {}: {collisions:.1} collisions per run against the paper's {:.1}, {how}; both count a contact once however long it lasts, the paper's over its five recorded laps.",
                 r.name, r.track, r.paper_collisions
             ));
         }
