@@ -191,21 +191,19 @@ fn sim_rollout_prints_one_state_row_per_command() {
     assert!(!success && stderr.contains("line 2"), "{stderr}");
 }
 
+/// `paddock track generate --seed 5 --length 180 [EXTRA] --out DIR`, its JSON.
+fn generate(dir: &Path, extra: &[&str]) -> Value {
+    let mut args = vec!["track", "generate", "--seed", "5", "--length", "180"];
+    args.extend_from_slice(extra);
+    args.extend(["--out", dir.to_str().unwrap()]);
+    serde_json::from_str(&ok(&args)).unwrap()
+}
+
 #[test]
 fn track_generate_writes_a_loadable_closed_track_of_the_requested_length() {
     let tmp = testkit::tmpdir("generate");
     let dir = tmp.path().join("gen_track");
-    let v: Value = serde_json::from_str(&ok(&[
-        "track",
-        "generate",
-        "--seed",
-        "5",
-        "--length",
-        "180",
-        "--out",
-        dir.to_str().unwrap(),
-    ]))
-    .unwrap();
+    let v = generate(&dir, &[]);
     for f in [
         "gen_track_map.yaml",
         "gen_track_map.png",
@@ -226,16 +224,7 @@ fn track_generate_writes_a_loadable_closed_track_of_the_requested_length() {
         .all(|p| p.w_left == 1.1 && p.w_right == 1.1));
     let tmp2 = testkit::tmpdir("generate2");
     let again = tmp2.path().join("gen_track");
-    ok(&[
-        "track",
-        "generate",
-        "--seed",
-        "5",
-        "--length",
-        "180",
-        "--out",
-        again.to_str().unwrap(),
-    ]);
+    generate(&again, &[]);
     assert_eq!(
         std::fs::read(dir.join("gen_track_centerline.csv")).unwrap(),
         std::fs::read(again.join("gen_track_centerline.csv")).unwrap()
@@ -247,19 +236,7 @@ fn track_generate_writes_a_loadable_closed_track_of_the_requested_length() {
     // A width range along the track: the same shape (the same points), its
     // widths from 0.9 to 2.2 m, and the map's corridor as narrow there.
     let narrow = tmp2.path().join("narrow");
-    let v: Value = serde_json::from_str(&ok(&[
-        "track",
-        "generate",
-        "--seed",
-        "5",
-        "--length",
-        "180",
-        "--width",
-        "0.9..2.2",
-        "--out",
-        narrow.to_str().unwrap(),
-    ]))
-    .unwrap();
+    let v = generate(&narrow, &["--width", "0.9..2.2"]);
     assert!(
         (v["min_width_m"].as_f64().unwrap() - 0.9).abs() < 0.01,
         "{v}"

@@ -85,13 +85,22 @@ impl LidarConfig {
     /// | fov | (0, 2 pi] rad |
     /// | max_range | (0, 200] m |
     /// | noise_std | [0, 10] m |
-    /// | mount_offset | [-2, 2] m |
+    /// | mount_offset | [-2, 2] m; 0 with `model = "gym"` |
     pub fn validate(&self, f: &bounds::Fields) -> Result<(), bounds::Invalid> {
         f.int("beams", self.beams, 1, 8192)?;
         f.positive("fov", self.fov, std::f64::consts::TAU)?;
         f.positive("max_range", self.max_range, 200.0)?;
         f.float("noise_std", self.noise_std, 0.0, 10.0)?;
-        f.float("mount_offset", self.mount_offset, -2.0, 2.0)
+        f.float("mount_offset", self.mount_offset, -2.0, 2.0)?;
+        // f1tenth_gym's LiDAR sits at the pose: its model has no offset.
+        if self.model == LidarModel::Gym && self.mount_offset != 0.0 {
+            return Err(f.invalid(
+                "mount_offset",
+                self.mount_offset,
+                "0 with model = \"gym\" (f1tenth_gym's LiDAR sits at the pose)",
+            ));
+        }
+        Ok(())
     }
 }
 

@@ -458,6 +458,16 @@ mod tests {
             bad("deadline_ms = 1e30").starts_with("deadline_ms = 1000000000000000000000000000000")
         );
         assert!(bad("[lidar]\nbeams = 0").starts_with("lidar.beams = 0"));
+        // The LiDAR model: a name it knows, and no mount offset with f1tenth_gym's.
+        let e = bad("[lidar]\nmodel = \"warp\"");
+        assert!(
+            e.contains("warp") && e.contains("exact") && e.contains("gym"),
+            "{e}"
+        );
+        assert!(bad("[lidar]\nmodel = \"gym\"\nmount_offset = 0.1")
+            .starts_with("lidar.mount_offset = 0.1: expected 0 with model = \"gym\""));
+        let e = bad("collision = \"bounce\"");
+        assert!(e.contains("bounce") && e.contains("gym"), "{e}");
         assert!(bad("[vehicle]\nm = 0").starts_with("cars[0].vehicle.m = 0"));
         let e = bad("[[cars]]\nname = \"a\"\nagent = \"ftg\"\nparams = { bubble = -3 }");
         assert!(

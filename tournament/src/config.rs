@@ -430,6 +430,23 @@ mod tests {
         assert!(e.contains("starts.\"t\".start[1] (y) = 5000"), "{e}");
         let e = bad(&with("[log]\nscan_hz = 0"));
         assert!(e.contains("log.scan_hz = 0"), "{e}");
+        // Every race's LiDAR model and rule: names they know.
+        for (field, value) in [("lidar_model", "warp"), ("collision", "bounce")] {
+            let e = toml::from_str::<TournamentConfig>(&format!(
+                "{field} = \"{value}\"\n{}",
+                cfg("120")
+            ))
+            .unwrap_err()
+            .to_string();
+            assert!(e.contains(value) && e.contains("gym"), "{e}");
+        }
+        toml::from_str::<TournamentConfig>(&format!(
+            "lidar_model = \"gym\"\ncollision = \"gym\"\n{}",
+            cfg("120")
+        ))
+        .unwrap()
+        .validate()
+        .unwrap();
         // Every race's deadline and mode, and a remote entrant's team.
         let e = bad(&cfg("120\ndeadline_ms = 0"));
         assert!(e.contains("deadline_ms = 0"), "{e}");
