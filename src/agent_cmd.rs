@@ -47,7 +47,9 @@ impl PolicyArgs {
         if self.prior_weights.is_some() {
             p.prior_weights = self.prior_weights.clone();
         }
-        p.cbf |= self.cbf;
+        if self.cbf && p.cbf.is_off() {
+            p.cbf = agents::build::CbfSwitch::On;
+        }
         p.sample_z |= self.sample_z;
         if let Some(s) = &self.cbf_params {
             p.cbf_params = Some(serde_json::from_str(s).context("--cbf-params")?);

@@ -74,9 +74,11 @@ pub struct TrainArgs {
     /// reference (the published node's bins) or paper (equal bins, true angles).
     #[arg(long, default_value = "paper", value_parser = choice::<Preprocess>())]
     pub preprocess: Preprocess,
-    /// The PI-AttNP's control prior: max-gap-angle (the paper), learned (needs
-    /// --prior-weights) or ftg (the expert's steering, as the published training code).
-    #[arg(long, default_value = "max-gap-angle", value_parser = choice::<ControlPrior>())]
+    /// The PI-AttNP's control prior: ftg (the expert's steering: what the
+    /// published training code computes, and what the paper's figures need;
+    /// docs/learned.md), max-gap-angle (the paper's text: g = phi*) or learned
+    /// (needs --prior-weights).
+    #[arg(long, default_value = "ftg", value_parser = choice::<ControlPrior>())]
     pub control_prior: ControlPrior,
     #[arg(long)]
     pub prior_weights: Option<PathBuf>,
@@ -176,9 +178,9 @@ pub struct TrainerArgs {
     /// reference or paper: must match the recording agents' --record-preprocess.
     #[arg(long, default_value = "paper", value_parser = choice::<Preprocess>())]
     pub preprocess: Preprocess,
-    /// The PI-AttNP's control prior: max-gap-angle, ftg (FTG's steering,
-    /// recorded with each sample).
-    #[arg(long, default_value = "max-gap-angle", value_parser = choice::<ControlPrior>())]
+    /// The PI-AttNP's control prior: ftg (FTG's steering, recorded with each
+    /// sample; the default, as `paddock train`) or max-gap-angle.
+    #[arg(long, default_value = "ftg", value_parser = choice::<ControlPrior>())]
     pub control_prior: ControlPrior,
     /// Exit when no sample has arrived for this many seconds (after the
     /// first one) and no training step is owed.

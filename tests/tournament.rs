@@ -171,20 +171,39 @@ fn reproduce_quick_writes_a_report_that_renders_in_chromium() {
             assert!(e["head_to_head"][k].is_number(), "{want}: {k}");
         }
     }
-    let cbf = r["entrants"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .find(|e| e["name"] == "PI-AttNP+CBF")
-        .unwrap();
-    assert!(cbf["time_trial"]["cbf_changed"].is_number(), "{cbf}");
-    // The paper's five rows on each time-trial track: icra2025 (the
-    // paper's) and paddock_grand, then icra2025 again under f1tenth_gym's
-    // rule and LiDAR; a sentence for every figure 2x off the paper's.
+    // Both filters race: the footprint one as PI-AttNP+CBF, the paper's
+    // beside it.
+    for name in ["PI-AttNP+CBF", tournament::reproduce::PAPER_CBF] {
+        let cbf = r["entrants"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|e| e["name"] == name)
+            .unwrap_or_else(|| panic!("{name} raced"));
+        assert!(cbf["time_trial"]["cbf_changed"].is_number(), "{cbf}");
+    }
+    // The narrow training tracks were generated, driven and trained on.
+    for seed in &tournament::reproduce::NARROW_SEEDS[..2] {
+        let folder = dir.join(format!("tracks/narrow{seed}"));
+        assert!(
+            folder.join(format!("narrow{seed}_map.yaml")).exists(),
+            "{}",
+            folder.display()
+        );
+        assert!(dir.join(format!("data/narrow{seed}.mcap")).exists());
+    }
+    // The paper's rows (its five and the paper's filter) on each time-trial
+    // track: icra2025 (the paper's) and paddock_grand, then icra2025 again
+    // under f1tenth_gym's rule and LiDAR; a sentence for every figure 2x
+    // off the paper's.
     let racing = r["paper"]["racing"].as_array().unwrap();
-    assert_eq!(racing.len(), 15);
+    let rows = tournament::reproduce::PAPER_RACING.len();
+    assert_eq!(racing.len(), 3 * rows);
     assert_eq!(racing[0]["track"], "icra2025");
-    assert_eq!(racing[10]["track"], tournament::reproduce::GYM_TABLE);
+    assert_eq!(racing[2 * rows]["track"], tournament::reproduce::GYM_TABLE);
+    assert!(racing[2 * rows..]
+        .iter()
+        .all(|row| row["ours_lap"].is_number() || row["ours_collisions"].is_number()));
     let notes = r["paper"]["notes"].as_array().cloned().unwrap_or_default();
     for n in &notes {
         let n = n.as_str().unwrap();

@@ -7,7 +7,7 @@
 //! `cbf_params`, `sample_z`, `speed`, and for FTG its own fields
 //! ([`FtgConfig`]).
 
-use crate::cbf::CbfConfig;
+use crate::cbf::{CbfConfig, CbfFilter};
 use crate::ftg::{Ftg, FtgConfig, SpeedConfig};
 use crate::learned::{CbfFiltered, LearnedPolicy};
 use crate::models::{Model, ModelKind};
@@ -58,6 +58,65 @@ impl Kind {
     }
 }
 
+/// The `cbf` parameter: a switch (`true` is the paper's filter) or a
+/// filter's name.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum CbfSwitch {
+    #[default]
+    Off,
+    On,
+    Named(CbfFilter),
+}
+
+impl CbfSwitch {
+    pub fn is_off(&self) -> bool {
+        *self == Self::Off
+    }
+}
+
+impl From<bool> for CbfSwitch {
+    fn from(on: bool) -> Self {
+        if on {
+            Self::On
+        } else {
+            Self::Off
+        }
+    }
+}
+
+impl Serialize for CbfSwitch {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        match self {
+            Self::Off => s.serialize_bool(false),
+            Self::On => s.serialize_bool(true),
+            Self::Named(f) => s.serialize_str(f.name()),
+        }
+    }
+}
+
+impl<'de> Deserialize<'de> for CbfSwitch {
+    fn deserialize<D: serde::Deserializer<'de>>(d: D) -> Result<Self, D::Error> {
+        struct V;
+        impl serde::de::Visitor<'_> for V {
+            type Value = CbfSwitch;
+            fn expecting(&self, f: &mut std::fmt::Formatter) -> std::fmt::Result {
+                f.write_str("true, false, \"paper\" or \"footprint\"")
+            }
+            fn visit_bool<E: serde::de::Error>(self, b: bool) -> Result<CbfSwitch, E> {
+                Ok(b.into())
+            }
+            fn visit_str<E: serde::de::Error>(self, t: &str) -> Result<CbfSwitch, E> {
+                match t {
+                    "paper" => Ok(CbfSwitch::Named(CbfFilter::Paper)),
+                    "footprint" => Ok(CbfSwitch::Named(CbfFilter::Footprint)),
+                    _ => Err(E::invalid_value(serde::de::Unexpected::Str(t), &self)),
+                }
+            }
+        }
+        d.deserialize_any(V)
+    }
+}
+
 /// A policy's parameters.
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 pub struct PolicyParams {
@@ -67,9 +126,10 @@ pub struct PolicyParams {
     /// The learned control prior's weights (PI-AttNP with the `learned` prior).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub prior_weights: Option<PathBuf>,
-    /// Filter the steering through the CBF-QP.
-    #[serde(default, skip_serializing_if = "std::ops::Not::not")]
-    pub cbf: bool,
+    /// Filter the steering: `true` or `"paper"` (the paper's CBF-QP),
+    /// `"footprint"` ([`crate::footprint`]), `false` (none).
+    #[serde(default, skip_serializing_if = "CbfSwitch::is_off")]
+    pub cbf: CbfSwitch,
     /// The [`CbfConfig`] fields (d_safe, alpha, solver, sectors, ...); implies `cbf`.
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub cbf_params: Option<serde_json::Value>,
@@ -93,14 +153,25 @@ impl PolicyParams {
 
     /// The CBF configuration, when the CBF is on, checked.
     pub fn cbf_config(&self) -> Result<Option<CbfConfig>, Invalid> {
-        if !self.cbf && self.cbf_params.is_none() {
+        if self.cbf.is_off() && self.cbf_params.is_none() {
             return Ok(None);
         }
-        let config: CbfConfig = match &self.cbf_params {
+        let mut config: CbfConfig = match &self.cbf_params {
             Some(v) => serde_path_to_error::deserialize(v.clone())
                 .map_err(|e| Invalid::config(format!("cbf_params.{}", named(&e))))?,
             None => CbfConfig::default(),
         };
+        if let CbfSwitch::Named(filter) = self.cbf {
+            let given = self.cbf_params.as_ref().and_then(|v| v.get("filter"));
+            if given.is_some() && config.filter != filter {
+                return Err(Invalid::config(format!(
+                    "cbf = {:?} and cbf_params.filter = {:?} disagree: give one",
+                    filter.name(),
+                    config.filter.name()
+                )));
+            }
+            config.filter = filter;
+        }
         config.validate(&bounds::Fields::new("cbf_params"))?;
         Ok(Some(config))
     }
@@ -277,5 +348,50 @@ mod tests {
         .err()
         .unwrap();
         assert!(e.to_string().contains("unknown keys"), "{e}");
+    }
+
+    #[test]
+    fn cbf_names_a_filter_or_switches_the_papers() {
+        let filter = |json: &str| {
+            PolicyParams::from_json(json)
+                .unwrap()
+                .cbf_config()
+                .unwrap()
+                .map(|c| c.filter)
+        };
+        assert_eq!(filter(r#"{"cbf": true}"#), Some(CbfFilter::Paper));
+        assert_eq!(filter(r#"{"cbf": "paper"}"#), Some(CbfFilter::Paper));
+        assert_eq!(
+            filter(r#"{"cbf": "footprint"}"#),
+            Some(CbfFilter::Footprint)
+        );
+        assert_eq!(filter(r#"{"cbf": false}"#), None);
+        assert_eq!(filter(r#"{}"#), None);
+        assert_eq!(
+            filter(r#"{"cbf_params": {"filter": "footprint", "footprint": {"horizon": 0.3}}}"#),
+            Some(CbfFilter::Footprint)
+        );
+        // Round trip: a named filter stays named.
+        let p = PolicyParams::from_json(r#"{"cbf": "footprint"}"#).unwrap();
+        let back = serde_json::to_string(&p).unwrap();
+        assert_eq!(PolicyParams::from_json(&back).unwrap(), p, "{back}");
+        // Refusals name the field.
+        let e = PolicyParams::from_json(r#"{"cbf": "strong"}"#).unwrap_err();
+        assert!(e.to_string().starts_with("cbf: invalid value"), "{e}");
+        let e =
+            PolicyParams::from_json(r#"{"cbf": "footprint", "cbf_params": {"filter": "paper"}}"#)
+                .unwrap()
+                .cbf_config()
+                .unwrap_err();
+        assert!(e.to_string().contains("cbf_params.filter"), "{e}");
+        let e = PolicyParams::from_json(r#"{"cbf_params": {"footprint": {"horizon": 0}}}"#)
+            .unwrap()
+            .cbf_config()
+            .unwrap_err();
+        assert!(
+            e.to_string()
+                .starts_with("cbf_params.footprint.horizon = 0"),
+            "{e}"
+        );
     }
 }

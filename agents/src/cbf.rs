@@ -43,7 +43,13 @@
 //! helped by steering and are counted infeasible); clarabel solves it. When
 //! those are infeasible together, the single closest-beam filter's answer is
 //! used.
+//!
+//! `filter = "footprint"` replaces both by [`crate::footprint`]'s filter: the
+//! barrier over the car's whole body and a short rollout, which never
+//! changes a command that keeps the body clear.
 
+use crate::footprint::{FootprintConfig, FootprintFilter};
+use crate::ftg::SpeedConfig;
 use clarabel::algebra::CscMatrix;
 use clarabel::solver::{
     DefaultSettingsBuilder, DefaultSolver, IPSolver, NonnegativeConeT, SolverStatus,
@@ -58,9 +64,30 @@ pub enum CbfSolver {
     Clarabel,
 }
 
+/// Which filter runs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum CbfFilter {
+    /// The paper's closest-beam CBF-QP (or its sectors variant).
+    #[default]
+    Paper,
+    /// The footprint barrier over a rollout ([`crate::footprint`]).
+    Footprint,
+}
+
+impl CbfFilter {
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::Paper => "paper",
+            Self::Footprint => "footprint",
+        }
+    }
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
 #[serde(default, deny_unknown_fields)]
 pub struct CbfConfig {
+    pub filter: CbfFilter,
     pub d_safe: f64,
     pub alpha: f64,
     /// L = lf + lr of the F1TENTH car.
@@ -75,6 +102,8 @@ pub struct CbfConfig {
     pub solver: CbfSolver,
     /// 1: the paper's closest-beam filter; k > 1: one constraint per sector.
     pub sectors: usize,
+    /// The footprint filter's parameters (`filter = "footprint"`).
+    pub footprint: FootprintConfig,
 }
 
 impl Default for CbfConfig {
@@ -91,6 +120,8 @@ impl Default for CbfConfig {
             eps: 1e-9,
             solver: CbfSolver::ClosedForm,
             sectors: 1,
+            filter: CbfFilter::Paper,
+            footprint: FootprintConfig::default(),
         }
     }
 }
@@ -106,7 +137,9 @@ impl CbfConfig {
     /// | front_offset, side_offset | [0, 2] m |
     /// | eps | [0, 1] |
     /// | sectors | [1, 360] |
+    /// | footprint | see [`FootprintConfig::validate`] |
     pub fn validate(&self, f: &bounds::Fields) -> Result<(), bounds::Invalid> {
+        self.footprint.validate(&f.nested("footprint"))?;
         f.float("d_safe", self.d_safe, 0.0, 5.0)?;
         f.positive("alpha", self.alpha, 1000.0)?;
         f.positive("wheelbase", self.wheelbase, 2.0)?;
@@ -206,6 +239,10 @@ pub struct Cbf {
     clipped: Vec<f32>,
     smoothed: Vec<f32>,
     buffer: Vec<Constraint>,
+    footprint: FootprintFilter,
+    /// The footprint filter's inputs: the last steering sent, the speed rule.
+    last_steer: f64,
+    pub speed: SpeedConfig,
     /// Ticks the filter changed the command, and ticks it ran.
     pub changed: u64,
     pub ticks: u64,
@@ -216,8 +253,14 @@ impl Cbf {
     pub fn new(config: CbfConfig) -> Self {
         Self {
             config,
+            footprint: FootprintFilter::new(config.footprint),
             ..Self::default()
         }
+    }
+
+    /// The steering the car was last sent (the footprint filter's start).
+    pub fn sent(&mut self, steer: f64) {
+        self.last_steer = steer;
     }
 
     fn constraint(&self, d: f32, angle: f64, v: f64) -> Constraint {
@@ -327,6 +370,18 @@ impl Cbf {
                 changed: !raw.is_finite(),
                 feasible: false,
             }
+        } else if c.filter == CbfFilter::Footprint {
+            let speed = self.speed;
+            self.footprint.filter(
+                ranges,
+                angle_min,
+                increment,
+                c.max_range,
+                v,
+                self.last_steer,
+                raw,
+                &speed,
+            )
         } else if c.sectors <= 1 {
             self.constraints(ranges, angle_min, increment, v, cs);
             let Some(&closest) = cs.first() else {

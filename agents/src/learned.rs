@@ -253,11 +253,9 @@ pub struct CbfFiltered {
 
 impl CbfFiltered {
     pub fn new(inner: Box<dyn Policy>, config: CbfConfig, speed: SpeedConfig) -> Self {
-        Self {
-            inner,
-            cbf: Cbf::new(config),
-            speed,
-        }
+        let mut cbf = Cbf::new(config);
+        cbf.speed = speed;
+        Self { inner, cbf, speed }
     }
 }
 
@@ -284,6 +282,7 @@ impl Policy for CbfFiltered {
     }
 
     fn sent(&mut self, drive: Drive) {
+        self.cbf.sent(drive.steer);
         self.inner.sent(drive);
     }
 

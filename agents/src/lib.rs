@@ -4,6 +4,7 @@
 //! - [`preprocess`]: scans to distance bins, phi*, d* (reference and paper);
 //! - [`models`]: AttNP, PI-AttNP, Res-MLP and the prior MLP in candle;
 //! - [`cbf`]: the control-barrier-function steering filter;
+//! - [`footprint`]: the footprint barrier filter (`cbf = "footprint"`);
 //! - [`learned`]: the learned controllers as policies, the CBF as a wrapper;
 //! - [`build`]: a policy from its kind and parameters;
 //! - [`record`]: driving samples to a trainer, batched, resent until acknowledged;
@@ -15,6 +16,7 @@
 pub mod build;
 pub mod cbf;
 pub mod follow;
+pub mod footprint;
 pub mod ftg;
 pub mod launch;
 pub mod learned;

@@ -31,7 +31,15 @@ use std::path::{Path, PathBuf};
 use std::time::Instant;
 use trainer::offline::{Summary as TrainSummary, TrainConfig};
 
+/// The built-in training tracks (2.2 m wide).
 pub const TRAIN_TRACKS: [&str; 3] = ["paddock_ring", "paddock_esses", "paddock_hairpins"];
+/// The generated narrow training tracks (`paddock track generate --seed S
+/// --length 90 --width 0.9..1.6`), written to `out/tracks/`: without them
+/// no training track is narrower than 2.2 m and the learned controllers
+/// crash on icra2025 (0.9 to 1.2 m). Never an evaluation track.
+pub const NARROW_SEEDS: [u64; 4] = [1, 2, 3, 4];
+pub const NARROW_LENGTH: f64 = 90.0;
+pub const NARROW_WIDTH: arena::generate::Width = arena::generate::Width { min: 0.9, max: 1.6 };
 /// The time-trial tracks: the paper's evaluation track first.
 pub const TEST_TRACKS: [&str; 2] = ["icra2025", "paddock_grand"];
 /// The head-to-head tracks: five cars abreast need more than icra2025's 0.9 m.
@@ -91,6 +99,9 @@ impl ReproduceOptions {
 
 /// The pipeline's sizes.
 struct Plan {
+    /// The training tracks: built-in ones, and the seeds of narrow ones.
+    wide: &'static [&'static str],
+    narrow: &'static [u64],
     collect_laps: u32,
     steps: usize,
     tt_laps: u32,
@@ -101,7 +112,10 @@ struct Plan {
 impl Plan {
     fn new(quick: bool) -> Self {
         if quick {
+            // Fewer training tracks: the whole run within 100 MB.
             Self {
+                wide: &TRAIN_TRACKS[1..2],
+                narrow: &NARROW_SEEDS[..2],
                 collect_laps: 1,
                 steps: 200,
                 tt_laps: 1,
@@ -110,6 +124,8 @@ impl Plan {
             }
         } else {
             Self {
+                wide: &TRAIN_TRACKS,
+                narrow: &NARROW_SEEDS,
                 collect_laps: 2,
                 steps: 2000,
                 tt_laps: 5,
@@ -139,15 +155,35 @@ fn published_weights() -> Option<PathBuf> {
         .and_then(|p| p.canonicalize().ok())
 }
 
-fn params(pairs: &[(&str, &Path)], cbf: bool) -> toml::Table {
+/// The `+CBF` filter of reproduce's `PI-AttNP+CBF`: the footprint filter;
+/// the paper's races as `PI-AttNP+CBF (paper)` (docs/learned.md says why).
+pub const CBF: &str = "footprint";
+
+fn params(pairs: &[(&str, &Path)], cbf: Option<&str>) -> toml::Table {
     let mut t: toml::Table = pairs
         .iter()
         .map(|(k, p)| (k.to_string(), toml::Value::String(p.display().to_string())))
         .collect();
-    if cbf {
-        t.insert("cbf".into(), toml::Value::Boolean(true));
+    if let Some(filter) = cbf {
+        t.insert("cbf".into(), toml::Value::String(filter.into()));
     }
     t
+}
+
+/// Writes the narrow training tracks of `seeds` to `dir`; their folders.
+fn narrow_tracks(dir: &Path, seeds: &[u64]) -> Result<Vec<String>> {
+    seeds
+        .iter()
+        .map(|&seed| {
+            let name = format!("narrow{seed}");
+            let (track, _) = arena::generate::generate(&name, seed, NARROW_LENGTH, NARROW_WIDTH)
+                .map_err(anyhow::Error::msg)?;
+            let folder = dir.join(&name);
+            arena::generate::write_track(&track, &folder)
+                .with_context(|| format!("{}: cannot write", folder.display()))?;
+            Ok(folder.display().to_string())
+        })
+        .collect()
 }
 
 /// Trains the three models, as many at a time as `jobs` (up to 3).
@@ -190,21 +226,28 @@ fn train_models(out: &Path, data: &Path, steps: usize, jobs: usize) -> Result<Ve
     Ok(done)
 }
 
-/// The five controllers of the paper, then the published weights.
+/// The five controllers of the paper (the count returned), the paper's
+/// own filter on ours, then the published weights.
 fn entrants(out: &Path) -> (Vec<Entrant>, usize) {
     let w = |m: &str| out.join("models").join(m).join("weights.safetensors");
-    let trained = |name: &str, agent, m: &str, cbf: bool| Entrant {
+    let trained = |name: &str, agent, m: &str, cbf: Option<&str>| Entrant {
         training: Some(out.join("models").join(m)),
         ..Entrant::new(name, agent, params(&[("weights", &w(m))], cbf))
     };
     let mut es = vec![
         Entrant::new("FTG", EntrantAgent::Ftg, Default::default()),
-        trained("PI-AttNP", EntrantAgent::Pinp, "pinp", false),
-        trained("PI-AttNP+CBF", EntrantAgent::Pinp, "pinp", true),
-        trained("AttNP", EntrantAgent::Attnp, "attnp", false),
-        trained("Res-MLP", EntrantAgent::Resmlp, "resmlp", false),
+        trained("PI-AttNP", EntrantAgent::Pinp, "pinp", None),
+        trained("PI-AttNP+CBF", EntrantAgent::Pinp, "pinp", Some(CBF)),
+        trained("AttNP", EntrantAgent::Attnp, "attnp", None),
+        trained("Res-MLP", EntrantAgent::Resmlp, "resmlp", None),
     ];
     let paper = es.len();
+    es.push(trained(
+        PAPER_CBF,
+        EntrantAgent::Pinp,
+        "pinp",
+        Some("paper"),
+    ));
     if let Some(pw) = published_weights() {
         let prior = pw.join("np_prior_weights.pth");
         let pinp = pw.join("pinp_model_weights.pth");
@@ -212,17 +255,20 @@ fn entrants(out: &Path) -> (Vec<Entrant>, usize) {
             Entrant::new(
                 "PI-AttNP+CBF (published)",
                 EntrantAgent::Pinp,
-                params(&[("weights", &pinp), ("prior_weights", &prior)], true),
+                params(
+                    &[("weights", &pinp), ("prior_weights", &prior)],
+                    Some("paper"),
+                ),
             ),
             Entrant::new(
                 "AttNP (published)",
                 EntrantAgent::Attnp,
-                params(&[("weights", &pw.join("attnp_model_weights.pth"))], false),
+                params(&[("weights", &pw.join("attnp_model_weights.pth"))], None),
             ),
             Entrant::new(
                 "Res-MLP (published)",
                 EntrantAgent::Resmlp,
-                params(&[("weights", &pw.join("mlp_model_weights.pth"))], false),
+                params(&[("weights", &pw.join("mlp_model_weights.pth"))], None),
             ),
         ]);
     }
@@ -296,8 +342,8 @@ fn race_all(
             collision: arena::CollisionPolicy::Gym,
             lidar_model: Some(arena::LidarModel::Gym),
             noise_std: Some(PAPER_NOISE),
-            // The paper's five: its table's rows.
-            entrants: cfg.entrants[..paper_entrants].to_vec(),
+            // The paper's five and the paper's filter: its table's rows.
+            entrants: cfg.entrants[..=paper_entrants].to_vec(),
             // A car f1tenth_gym's rule pins against a wall makes no lap:
             // 60 s a lap is half as much again as the paper's 40 s.
             time_limit: 60.0 * plan.tt_laps as f64,
@@ -393,14 +439,13 @@ pub fn run(o: &ReproduceOptions) -> Result<Summary> {
             eprintln!("[{:>6.1} s] {m}", started.elapsed().as_secs_f64());
         }
     };
-    say(&format!(
-        "collecting FTG data on {}",
-        TRAIN_TRACKS.join(", ")
-    ));
+    let mut tracks: Vec<String> = plan.wide.iter().map(|s| s.to_string()).collect();
+    tracks.extend(narrow_tracks(&o.out.join("tracks"), plan.narrow)?);
+    say(&format!("collecting FTG data on {}", train_tracks(&plan)));
     let data = o.out.join("data");
     let collected = collect(
         &CollectConfig {
-            tracks: TRAIN_TRACKS.iter().map(|s| s.to_string()).collect(),
+            tracks,
             laps: plan.collect_laps,
             out: data.clone(),
             cars: 1,
@@ -438,12 +483,24 @@ pub fn run(o: &ReproduceOptions) -> Result<Summary> {
     Ok(summary)
 }
 
+/// The training tracks, as the report names them.
+fn train_tracks(p: &Plan) -> String {
+    let narrow: Vec<String> = p.narrow.iter().map(|s| format!("narrow{s}")).collect();
+    format!(
+        "{}, {} (generated: {NARROW_LENGTH} m, {}..{} m wide, in tracks/)",
+        p.wide.join(", "),
+        narrow.join(", "),
+        NARROW_WIDTH.min,
+        NARROW_WIDTH.max
+    )
+}
+
 fn describe(o: &ReproduceOptions, p: &Plan) -> String {
     format!(
-        "paddock reproduce{}\ncollect: {} laps on {}\ntrain: {} steps, batch 100, Adam 1e-3, seed 0; PI-AttNP control prior ftg\ntime trials: {} laps of {} (collision: {}; {PAPER_TRACK} from (0, 0, 0), and under f1tenth_gym's rule and LiDAR unless that is the rule)\nhead-to-head: field, {} round(s), {} lap(s) on {}\n",
+        "paddock reproduce{}\ncollect: {} laps on {}\ntrain: {} steps, batch 100, Adam 1e-3, seed 0; PI-AttNP control prior ftg\nPI-AttNP+CBF: the {CBF} filter; {PAPER_CBF}: the paper's\ntime trials: {} laps of {} (collision: {}; {PAPER_TRACK} from (0, 0, 0), and under f1tenth_gym's rule and LiDAR unless that is the rule)\nhead-to-head: field, {} round(s), {} lap(s) on {}\n",
         if o.quick { " --quick" } else { "" },
         p.collect_laps,
-        TRAIN_TRACKS.join(", "),
+        train_tracks(p),
         p.steps,
         p.tt_laps,
         o.tracks.join(", "),
@@ -600,12 +657,16 @@ fn paper_tables(
     })
 }
 
+/// The paper's own filter on the reproduce-trained PI-AttNP.
+pub const PAPER_CBF: &str = "PI-AttNP+CBF (paper)";
+
 /// The paper's racing table: controller, TTF (s), collisions per run,
 /// |mean dδ/dt| (rad/s).
-pub const PAPER_RACING: [(&str, f64, f64, f64); 5] = [
+pub const PAPER_RACING: [(&str, f64, f64, f64); 6] = [
     ("FTG", 40.3, 0.4, 0.010288),
     ("PI-AttNP", 40.4, 0.4, 0.004262),
     ("PI-AttNP+CBF", 40.6, 0.2, 0.009561),
+    (PAPER_CBF, 40.6, 0.2, 0.009561),
     ("AttNP", 40.1, 0.8, 0.005566),
     ("Res-MLP", 39.5, 1.2, 0.016821),
 ];

@@ -63,7 +63,7 @@ impl TrainConfig {
             val_split: 0.1,
             eval_every: 50,
             preprocess: Preprocess::Paper,
-            control_prior: ControlPrior::MaxGapAngle,
+            control_prior: ControlPrior::Ftg,
             prior_weights: None,
             init: None,
             topics: Topics::default(),

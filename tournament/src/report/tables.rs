@@ -133,7 +133,7 @@ pub fn paper(p: &PaperTables) -> Vec<Table> {
                 .collect(),
         },
         Table {
-            notes: Vec::new(),
+            notes: TRAINING_NOTES.iter().map(|s| s.to_string()).collect(),
             title: "Lowest training MAE and NLL".into(),
             header: vec![
                 "model",
@@ -192,6 +192,14 @@ pub fn paper(p: &PaperTables) -> Vec<Table> {
         },
     ]
 }
+
+/// What the training figures are, ours and the paper's (docs/learned.md,
+/// "Data and training").
+const TRAINING_NOTES: [&str; 3] = [
+    "MAE, both columns: the mean absolute steering error (rad) at the last target of a training minibatch, the lowest over the run (the published training code's figure). The PI-AttNP trains with the ftg control prior (the published code's compute_control_prior: the expert's own steering goes into the decoder), which is why its MAE is far below the others' in both columns; the paper's tracks and laps are not published, so the rest of the gap to its figure cannot be attributed.",
+    "NLL, ours: the Gaussian negative log-likelihood -log N(y; mu, sigma^2) at the last target. An NP's sigma is at least 0.1 (0.1 + 0.9 softplus), which bounds its NLL below by log(0.1 sqrt(2 pi)) = -1.38: the paper's -2.66 for the PI-AttNP is not reachable by this quantity.",
+    "NLL, the paper's: the published code divides the squared error by sigma, not sigma^2, and rescales sigma by a conformal quantile first; it is a different number from ours, and the two NLL columns cannot be compared (held-out MAE is ours alone: the deployed forward, z at the latent prior's mean, on the last 10 % of each driving stream).",
+];
 
 pub fn markdown(t: &Table) -> String {
     let mut s = format!(
