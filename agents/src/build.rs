@@ -9,6 +9,7 @@
 
 use crate::cbf::{CbfConfig, CbfFilter};
 use crate::ftg::{Ftg, FtgConfig, SpeedConfig};
+use crate::headway::{Headway, HeadwayConfig};
 use crate::learned::{CbfFiltered, LearnedPolicy};
 use crate::models::{Model, ModelKind};
 use crate::Policy;
@@ -139,6 +140,9 @@ pub struct PolicyParams {
     /// The speed rule on the steering (every kind).
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub speed: Option<SpeedConfig>,
+    /// A time gap to what is ahead ([`HeadwayConfig`]; every kind).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub headway: Option<HeadwayConfig>,
     /// FTG's own fields ([`FtgConfig`]); nothing else for learned kinds.
     #[serde(flatten)]
     pub rest: serde_json::Map<String, serde_json::Value>,
@@ -196,6 +200,9 @@ impl PolicyParams {
         if let Some(s) = &self.speed {
             s.validate(&bounds::Fields::new("speed"))?;
         }
+        if let Some(h) = &self.headway {
+            h.validate(&bounds::Fields::new("headway"))?;
+        }
         self.cbf_config()?;
         if kind.model().is_none() {
             return self.ftg_config().map(|_| ());
@@ -203,7 +210,7 @@ impl PolicyParams {
         if !self.rest.is_empty() {
             let keys: Vec<&String> = self.rest.keys().collect();
             return Err(Invalid::config(format!(
-                "unknown keys {keys:?} for a {kind} agent (weights, prior_weights, cbf, cbf_params, sample_z, speed)"
+                "unknown keys {keys:?} for a {kind} agent (weights, prior_weights, cbf, cbf_params, sample_z, speed, headway)"
             )));
         }
         if self.weights.is_none() && !following {
@@ -266,9 +273,13 @@ pub fn build(kind: Kind, p: &PolicyParams, follow: Option<Follow>) -> Result<Box
         }
         Some(model_kind) => learned(model_kind, p, speed, follow)?,
     };
-    Ok(match p.cbf_config()? {
+    let policy = match p.cbf_config()? {
         Some(config) => Box::new(CbfFiltered::new(policy, config, speed)),
         None => policy,
+    };
+    Ok(match p.headway {
+        Some(h) if h.headway > 0.0 => Box::new(Headway::new(policy, h)),
+        _ => policy,
     })
 }
 
@@ -384,6 +395,16 @@ mod tests {
                 .cbf_config()
                 .unwrap_err();
         assert!(e.to_string().contains("cbf_params.filter"), "{e}");
+        let p = PolicyParams::from_json(r#"{"headway": {"headway": 0.3}}"#).unwrap();
+        assert_eq!(p.headway.map(|h| h.headway), Some(0.3));
+        assert!(build_policy(Kind::Ftg, &p).is_ok());
+        let e = build_policy(
+            Kind::Ftg,
+            &PolicyParams::from_json(r#"{"headway": {"headway": -1}}"#).unwrap(),
+        )
+        .err()
+        .unwrap();
+        assert!(e.to_string().starts_with("headway.headway = -1"), "{e}");
         let e = PolicyParams::from_json(r#"{"cbf_params": {"footprint": {"horizon": 0}}}"#)
             .unwrap()
             .cbf_config()

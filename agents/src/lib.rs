@@ -5,6 +5,7 @@
 //! - [`models`]: AttNP, PI-AttNP, Res-MLP and the prior MLP in candle;
 //! - [`cbf`]: the control-barrier-function steering filter;
 //! - [`footprint`]: the footprint barrier filter (`cbf = "footprint"`);
+//! - [`headway`]: a speed cap that keeps a time gap to what is ahead;
 //! - [`learned`]: the learned controllers as policies, the CBF as a wrapper;
 //! - [`build`]: a policy from its kind and parameters;
 //! - [`record`]: driving samples to a trainer, batched, resent until acknowledged;
@@ -18,6 +19,7 @@ pub mod cbf;
 pub mod follow;
 pub mod footprint;
 pub mod ftg;
+pub mod headway;
 pub mod launch;
 pub mod learned;
 pub mod models;
