@@ -60,7 +60,7 @@ impl HeadwayConfig {
 
     /// The closest range within the cone ahead (infinite when none).
     pub fn ahead(&self, ranges: &[f32], angle_min: f32, increment: f32) -> f64 {
-        if ranges.is_empty() || !(increment > 0.0) {
+        if ranges.is_empty() || increment.is_nan() || increment <= 0.0 {
             return f64::INFINITY;
         }
         let cone = self.cone_deg.to_radians() as f32;
