@@ -222,7 +222,23 @@ pub struct CarResult {
     pub retire_reason: Option<String>,
     /// The farthest it drove backwards from its farthest point (m).
     pub wrong_way_m: f64,
+    /// The longest time it stayed within [`STAY_RADIUS`] of one point
+    /// (pinned against a wall, or stopped), and that point.
+    pub longest_stay: Stay,
 }
+
+/// A stretch of time a car spent near one point.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct Stay {
+    pub seconds: f64,
+    pub x: f64,
+    pub y: f64,
+    /// When it began (sim s).
+    pub from: f64,
+}
+
+/// How far a car may move and still count as staying (m).
+pub const STAY_RADIUS: f64 = 0.25;
 
 struct CarRuntime {
     spec: CarSpec,
@@ -239,6 +255,9 @@ struct CarRuntime {
     best_progress: f64,
     wrong_way_m: f64,
     wrong_way: bool,
+    /// The stay going on (its anchor point and start), the longest so far.
+    stay: Stay,
+    longest_stay: Stay,
     retire_reason: Option<String>,
     laps: u32,
     lap_start: f64,
@@ -337,6 +356,12 @@ impl Race {
                     best_progress: progress,
                     wrong_way_m: 0.0,
                     wrong_way: false,
+                    stay: Stay {
+                        x: slot.x,
+                        y: slot.y,
+                        ..Stay::default()
+                    },
+                    longest_stay: Stay::default(),
                     retire_reason: None,
                     laps: 0,
                     lap_start: 0.0,
@@ -499,6 +524,7 @@ impl Race {
         }
         self.update_progress();
         self.check_wrong_way();
+        self.track_stays();
         self.collide();
         self.count_laps();
         if self.time >= self.settings.time_limit - 1e-9 {
@@ -525,6 +551,31 @@ impl Race {
             let proj = cl.project_near(s.x, s.y, car.proj.segment, 8, 3.0);
             car.progress += cl.delta(car.proj.s, proj.s);
             car.proj = proj;
+        }
+    }
+
+    /// Each racing car's stay near one point: a new one starts when it
+    /// moves more than [`STAY_RADIUS`] from the current one's anchor.
+    fn track_stays(&mut self) {
+        let now = self.time;
+        for car in self
+            .cars
+            .iter_mut()
+            .filter(|c| c.status == CarStatus::Racing)
+        {
+            let s = car.vehicle.state;
+            if (s.x - car.stay.x).hypot(s.y - car.stay.y) > STAY_RADIUS {
+                car.stay = Stay {
+                    seconds: 0.0,
+                    x: s.x,
+                    y: s.y,
+                    from: now,
+                };
+            }
+            car.stay.seconds = now - car.stay.from;
+            if car.stay.seconds > car.longest_stay.seconds {
+                car.longest_stay = car.stay;
+            }
         }
     }
 
@@ -852,6 +903,7 @@ impl Race {
                     rejected_commands: c.rejected,
                     retire_reason: c.retire_reason.clone(),
                     wrong_way_m: c.wrong_way_m,
+                    longest_stay: c.longest_stay,
                 }
             })
             .collect()

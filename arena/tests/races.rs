@@ -502,3 +502,40 @@ fn a_start_pose_in_a_wall_or_off_the_map_is_refused() {
         );
     }
 }
+
+#[test]
+fn the_longest_stay_is_where_a_car_waited_and_driving_is_no_stay() {
+    let t = wide_ring();
+    let settings = RaceSettings {
+        laps: 1,
+        ..Default::default()
+    };
+    let mut race = Race::new(t.clone(), settings.clone(), vec![CarSpec::new("a")]).unwrap();
+    let start = race.state(0);
+    let driver = PurePursuit::default();
+    // 2 s at rest on the grid, then a lap.
+    for _ in 0..200 {
+        race.step(&[Command {
+            steer: 0.0,
+            speed: 0.0,
+        }]);
+    }
+    while !race.is_over() {
+        let cmd = pursuit_command(&race, 0, &driver);
+        race.step(&[cmd]);
+    }
+    let r = &race.results()[0];
+    assert!(r.finished, "{r:?}");
+    let s = r.longest_stay;
+    // The wait, plus the moment it takes to leave the 0.25 m circle.
+    assert!(s.seconds >= 2.0 && s.seconds < 2.6, "{s:?}");
+    assert_eq!((s.x, s.y, s.from), (start.x, start.y, 0.0));
+    // Without the wait, the longest stay is the start's moment alone.
+    let mut race = Race::new(t, settings, vec![CarSpec::new("a")]).unwrap();
+    while !race.is_over() {
+        let cmd = pursuit_command(&race, 0, &driver);
+        race.step(&[cmd]);
+    }
+    let s = race.results()[0].longest_stay;
+    assert!(s.seconds < 0.6, "{s:?}");
+}

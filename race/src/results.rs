@@ -38,6 +38,12 @@ pub fn car_results(
             car_contacts: duel.contacts[i],
             retire_reason: r.retire_reason,
             wrong_way_m: r.wrong_way_m,
+            longest_stay: Some(wire::json::StayJson {
+                seconds: r.longest_stay.seconds,
+                x: r.longest_stay.x,
+                y: r.longest_stay.y,
+                from_s: r.longest_stay.from,
+            }),
             agent_stats: None,
         })
         .collect()

@@ -579,6 +579,43 @@ fn racing_notes(rows: &[RacingRow], rule: arena::CollisionPolicy) -> Vec<String>
     notes
 }
 
+/// Where f1tenth_gym's own run of the paper's FTG from (0, 0, 0) on
+/// icra2025 stays pinned (`../shared/maps/README.md`).
+pub const GYM_FTG_PINNED: [f64; 2] = [24.2, 8.3];
+
+/// What FTG did on icra2025 under f1tenth_gym's rule, beside what
+/// f1tenth_gym's own run did.
+fn gym_ftg_note(g: &Summary) -> Option<String> {
+    let rows: Vec<_> = g
+        .rows
+        .iter()
+        .filter(|r| r.entrant == "FTG" && r.track == PAPER_TRACK)
+        .collect();
+    let first = rows.first()?;
+    let laps: u32 = rows.iter().map(|r| r.laps_completed).sum();
+    let collisions: u32 = rows.iter().map(|r| r.collisions).sum();
+    let stay = rows
+        .iter()
+        .filter_map(|r| r.longest_stay)
+        .max_by(|a, b| a.seconds.total_cmp(&b.seconds));
+    let [px, py] = GYM_FTG_PINNED;
+    let stay = match stay {
+        Some(s) => format!(
+            "its longest stop: {:.1} s within 0.25 m of ({:.2}, {:.2}) from {:.1} s, {:.2} m from where f1tenth_gym's run stays",
+            s.seconds,
+            s.x,
+            s.y,
+            s.from_s,
+            (s.x - px).hypot(s.y - py)
+        ),
+        None => "where it stopped is not in its results".into(),
+    };
+    Some(format!(
+        "FTG on {}, a {}-lap time trial: {laps} laps, {collisions} collisions; {stay}. f1tenth_gym's own run of the paper's FTG from (0, 0, 0) (../shared/maps/README.md): pinned against the wall near ({px}, {py}), hundreds of collisions, no lap in 900 s.",
+        GYM_TABLE, first.laps
+    ))
+}
+
 /// The paper's three tables with our figures beside them.
 fn paper_tables(
     summary: &Summary,
@@ -648,7 +685,8 @@ fn paper_tables(
                 .filter_map(|p| racing_row(g, p.0, PAPER_TRACK, GYM_TABLE)),
         );
     }
-    let notes = racing_notes(&racing, rule);
+    let mut notes = racing_notes(&racing, rule);
+    notes.extend(gym.and_then(gym_ftg_note));
     Ok(PaperTables {
         compute,
         training,

@@ -64,6 +64,9 @@ pub struct Row {
     pub cbf_changed: Option<u64>,
     pub compute_us_p50: Option<f64>,
     pub compute_us_p99: Option<f64>,
+    /// The longest time the car stayed near one point, and where.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub longest_stay: Option<wire::json::StayJson>,
 }
 
 impl Row {
@@ -83,6 +86,7 @@ impl Row {
         self.abs_mean_steer_rate = x.abs_mean_steer_rate;
         self.mean_abs_steer_rate = x.mean_abs_steer_rate;
         self.missed_deadlines = x.missed_deadlines;
+        self.longest_stay = x.longest_stay;
         if let Some(st) = &x.agent_stats {
             self.compute_us_p50 = Some(st.policy_us_p50);
             self.compute_us_p99 = Some(st.policy_us_p99);

@@ -320,8 +320,21 @@ pub struct CarResult {
     /// The farthest it drove backwards from its farthest point (m).
     #[serde(default)]
     pub wrong_way_m: f64,
+    /// The longest time the car stayed within 0.25 m of one point (pinned
+    /// against a wall, or stopped), where, and from when.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub longest_stay: Option<StayJson>,
     /// What the car's agent process reported, when the race started it.
     pub agent_stats: Option<AgentStats>,
+}
+
+/// [`CarResult::longest_stay`].
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct StayJson {
+    pub seconds: f64,
+    pub x: f64,
+    pub y: f64,
+    pub from_s: f64,
 }
 
 /// A race's `results.json`.
