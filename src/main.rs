@@ -140,6 +140,17 @@ fn main() {
     if let Err(e) = zenoh_config(cli.zenoh_config.as_deref()).and_then(|_| run(cli.command)) {
         // A config or flag that cannot be used: its one line, exit code 2
         // (as clap's usage errors), and nothing was started.
+        if e.chain().any(|c| c.is::<wire::session::Stopped>()) {
+            // Asked to stop while a session was still connecting: end now.
+            // A normal exit would wait up to a second more for Zenoh's
+            // runtime to give up that connection (its pool's shutdown
+            // timeout), and nothing is left to write.
+            use std::io::Write;
+            eprintln!("{e}");
+            let _ = std::io::stderr().flush();
+            let _ = std::io::stdout().flush();
+            unsafe { libc::_exit(130) }
+        }
         let invalid = e.chain().find_map(|c| c.downcast_ref::<bounds::Invalid>());
         match invalid {
             Some(i) => {

@@ -633,3 +633,65 @@ fn the_trainer_starts_on_damaged_shards_repairs_what_it_can_and_says_what_it_los
         &std::fs::read(data.join("shard-00001.mcap")).unwrap()
     ));
 }
+
+/// A team's agent started while its league server is not up blocks opening
+/// its session (client mode retries the router). It used to ignore SIGINT
+/// and SIGTERM for good there; now it ends within 1 s of either, with or
+/// without `--follow-league`.
+#[test]
+fn a_team_agent_still_connecting_stops_within_a_second_of_sigint_or_sigterm() {
+    let tmp = testkit::tmpdir("connecting");
+    let dir = tmp.path().join("teams");
+    let server = format!("tcp/127.0.0.1:{}", testkit::free_port());
+    let d = dir.to_str().unwrap();
+    let (code, err) = code(&["teams", "add", "red", "--server", &server, "--dir", d]);
+    assert_eq!(code, 0, "{err}");
+    let credentials = dir.join("red.json5");
+    let credentials = credentials.to_str().unwrap();
+    for (extra, sig) in [
+        (&["--follow-league"][..], "-INT"),
+        (&["--follow-league"][..], "-TERM"),
+        (&["--race", "r1"][..], "-INT"),
+        (&["--race", "r1"][..], "-TERM"),
+    ] {
+        let mut child = paddock()
+            .args([
+                "agent",
+                "ftg",
+                "--team",
+                "red",
+                "--credentials",
+                credentials,
+            ])
+            .args(extra)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        // Long enough for its handlers and its open to be under way.
+        std::thread::sleep(Duration::from_millis(1500));
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "{extra:?}: the agent ended before it was asked to (the server is not up)"
+        );
+        signal(&child, sig);
+        let asked = Instant::now();
+        let status = loop {
+            if let Some(s) = child.try_wait().unwrap() {
+                break s;
+            }
+            if asked.elapsed() > Duration::from_secs(1) {
+                let _ = child.kill();
+                panic!("{extra:?}: still running 1 s after {sig}");
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        };
+        let mut err = String::new();
+        std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+        assert!(err.contains("stopped"), "{extra:?} {sig}: {status} {err}");
+        eprintln!(
+            "{extra:?} {sig}: ended {:.0} ms after the signal ({status})",
+            asked.elapsed().as_secs_f64() * 1e3
+        );
+    }
+}

@@ -111,7 +111,7 @@ pub fn run_agent(o: &AgentOptions, stop: Arc<AtomicBool>) -> Result<AgentStats> 
     o.validate()?;
     let wide = o
         .trainer_endpoints()
-        .map(|e| wire::session::open(&e))
+        .map(|e| wire::session::open_unless(&e, &stop))
         .transpose()?;
     let follow = match (&o.follow, &wide) {
         (Some(f), Some(session)) => Some(Follow {
@@ -149,7 +149,7 @@ pub fn follow_league(
         wire::keys::valid_name(team),
         "--team {team:?}: a name of [A-Za-z0-9_.-]"
     );
-    let session = wire::session::open(&base.endpoints)?;
+    let session = wire::session::open_unless(&base.endpoints, &stop)?;
     let next = session
         .declare_subscriber(wire::keys::LEAGUE_NEXT)
         .wait()

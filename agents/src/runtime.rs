@@ -42,7 +42,7 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use wire::json::{AgentStats, PolicyReport, RaceEvent};
-use wire::session::{open, zerr, Endpoints};
+use wire::session::{open_unless, zerr, Endpoints};
 use wire::{keys, AckermannDriveStamped, LaserScan, Odometry};
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
@@ -146,7 +146,7 @@ pub fn run(
         keys::valid_name(race) && keys::valid_name(car),
         "--race and --car must be non-empty names of [A-Za-z0-9_.-]"
     );
-    let session = open(endpoints)?;
+    let session = open_unless(endpoints, &stop)?;
     let publisher = session
         .declare_publisher(keys::drive(race, car))
         .encoding(Encoding::APPLICATION_CDR.with_schema(wire::msgs::ACKERMANN_DRIVE_STAMPED))

@@ -164,6 +164,51 @@ pub fn open(e: &Endpoints) -> Result<zenoh::Session> {
         .map_err(|err| anyhow::anyhow!("opening the zenoh session ({e:?}): {err}"))
 }
 
+/// A process was asked to stop (SIGINT, SIGTERM) before its Zenoh session
+/// opened: [`open_unless`]'s error. `paddock` ends at once on it, without
+/// waiting for Zenoh's runtime to wind down the open still going on.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Stopped;
+
+impl std::fmt::Display for Stopped {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("stopped (SIGINT or SIGTERM) before its Zenoh session opened")
+    }
+}
+
+impl std::error::Error for Stopped {}
+
+/// [`open`], given up with [`Stopped`] as soon as `stop` is set (checked
+/// every 50 ms). Zenoh's open blocks while a client's router is unreachable
+/// (a league server not up yet), which must not leave a process deaf to
+/// Ctrl-C and SIGTERM. The open goes on in its own thread; a session it
+/// makes after the stop is dropped (closed) there.
+pub fn open_unless(e: &Endpoints, stop: &std::sync::atomic::AtomicBool) -> Result<zenoh::Session> {
+    use std::sync::mpsc::RecvTimeoutError;
+    let config = config(e)?;
+    let (tx, rx) = std::sync::mpsc::channel();
+    std::thread::Builder::new()
+        .name("zenoh-open".into())
+        .spawn(move || {
+            let _ = tx.send(zenoh::open(config).wait());
+        })?;
+    loop {
+        match rx.recv_timeout(std::time::Duration::from_millis(50)) {
+            Ok(r) => {
+                return r.map_err(|err| anyhow::anyhow!("opening the zenoh session ({e:?}): {err}"))
+            }
+            Err(RecvTimeoutError::Timeout) => {
+                if stop.load(std::sync::atomic::Ordering::Relaxed) {
+                    return Err(Stopped.into());
+                }
+            }
+            Err(RecvTimeoutError::Disconnected) => {
+                anyhow::bail!("opening the zenoh session ({e:?}): its thread ended")
+            }
+        }
+    }
+}
+
 /// Zenoh's errors as anyhow errors.
 pub fn zerr(e: zenoh::Error) -> anyhow::Error {
     anyhow::anyhow!("zenoh: {e}")
