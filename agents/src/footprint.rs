@@ -124,6 +124,8 @@ pub struct FootprintFilter {
     /// cos and sin of each beam's angle, for the scan layout in `layout`.
     trig: Vec<(f32, f32)>,
     layout: (f32, f32, usize),
+    /// The candidates, nearest the raw command first (reused tick to tick).
+    grid: Vec<f64>,
 }
 
 /// A candidate's rollout: the first step whose footprint holds a point.
@@ -234,13 +236,14 @@ impl FootprintFilter {
             };
         };
         let n = c.candidates.max(3);
-        let mut grid: Vec<f64> = (0..n)
-            .map(|j| -c.s_max + 2.0 * c.s_max * j as f64 / (n - 1) as f64)
-            .collect();
-        grid.sort_by(|a, b| (a - raw).abs().total_cmp(&(b - raw).abs()));
+        self.grid.clear();
+        self.grid
+            .extend((0..n).map(|j| -c.s_max + 2.0 * c.s_max * j as f64 / (n - 1) as f64));
+        self.grid
+            .sort_by(|a, b| (a - raw).abs().total_cmp(&(b - raw).abs()));
         // The latest first contact so far: (step, steering).
         let mut best = (raw_contact, raw);
-        for s in grid {
+        for &s in &self.grid {
             match contact(s) {
                 None => {
                     return Filtered {

@@ -247,15 +247,15 @@ impl Policy for LearnedPolicy {
 /// again to the filtered steering.
 pub struct CbfFiltered {
     pub inner: Box<dyn Policy>,
+    /// The filter, holding the speed rule it re-applies (`cbf.speed`).
     pub cbf: Cbf,
-    pub speed: SpeedConfig,
 }
 
 impl CbfFiltered {
     pub fn new(inner: Box<dyn Policy>, config: CbfConfig, speed: SpeedConfig) -> Self {
         let mut cbf = Cbf::new(config);
         cbf.speed = speed;
-        Self { inner, cbf, speed }
+        Self { inner, cbf }
     }
 }
 
@@ -274,7 +274,7 @@ impl Policy for CbfFiltered {
         if f.changed {
             Drive {
                 steer: f.steer,
-                speed: self.speed.speed(f.steer),
+                speed: self.cbf.speed.speed(f.steer),
             }
         } else {
             raw
