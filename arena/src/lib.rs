@@ -8,6 +8,7 @@
 //! - [`builtin`]: the tracks Paddock ships, and naming a track by name or file;
 //! - [`vehicle`]: the F1TENTH single-track dynamics as f1tenth_gym steps them;
 //! - [`lidar`]: the 2-D LiDAR scan (walls and other cars);
+//! - [`noise`]: the LiDAR's Gaussian range noise (inverse transform, one u32 a beam);
 //! - [`gym_scan`]: f1tenth_gym's own ray marching, which its collision test reads;
 //! - [`collision`]: footprints against walls and cars;
 //! - [`ttc`]: f1tenth_gym's collision test (time to collision on the scan);
@@ -26,6 +27,7 @@ pub mod gym_scan;
 pub mod lidar;
 pub mod limits;
 pub mod map;
+pub mod noise;
 pub mod pursuit;
 pub mod race;
 pub mod track;

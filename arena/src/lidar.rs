@@ -1,17 +1,17 @@
 //! The 2-D LiDAR: beam i points at `yaw - fov/2 + i * fov/(beams - 1)` (right
 //! to left, the ROS LaserScan order), returns the distance to the first wall
 //! cell (see [`OccupancyMap::cast`]) plus optional Gaussian noise, clamped to
-//! [0, `max_range`], then shortened to any other car it meets (exact, no
+//! [0, `max_range`] (the noise: [`crate::noise`]), then shortened to any other car it meets (exact, no
 //! noise). That is f1tenth_gym's order: the walls' scan with its noise
 //! first (its collision test reads that one, see [`crate::ttc`]), the other
 //! cars cast in after.
 
 use crate::collision::Footprint;
 use crate::map::OccupancyMap;
+use crate::noise::RangeNoise;
 use parry2d_f64::math::{Point, Vector};
 use parry2d_f64::query::{Ray, RayCast};
 use rand::Rng;
-use rand_distr::{Distribution, Normal};
 use serde::{Deserialize, Serialize};
 
 /// How the walls' ranges are computed.
@@ -110,7 +110,7 @@ pub struct Lidar {
     pub config: LidarConfig,
     /// (cos, sin) of each beam's angle relative to the heading.
     dirs: Vec<(f64, f64)>,
-    noise: Option<Normal<f32>>,
+    noise: Option<RangeNoise>,
 }
 
 impl Lidar {
@@ -122,8 +122,9 @@ impl Lidar {
                 (a.cos(), a.sin())
             })
             .collect();
-        let noise = (config.noise_std > 0.0)
-            .then(|| Normal::new(0.0, config.noise_std as f32).expect("finite std"));
+        let noise = (config.noise_std > 0.0).then_some(RangeNoise {
+            std: config.noise_std as f32,
+        });
         Self {
             config,
             dirs,
@@ -164,10 +165,7 @@ impl Lidar {
     ) {
         self.cast_walls(map, pose, out);
         if let Some(noise) = &self.noise {
-            let max_range = self.config.max_range as f32;
-            for r in out.iter_mut() {
-                *r = (*r + noise.sample(rng)).clamp(0.0, max_range);
-            }
+            noise.add_to(rng, out, self.config.max_range as f32);
         }
     }
 
@@ -182,7 +180,8 @@ impl Lidar {
     pub fn draw_noise<R: Rng>(&self, rng: &mut R, out: &mut Vec<f32>) {
         out.clear();
         if let Some(noise) = &self.noise {
-            out.extend((0..self.dirs.len()).map(|_| noise.sample(rng)));
+            out.resize(self.dirs.len(), 0.0);
+            noise.fill(rng, out);
         }
     }
 

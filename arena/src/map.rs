@@ -65,7 +65,12 @@ struct TiledField {
     /// Padded width and height in cells (multiples of TILE).
     width: usize,
     height: usize,
+    /// Tiles a row: a power of two, so that a tile's index is shifts alone.
     tiles_x: usize,
+    /// log2(tiles_x) + 6: the shift of a tile row's first byte.
+    row_shift: u32,
+    /// The cells, then three zero bytes: a 4-byte gather at the last cell
+    /// stays inside.
     data: Vec<u8>,
 }
 
@@ -362,7 +367,13 @@ impl OccupancyMap {
         let (s, c) = (yaw - self.info.origin[2]).sin_cos();
         let max_t = (max_range / self.info.resolution) as f32;
         #[cfg(target_arch = "x86_64")]
-        cast_fan_sse2(&self.field, px as f32, py as f32, c, s, dirs, max_t, out);
+        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        {
+            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            unsafe { cast_fan_avx2(&self.field, px as f32, py as f32, c, s, dirs, max_t, out) };
+        } else {
+            cast_fan_sse2(&self.field, px as f32, py as f32, c, s, dirs, max_t, out);
+        }
         #[cfg(not(target_arch = "x86_64"))]
         cast_fan_cells(&self.field, px as f32, py as f32, c, s, dirs, max_t, out);
         let res = self.info.resolution as f32;
@@ -716,6 +727,193 @@ fn cast_fan_sse2(
     }
 }
 
+/// Batches in flight in [`cast_fan_avx2`].
+#[cfg(target_arch = "x86_64")]
+const BATCHES: usize = 3;
+
+/// [`cast_fan_cells`]' steps with eight neighbouring rays a 256-bit vector
+/// (AVX2 and FMA, where the CPU has them): the field is read with one gather
+/// (4 bytes at each cell's byte offset, the low byte kept), the tile index
+/// is shifts alone (`tiles_x` is a power of two), and the jump is
+/// `q / 4 - 1/4 - margin` computed, not looked up. A batch of eight beams
+/// stays together until all eight are done: a lane that has stopped keeps
+/// stepping, its answer already kept (`res`), so no lane is refilled one by
+/// one (that costs a mispredicted branch and a stalled store-to-load
+/// forward a beam); neighbouring beams end after about as many steps. Three
+/// batches are in flight, each an independent dependency chain, to cover
+/// the gather's latency; a batch that is done is replaced by the next eight
+/// beams.
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2,fma")]
+#[allow(clippy::too_many_arguments)]
+unsafe fn cast_fan_avx2(
+    field: &TiledField,
+    ox: f32,
+    oy: f32,
+    c: f64,
+    s: f64,
+    dirs: &[(f64, f64)],
+    max_t: f32,
+    out: &mut [f32],
+) {
+    use std::arch::x86_64::*;
+    let n = dirs.len();
+    let origin_q = if ox >= 0.0 && oy >= 0.0 {
+        field.get(ox as i64, oy as i64)
+    } else {
+        0
+    };
+    if origin_q == 0 {
+        out.iter_mut().for_each(|r| *r = 0.0);
+        return;
+    }
+    let t0 = (origin_q.saturating_sub(1) as f32 * 0.25 - JUMP_MARGIN).max(0.0);
+    let data = field.data.as_ptr() as *const i32;
+    debug_assert!(field.data.len() >= field.tiles_x * TILE * field.height + 3);
+    let vox = _mm256_set1_ps(ox);
+    let voy = _mm256_set1_ps(oy);
+    let vmax = _mm256_set1_ps(max_t);
+    let vnudge = _mm256_set1_ps(NUDGE);
+    let vquarter = _mm256_set1_ps(0.25);
+    let vjump0 = _mm256_set1_ps(-(0.25 + JUMP_MARGIN));
+    let one = _mm256_set1_ps(1.0);
+    let tiny = _mm256_set1_ps(1e-9);
+    let abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX));
+    let seven = _mm256_set1_epi32(7);
+    let low_byte = _mm256_set1_epi32(0xff);
+    let sign = _mm256_set1_epi32(i32::MIN);
+    let vwidth = _mm256_set1_epi32((field.width as u32 ^ 0x8000_0000) as i32);
+    let vheight = _mm256_set1_epi32((field.height as u32 ^ 0x8000_0000) as i32);
+    let row_shift = _mm_cvtsi32_si128(field.row_shift as i32);
+    let lane_ids = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    let (vc, vs) = (_mm256_set1_pd(c), _mm256_set1_pd(s));
+
+    #[derive(Clone, Copy)]
+    struct Batch {
+        base: usize,
+        t: __m256,
+        entry: __m256,
+        res: __m256,
+        done: __m256,
+        dx: __m256,
+        dy: __m256,
+        rdx: __m256,
+        rdy: __m256,
+        bx: __m256,
+        by: __m256,
+    }
+    // The map-frame directions of beams base..base + 8, rotated in f64 as
+    // the scalar caster does; lanes past the fan start done.
+    let load = |base: usize| -> Batch {
+        let mut cs = [(1.0f64, 0.0f64); 8];
+        let m = (n - base).min(8);
+        cs[..m].copy_from_slice(&dirs[base..base + m]);
+        let p = cs.as_ptr() as *const f64;
+        let half = |k: usize| {
+            let a = _mm256_loadu_pd(p.add(8 * k));
+            let b = _mm256_loadu_pd(p.add(8 * k + 4));
+            // [c0 s0 c1 s1], [c2 s2 c3 s3] -> [c0 c1 c2 c3], [s0 s1 s2 s3].
+            let bc = _mm256_permute4x64_pd(_mm256_unpacklo_pd(a, b), 0b11_01_10_00);
+            let bs = _mm256_permute4x64_pd(_mm256_unpackhi_pd(a, b), 0b11_01_10_00);
+            let ux = _mm256_sub_pd(_mm256_mul_pd(vc, bc), _mm256_mul_pd(vs, bs));
+            let uy = _mm256_add_pd(_mm256_mul_pd(vs, bc), _mm256_mul_pd(vc, bs));
+            (_mm256_cvtpd_ps(ux), _mm256_cvtpd_ps(uy))
+        };
+        let (ux0, uy0) = half(0);
+        let (ux1, uy1) = half(1);
+        let keep_off_zero = |u: __m256| {
+            let small = _mm256_cmp_ps(_mm256_and_ps(u, abs_mask), tiny, _CMP_LT_OQ);
+            _mm256_blendv_ps(u, tiny, small)
+        };
+        let dx = keep_off_zero(_mm256_set_m128(ux1, ux0));
+        let dy = keep_off_zero(_mm256_set_m128(uy1, uy0));
+        let vt0 = _mm256_set1_ps(t0);
+        Batch {
+            base,
+            t: vt0,
+            entry: vt0,
+            res: _mm256_setzero_ps(),
+            done: _mm256_castsi256_ps(_mm256_cmpgt_epi32(
+                lane_ids,
+                _mm256_set1_epi32(m as i32 - 1),
+            )),
+            dx,
+            dy,
+            rdx: _mm256_div_ps(one, dx),
+            rdy: _mm256_div_ps(one, dy),
+            bx: _mm256_and_ps(_mm256_cmp_ps(dx, _mm256_setzero_ps(), _CMP_GT_OQ), one),
+            by: _mm256_and_ps(_mm256_cmp_ps(dy, _mm256_setzero_ps(), _CMP_GT_OQ), one),
+        }
+    };
+    let mut batches = [None::<Batch>; BATCHES];
+    let mut next = 0usize;
+    for b in batches.iter_mut() {
+        if next < n {
+            *b = Some(load(next));
+            next += 8;
+        }
+    }
+    let mut active = batches.iter().filter(|b| b.is_some()).count();
+    while active > 0 {
+        for slot in batches.iter_mut() {
+            let Some(b) = slot.as_mut() else { continue };
+            let px = _mm256_fmadd_ps(b.t, b.dx, vox);
+            let py = _mm256_fmadd_ps(b.t, b.dy, voy);
+            let cx = _mm256_cvttps_epi32(px);
+            let cy = _mm256_cvttps_epi32(py);
+            // Tiled index: (cy/8) << row_shift | (cx/8) << 6 | (cy%8) << 3 | cx%8.
+            let tile = _mm256_or_si256(
+                _mm256_sll_epi32(_mm256_srli_epi32(cy, 3), row_shift),
+                _mm256_slli_epi32(_mm256_srli_epi32(cx, 3), 6),
+            );
+            let within = _mm256_or_si256(
+                _mm256_slli_epi32(_mm256_and_si256(cy, seven), 3),
+                _mm256_and_si256(cx, seven),
+            );
+            // Off-grid coordinates (negative, NaN, or past the padded size)
+            // read cell 0, a border wall (unsigned compares by flipping the
+            // sign bit).
+            let inside = _mm256_and_si256(
+                _mm256_cmpgt_epi32(vwidth, _mm256_xor_si256(cx, sign)),
+                _mm256_cmpgt_epi32(vheight, _mm256_xor_si256(cy, sign)),
+            );
+            let idx = _mm256_and_si256(_mm256_or_si256(tile, within), inside);
+            let q = _mm256_and_si256(_mm256_i32gather_epi32::<1>(data, idx), low_byte);
+            let hit = _mm256_castsi256_ps(_mm256_cmpeq_epi32(q, _mm256_setzero_si256()));
+            let stop = _mm256_or_ps(hit, _mm256_cmp_ps(b.t, vmax, _CMP_GE_OQ));
+            let newly = _mm256_andnot_ps(b.done, stop);
+            b.res = _mm256_blendv_ps(b.res, _mm256_blendv_ps(vmax, b.entry, hit), newly);
+            b.done = _mm256_or_ps(b.done, stop);
+            let exit_x = _mm256_mul_ps(
+                _mm256_sub_ps(_mm256_add_ps(_mm256_cvtepi32_ps(cx), b.bx), px),
+                b.rdx,
+            );
+            let exit_y = _mm256_mul_ps(
+                _mm256_sub_ps(_mm256_add_ps(_mm256_cvtepi32_ps(cy), b.by), py),
+                b.rdy,
+            );
+            let exit = _mm256_min_ps(exit_x, exit_y);
+            let jump = _mm256_fmadd_ps(_mm256_cvtepi32_ps(q), vquarter, vjump0);
+            let step = _mm256_max_ps(jump, _mm256_add_ps(exit, vnudge));
+            b.entry = _mm256_add_ps(b.t, exit);
+            b.t = _mm256_add_ps(b.t, step);
+            if _mm256_movemask_ps(b.done) == 0xff {
+                let mut r = [0.0f32; 8];
+                _mm256_storeu_ps(r.as_mut_ptr(), b.res);
+                let m = (n - b.base).min(8);
+                out[b.base..b.base + m].copy_from_slice(&r[..m]);
+                if next < n {
+                    *b = load(next);
+                    next += 8;
+                } else {
+                    *slot = None;
+                    active -= 1;
+                }
+            }
+        }
+    }
+}
+
 #[cfg(target_arch = "x86_64")]
 #[repr(C, align(16))]
 struct Lanes<const W: usize>([f32; W]);
@@ -791,12 +989,13 @@ fn build_field(info: &MapInfo, walls: &[bool]) -> TiledField {
         }
     }
     distance_transform(&mut f, pw, ph);
-    let tiles_x = pw / TILE;
+    let tiles_x = (pw / TILE).next_power_of_two();
     let mut field = TiledField {
         width: pw,
         height: ph,
         tiles_x,
-        data: vec![0; pw * ph],
+        row_shift: tiles_x.trailing_zeros() + 6,
+        data: vec![0; tiles_x * TILE * ph + 3],
     };
     for y in 0..ph {
         for x in 0..pw {

@@ -22,7 +22,7 @@ use crate::track::Track;
 use crate::ttc::Ttc;
 use crate::vehicle::{Integrator, State, Vehicle, VehicleParams};
 use rand::SeedableRng;
-use rand_chacha::ChaCha8Rng;
+use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
@@ -243,7 +243,8 @@ pub const STAY_RADIUS: f64 = 0.25;
 struct CarRuntime {
     spec: CarSpec,
     vehicle: Vehicle,
-    rng: ChaCha8Rng,
+    /// The car's LiDAR noise stream ([`crate::noise`]).
+    rng: Xoshiro256PlusPlus,
     status: CarStatus,
     scan: Vec<f32>,
     proj: Projection,
@@ -342,7 +343,7 @@ impl Race {
                         ),
                     ),
                     spec,
-                    rng: ChaCha8Rng::seed_from_u64(
+                    rng: Xoshiro256PlusPlus::seed_from_u64(
                         settings
                             .seed
                             .wrapping_mul(0x9E37_79B9_7F4A_7C15)

@@ -2,7 +2,7 @@
 //! `steps_per_second` is race ticks (physics, collisions, laps and every
 //! car's scan) plus the drivers, per wall second; `step_us_p50` the median
 //! tick; `scan_us_p50` the median of one car's scan timed on its own at each
-//! tick's pose.
+//! tick's pose, and `cast_us_p50` its walls' exact ranges alone (no noise).
 
 use crate::demo::{demo_driver, scripted_commands};
 use anyhow::Result;
@@ -18,6 +18,8 @@ pub struct SimBench {
     pub cars: usize,
     pub steps_per_second: f64,
     pub scan_us_p50: f64,
+    /// The walls' exact ranges alone (no noise, no cars) at the same poses.
+    pub cast_us_p50: f64,
     pub step_us_p50: f64,
     pub beams: usize,
     pub track: String,
@@ -47,11 +49,12 @@ pub fn run(track: &str, cars: usize, steps: usize, beams: usize) -> Result<SimBe
     let mut race = Race::new(track.clone(), settings, specs)?;
     let drivers: Vec<PurePursuit> = (0..cars).map(demo_driver).collect();
     let lidar = Lidar::new(lidar_cfg);
-    let mut rng = <rand_chacha::ChaCha8Rng as rand::SeedableRng>::seed_from_u64(1);
+    let mut rng = <rand_xoshiro::Xoshiro256PlusPlus as rand::SeedableRng>::seed_from_u64(1);
     let mut scan_buf = Vec::with_capacity(beams);
     let mut cmds = vec![Command::default(); cars];
     let mut step_us = Vec::with_capacity(steps);
     let mut scan_us = Vec::with_capacity(steps);
+    let mut cast_us = Vec::with_capacity(steps);
     let mut loop_time = 0.0;
     for _ in 0..steps {
         let t0 = Instant::now();
@@ -71,11 +74,15 @@ pub fn run(track: &str, cars: usize, steps: usize, beams: usize) -> Result<SimBe
             &mut scan_buf,
         );
         scan_us.push(t3.elapsed().as_secs_f64() * 1e6);
+        let t4 = Instant::now();
+        lidar.cast_walls(&track.map, [st.x, st.y, st.yaw], &mut scan_buf);
+        cast_us.push(t4.elapsed().as_secs_f64() * 1e6);
     }
     Ok(SimBench {
         cars,
         steps_per_second: steps as f64 / loop_time,
         scan_us_p50: percentile(&mut scan_us, 0.5),
+        cast_us_p50: percentile(&mut cast_us, 0.5),
         step_us_p50: percentile(&mut step_us, 0.5),
         beams,
         track: track.name.clone(),
