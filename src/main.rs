@@ -107,6 +107,9 @@ enum BenchCommand {
     Sim(tools_cmd::SimBenchArgs),
     /// The lockstep loop over Zenoh with N FTG agent processes.
     Loop(tools_cmd::LoopBenchArgs),
+    /// R real-time races at once with C FTG agent processes each: late
+    /// ticks (started over 1 ms after due), their share, round trips.
+    Realtime(tools_cmd::RealtimeBenchArgs),
     /// Per-tick compute of a policy on simulated scans, and of the CBF alone.
     Policy(tools_cmd::PolicyBenchArgs),
     /// Trainer ingest over loopback: recorded samples into the dataset, per second.
@@ -115,6 +118,10 @@ enum BenchCommand {
     /// --slow-reader` runs one as a process of its own).
     #[command(hide = true)]
     SlowReader(tools_cmd::SlowReaderArgs),
+    /// The far side of `bench loop`'s ping-pong: answers each scan on the
+    /// bench's car with a drive, until killed.
+    #[command(hide = true)]
+    Pong(tools_cmd::PongArgs),
 }
 
 #[derive(Subcommand)]
@@ -222,8 +229,10 @@ fn run(command: Command) -> Result<()> {
         Command::Bench(BenchCommand::Sim(a)) => tools_cmd::bench_sim(a),
         Command::Bench(BenchCommand::Loop(a)) => tools_cmd::bench_loop(a),
         Command::Bench(BenchCommand::Policy(a)) => tools_cmd::bench_policy(a),
+        Command::Bench(BenchCommand::Realtime(a)) => tools_cmd::bench_realtime(a),
         Command::Bench(BenchCommand::Ingest(a)) => tools_cmd::bench_ingest(a),
         Command::Bench(BenchCommand::SlowReader(a)) => tools_cmd::slow_reader(a),
+        Command::Bench(BenchCommand::Pong(a)) => tools_cmd::pong(a),
         Command::Track(TrackCommand::Generate(a)) => tools_cmd::generate(a),
         Command::Track(TrackCommand::Centerline(a)) => tools_cmd::centerline(a),
         Command::Log(LogCommand::Repair(a)) => tools_cmd::repair(a),

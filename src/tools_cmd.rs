@@ -393,6 +393,9 @@ pub struct SimBenchArgs {
     steps: usize,
     #[arg(long, default_value_t = 1080)]
     beams: usize,
+    /// Threads the cars' scans are spread over (1: the stepping thread).
+    #[arg(long, default_value_t = 1)]
+    threads: usize,
 }
 
 #[derive(Args)]
@@ -443,6 +446,16 @@ pub struct SlowReaderArgs {
     key: String,
     #[arg(long, default_value_t = 50)]
     sleep_ms: u64,
+}
+
+#[derive(Args)]
+pub struct PongArgs {
+    #[arg(long)]
+    connect: Vec<String>,
+}
+
+pub fn pong(a: PongArgs) -> Result<()> {
+    race::bench::pingpong::pong(a.connect, &*stop_flag()?)
 }
 
 pub fn slow_reader(a: SlowReaderArgs) -> Result<()> {
@@ -499,7 +512,9 @@ fn print<T: serde::Serialize>(v: &T) -> Result<()> {
 }
 
 pub fn bench_sim(a: SimBenchArgs) -> Result<()> {
-    print(&race::bench::sim::run(&a.track, a.cars, a.steps, a.beams)?)
+    print(&race::bench::sim::run(
+        &a.track, a.cars, a.steps, a.beams, a.threads,
+    )?)
 }
 
 pub fn bench_loop(a: LoopBenchArgs) -> Result<()> {
@@ -525,8 +540,36 @@ pub fn bench_loop(a: LoopBenchArgs) -> Result<()> {
     if a.record {
         print(&race::bench::lockstep::run_recording(&o)?)
     } else {
-        print(&race::bench::lockstep::run(&o, None)?)
+        print(&race::bench::lockstep::run_with_floor(&o)?)
     }
+}
+
+#[derive(Args)]
+pub struct RealtimeBenchArgs {
+    /// Concurrent races.
+    #[arg(long, default_value_t = 8)]
+    races: usize,
+    /// FTG agent processes (cars) a race.
+    #[arg(long, default_value_t = 4)]
+    cars: usize,
+    /// Race seconds each race runs (at 100 Hz).
+    #[arg(long, default_value_t = 20.0)]
+    seconds: f64,
+    /// Built-in track name, map yaml, centerline csv or track folder.
+    #[arg(long, default_value = arena::builtin::DEFAULT_TRACK)]
+    track: String,
+}
+
+pub fn bench_realtime(a: RealtimeBenchArgs) -> Result<()> {
+    print(&race::bench::realtime::run(
+        &race::bench::realtime::RealtimeOptions {
+            exe: exe()?,
+            races: a.races,
+            cars: a.cars,
+            seconds: a.seconds,
+            track: a.track,
+        },
+    )?)
 }
 
 pub fn bench_policy(a: PolicyBenchArgs) -> Result<()> {

@@ -171,6 +171,10 @@ impl Policy for FollowWeights {
         self.inner.sent(drive);
     }
 
+    fn after_send(&mut self) {
+        self.inner.after_send();
+    }
+
     fn report(&self) -> PolicyReport {
         let g = self.shared.lock().unwrap_or_else(|e| e.into_inner());
         PolicyReport {

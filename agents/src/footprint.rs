@@ -126,9 +126,16 @@ pub struct FootprintFilter {
     layout: (f32, f32, usize),
     /// The candidates, nearest the raw command first (reused tick to tick).
     grid: Vec<f64>,
+    /// A rollout's points near its footprints (reused).
+    near: Vec<(f32, f32)>,
 }
 
 /// A candidate's rollout: the first step whose footprint holds a point.
+/// The poses come first; only the points inside the bounding box of the
+/// footprints' circumcircles (about the swept corridor ahead, a fraction of
+/// the points within reach) are then tested step by step: the same answer
+/// as testing every point at every step.
+#[allow(clippy::too_many_arguments)]
 fn first_contact(
     c: &FootprintConfig,
     px: &[f32],
@@ -137,6 +144,7 @@ fn first_contact(
     steer0: f64,
     steer: f64,
     speed: f64,
+    near: &mut Vec<(f32, f32)>,
 ) -> Option<usize> {
     let wheelbase = c.lf + c.lr;
     let (hl, hw) = (
@@ -146,22 +154,36 @@ fn first_contact(
     let target = steer.clamp(-c.s_max, c.s_max);
     let (dsv, dv) = (c.sv_max * c.dt, c.a_max * c.dt);
     let (mut x, mut y, mut psi, mut v, mut delta) = (0.0f64, 0.0f64, 0.0f64, v0, steer0);
-    for k in 1..=c.steps() {
+    let mut poses = Vec::with_capacity(c.steps());
+    let radius = hl.hypot(hw);
+    let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
+    for _ in 1..=c.steps() {
         delta += (target - delta).clamp(-dsv, dsv);
         v += (speed - v).clamp(-dv, dv);
         let beta = (c.lr / wheelbase * delta.tan()).atan();
         x += v * (psi + beta).cos() * c.dt;
         y += v * (psi + beta).sin() * c.dt;
         psi += v * beta.cos() * delta.tan() / wheelbase * c.dt;
-        let (s, co) = (psi.sin() as f32, psi.cos() as f32);
         let (xf, yf) = (x as f32, y as f32);
+        poses.push((xf, yf, psi.sin() as f32, psi.cos() as f32));
+        lo = [lo[0].min(xf - radius), lo[1].min(yf - radius)];
+        hi = [hi[0].max(xf + radius), hi[1].max(yf + radius)];
+    }
+    near.clear();
+    near.extend(
+        px.iter()
+            .zip(py)
+            .filter(|(&qx, &qy)| qx >= lo[0] && qx <= hi[0] && qy >= lo[1] && qy <= hi[1])
+            .map(|(&qx, &qy)| (qx, qy)),
+    );
+    for (k, &(xf, yf, s, co)) in poses.iter().enumerate() {
         // The body frame: lx along the car, ly to its left.
-        let hit = px.iter().zip(py).any(|(&qx, &qy)| {
+        let hit = near.iter().any(|&(qx, qy)| {
             let (dx, dy) = (qx - xf, qy - yf);
             (co * dx + s * dy).abs() <= hl && (co * dy - s * dx).abs() <= hw
         });
         if hit {
-            return Some(k);
+            return Some(k + 1);
         }
     }
     None
@@ -227,7 +249,26 @@ impl FootprintFilter {
         } else {
             0.0
         };
-        let contact = |s: f64| first_contact(&c, &self.px, &self.py, v, steer0, s, speed.speed(s));
+        let mut near = std::mem::take(&mut self.near);
+        let filtered = self.choose(&c, v, steer0, raw, speed, &mut near);
+        self.near = near;
+        filtered
+    }
+
+    /// The raw command if its rollout stays clear, else the nearest
+    /// candidate whose does, else the one whose contact comes last.
+    fn choose(
+        &mut self,
+        c: &FootprintConfig,
+        v: f64,
+        steer0: f64,
+        raw: f64,
+        speed: &SpeedConfig,
+        near: &mut Vec<(f32, f32)>,
+    ) -> Filtered {
+        let (px, py) = (&self.px, &self.py);
+        let mut contact =
+            |s: f64| first_contact(c, px, py, v, steer0, s, speed.speed(s), &mut *near);
         let Some(raw_contact) = contact(raw) else {
             return Filtered {
                 steer: raw,

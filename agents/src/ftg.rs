@@ -297,11 +297,14 @@ fn moving_average_same(x: &[f32], w: usize, prefix: &mut Vec<f64>, out: &mut Vec
     }
     let ahead = (w - 1) / 2; // terms after i
     let behind = w - 1 - ahead; // terms before i
+                                // A product, not a quotient per beam (a division's throughput is a
+                                // fifth of a product's): at most one f64 ulp apart.
+    let inv = 1.0 / w as f64;
     out.clear();
     out.extend((0..n).map(|i| {
         let lo = i.saturating_sub(behind);
         let hi = (i + ahead + 1).min(n);
-        ((prefix[hi] - prefix[lo]) / w as f64) as f32
+        ((prefix[hi] - prefix[lo]) * inv) as f32
     }));
 }
 

@@ -114,6 +114,10 @@ impl Policy for Headway {
         self.inner.sent(drive);
     }
 
+    fn after_send(&mut self) {
+        self.inner.after_send();
+    }
+
     fn finish(&mut self) {
         self.inner.finish();
     }

@@ -69,6 +69,8 @@ pub struct LearnedPolicy {
     pre: Preprocessor,
     features: Features,
     prev: Option<(Vec<f32>, f32)>,
+    /// The NP's context (`prev`) is prepared ([`FastNp::prepare`]).
+    ready: bool,
     x: Vec<f32>,
     pub sample_z: bool,
     pub speed: SpeedConfig,
@@ -109,6 +111,7 @@ impl LearnedPolicy {
             ftg: crate::ftg::Ftg::new(Default::default()),
             features: Features::default(),
             prev: None,
+            ready: false,
             x: Vec::new(),
             sample_z: false,
             speed: SpeedConfig::default(),
@@ -144,6 +147,7 @@ impl LearnedPolicy {
         );
         self.plan = w.plan;
         self.config = w.config;
+        self.ready = false;
         Ok(())
     }
 
@@ -180,12 +184,19 @@ impl LearnedPolicy {
         };
         match &mut self.plan {
             Plan::Np(np) => {
-                let (px, py) = match &self.prev {
-                    Some((x, y)) => (x.as_slice(), *y),
-                    None => (self.x.as_slice(), 0.0),
-                };
-                let lat = np.prior(px, py, self.sample_z);
+                // The context (the last tick's input and steering sent; at
+                // the first tick this one's, with 0) is prepared after the
+                // last command went out, unless nothing called `after_send`.
+                if !self.ready {
+                    let (px, py) = match &self.prev {
+                        Some((x, y)) => (x.as_slice(), *y),
+                        None => (self.x.as_slice(), 0.0),
+                    };
+                    np.prepare(px, py, self.sample_z);
+                }
+                self.ready = false;
                 let z = if self.sample_z {
+                    let lat = np.prepared();
                     self.z.clear();
                     for (m, s) in lat.mu.iter().zip(&lat.sigma) {
                         let e: f32 = StandardNormal.sample(&mut self.rng);
@@ -195,7 +206,7 @@ impl LearnedPolicy {
                 } else {
                     None
                 };
-                Ok(np.decode(py, &self.x, g, z).0)
+                Ok(np.decode_prepared(&self.x, g, z).0)
             }
             Plan::ResMlp(m) => Ok(m.predict(&self.x).0),
         }
@@ -231,6 +242,15 @@ impl Policy for LearnedPolicy {
         let prev = self.prev.get_or_insert_with(|| (Vec::new(), 0.0));
         prev.0.clone_from(&self.x);
         prev.1 = drive.steer as f32;
+        self.ready = false;
+    }
+
+    /// The next tick's context is this tick's input and the steering sent.
+    fn after_send(&mut self) {
+        if let (Plan::Np(np), Some((x, y)), false) = (&mut self.plan, &self.prev, self.ready) {
+            np.prepare(x, *y, self.sample_z);
+            self.ready = true;
+        }
     }
 
     fn report(&self) -> PolicyReport {
@@ -284,6 +304,10 @@ impl Policy for CbfFiltered {
     fn sent(&mut self, drive: Drive) {
         self.cbf.sent(drive.steer);
         self.inner.sent(drive);
+    }
+
+    fn after_send(&mut self) {
+        self.inner.after_send();
     }
 
     fn finish(&mut self) {

@@ -197,6 +197,10 @@ impl Policy for Recording {
         self.inner.act(obs)
     }
 
+    fn after_send(&mut self) {
+        self.inner.after_send();
+    }
+
     fn sent(&mut self, drive: Drive) {
         self.inner.sent(drive);
         let Some(t) = self.tick.take() else { return };

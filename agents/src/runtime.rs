@@ -62,6 +62,10 @@ pub trait Policy: Send + 'static {
     fn act(&mut self, obs: &Observation) -> Drive;
     /// The command that was sent for the last `act` (after any filter).
     fn sent(&mut self, _drive: Drive) {}
+    /// Called once the command is published: work for the next tick that
+    /// needs nothing of it (the NP's context), off the scan-to-command path.
+    /// A policy must not rely on it being called.
+    fn after_send(&mut self) {}
     /// The run is over (flush what is buffered); called before `report`.
     fn finish(&mut self) {}
     /// Policy-specific counters for the agent's stats.
@@ -190,6 +194,7 @@ pub fn run(
                 if let Err(e) = publisher.put(msg.encode()).wait() {
                     s.error = Some(format!("publishing the drive: {e}"));
                 }
+                s.policy.after_send();
             }
         })
         .wait()

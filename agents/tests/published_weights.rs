@@ -168,6 +168,7 @@ fn fast_plans_match_the_published_outputs() {
         compared += 1;
     };
     let mut expected = 0usize;
+    let mut prepared_worst: f64 = 0.0;
     let prior = Model::load(
         &dir.join("weights/np_prior_weights.pth"),
         Some(ModelKind::Prior),
@@ -202,6 +203,18 @@ fn fast_plans_match_the_published_outputs() {
                 diff(mu, y_mu[t], &format!("{key} y_mu[{t}]"));
                 diff(sigma, y_sigma[t], &format!("{key} y_sigma[{t}]"));
             }
+            // The agents' path: the context prepared once, then each target:
+            // the same outputs as the whole decode to 1e-6.
+            plan.prepare(&cx, cy, true);
+            for t in 0..2 {
+                let (mu, sigma) = plan.decode(cy, &tx[t], pc[t], None);
+                let (pmu, psigma) = plan.decode_prepared(&tx[t], pc[t], None);
+                for (a, b, what) in [(pmu, mu, "y_mu"), (psigma, sigma, "y_sigma")] {
+                    let d = (a as f64 - b as f64).abs();
+                    assert!(d < 1e-6, "{key} prepared {what}[{t}]: {a} vs {b}");
+                    prepared_worst = prepared_worst.max(d);
+                }
+            }
             if kind == ModelKind::Pinp {
                 let pi: Vec<f32> = f(&c["prior_input"]);
                 let g = fast_prior.predict(&[pi[0], pi[1], pi[2], pi[3]]);
@@ -227,5 +240,5 @@ fn fast_plans_match_the_published_outputs() {
         expected += 2;
     }
     assert_eq!(compared, expected, "every output compared");
-    println!("fast plans: worst |diff| {worst:.2e} over {compared} outputs");
+    println!("fast plans: worst |diff| {worst:.2e} over {compared} outputs; prepared against whole decode: {prepared_worst:.2e}");
 }

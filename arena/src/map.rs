@@ -14,12 +14,20 @@
 //! holds no wall, so a ray may jump that far (sphere tracing); it otherwise
 //! steps exactly to the next cell boundary, and takes whichever step is longer.
 //! Only a boundary step can enter a wall cell, so the answer is exactly the
-//! grid traversal's, in about nine reads a beam. The field is one byte a cell,
+//! grid traversal's, in about nine reads a beam. A cell step that passes
+//! within the nudge of a corner crosses two boundaries at once; the cell
+//! across the first (the y one on a tie, as the traversal takes it) is then
+//! read too, so that no ray slips between two cells touching at a corner
+//! (a wall one pixel thick along a diagonal). The field is one byte a cell,
 //! stored in 8x8 tiles (a tile is one 64-byte cache line: neighbouring beams
 //! and successive ticks touch the same lines), with a one-cell wall border so
-//! that no ray ever leaves it. Rays are cast four to an SSE2 vector, eight in
-//! flight (`cast_fan_sse2`), with a portable scalar twin (`cast_fan_cells`)
-//! and a plain f64 traversal (`cast_reference`) that the tests compare.
+//! that no ray ever leaves it. Where the CPU has AVX2 and FMA (checked at
+//! run time), rays are cast eight neighbouring beams to a 256-bit vector,
+//! one gather a step, three batches in flight (`cast_fan_avx2`: 8.3 reads a
+//! beam on the shared tracks, 9.8 with a batch's lanes waiting for its
+//! slowest; its time goes to the gather's latency); elsewhere four to an
+//! SSE2 vector (`cast_fan_sse2`). A portable scalar twin (`cast_fan_cells`)
+//! and a plain f64 traversal (`cast_reference`) are what the tests compare.
 //!
 //! f1tenth_gym instead marches over a distance field to the nearest wall cell
 //! *centre* and stops inside the wall, so its ranges run about half a cell
@@ -567,8 +575,39 @@ fn cast_fan_cells(
             let exit_x = (cx as f32 + bx[l] - px) * rdx[l];
             let exit_y = (cy as f32 + by[l] - py) * rdy[l];
             let exit = exit_x.min(exit_y);
+            // A cell step past a corner crosses both boundaries: the cell
+            // across the first one (y on a tie, as the traversal) is read too.
+            let jump = JUMPS[d as usize];
+            if jump < exit + NUDGE && (exit_x - exit_y).abs() <= NUDGE {
+                let (sx, sy) = if exit_x < exit_y {
+                    (
+                        if dx[l] > 0.0 {
+                            cx.wrapping_add(1)
+                        } else {
+                            cx.wrapping_sub(1)
+                        },
+                        cy,
+                    )
+                } else {
+                    (
+                        cx,
+                        if dy[l] > 0.0 {
+                            cy.wrapping_add(1)
+                        } else {
+                            cy.wrapping_sub(1)
+                        },
+                    )
+                };
+                if read(sx, sy) == 0 {
+                    out[beam[l]] = t[l] + exit;
+                    if !start!(l) {
+                        active -= 1;
+                    }
+                    continue;
+                }
+            }
             entry[l] = t[l] + exit;
-            t[l] += JUMPS[d as usize].max(exit + NUDGE);
+            t[l] += jump.max(exit + NUDGE);
         }
     }
 }
@@ -699,7 +738,41 @@ fn cast_fan_sse2(
                 let exit = _mm_min_ps(exit_x, exit_y);
                 let step = _mm_max_ps(jumps, _mm_add_ps(exit, vnudge));
                 let far = _mm_movemask_ps(_mm_cmpge_ps(vt, vmax)) as u32;
-                let done = hit | far;
+                // A cell step past a corner crosses both boundaries: the cell
+                // across the first one (y on a tie) is read too.
+                let gap = _mm_andnot_ps(_mm_set1_ps(-0.0), _mm_sub_ps(exit_x, exit_y));
+                let corner = _mm_movemask_ps(_mm_and_ps(
+                    _mm_cmplt_ps(jumps, _mm_add_ps(exit, vnudge)),
+                    _mm_cmple_ps(gap, vnudge),
+                )) as u32
+                    & !(hit | far);
+                let mut side_hit = 0u32;
+                let mut side_entry = [0.0f32; 4];
+                if corner != 0 {
+                    let (mut xs, mut ys, mut ex, mut ey, mut vt4) =
+                        ([0i32; 4], [0i32; 4], [0.0f32; 4], [0.0f32; 4], [0.0f32; 4]);
+                    _mm_storeu_si128(xs.as_mut_ptr() as *mut __m128i, cx);
+                    _mm_storeu_si128(ys.as_mut_ptr() as *mut __m128i, cy);
+                    _mm_storeu_ps(ex.as_mut_ptr(), exit_x);
+                    _mm_storeu_ps(ey.as_mut_ptr(), exit_y);
+                    _mm_storeu_ps(vt4.as_mut_ptr(), vt);
+                    for k in 0..4 {
+                        if corner & (1 << k) == 0 {
+                            continue;
+                        }
+                        let l = o + k;
+                        let (sx, sy) = if ex[k] < ey[k] {
+                            (xs[k] + if lanes.dx.0[l] > 0.0 { 1 } else { -1 }, ys[k])
+                        } else {
+                            (xs[k], ys[k] + if lanes.dy.0[l] > 0.0 { 1 } else { -1 })
+                        };
+                        if field.get(sx as i64, sy as i64) == 0 {
+                            side_hit |= 1 << k;
+                            side_entry[k] = vt4[k] + ex[k].min(ey[k]);
+                        }
+                    }
+                }
+                let done = hit | far | side_hit;
                 // Keep the entry of the cell being left for lanes still going.
                 let old_entry = _mm_load_ps(lanes.entry.0.as_ptr().add(o));
                 _mm_store_ps(lanes.entry.0.as_mut_ptr().add(o), _mm_add_ps(vt, exit));
@@ -712,7 +785,13 @@ fn cast_fan_sse2(
                         if done & (1 << k) == 0 || lanes.beam[l] == NO_BEAM {
                             continue;
                         }
-                        out[lanes.beam[l]] = if hit & (1 << k) != 0 { entry_k } else { max_t };
+                        out[lanes.beam[l]] = if hit & (1 << k) != 0 {
+                            entry_k
+                        } else if side_hit & (1 << k) != 0 {
+                            side_entry[k]
+                        } else {
+                            max_t
+                        };
                         if next < n {
                             lanes.start(l, next, dir(next), t0);
                             next += 1;
@@ -786,6 +865,24 @@ unsafe fn cast_fan_avx2(
     let vheight = _mm256_set1_epi32((field.height as u32 ^ 0x8000_0000) as i32);
     let row_shift = _mm_cvtsi32_si128(field.row_shift as i32);
     let lane_ids = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
+    // Tiled index: (cy/8) << row_shift | (cx/8) << 6 | (cy%8) << 3 | cx%8;
+    // off-grid coordinates (negative, NaN, or past the padded size) read
+    // cell 0, a border wall (unsigned compares by flipping the sign bit).
+    let tiled_index = |cx: __m256i, cy: __m256i| {
+        let tile = _mm256_or_si256(
+            _mm256_sll_epi32(_mm256_srli_epi32(cy, 3), row_shift),
+            _mm256_slli_epi32(_mm256_srli_epi32(cx, 3), 6),
+        );
+        let within = _mm256_or_si256(
+            _mm256_slli_epi32(_mm256_and_si256(cy, seven), 3),
+            _mm256_and_si256(cx, seven),
+        );
+        let inside = _mm256_and_si256(
+            _mm256_cmpgt_epi32(vwidth, _mm256_xor_si256(cx, sign)),
+            _mm256_cmpgt_epi32(vheight, _mm256_xor_si256(cy, sign)),
+        );
+        _mm256_and_si256(_mm256_or_si256(tile, within), inside)
+    };
     let (vc, vs) = (_mm256_set1_pd(c), _mm256_set1_pd(s));
 
     #[derive(Clone, Copy)]
@@ -861,24 +958,10 @@ unsafe fn cast_fan_avx2(
             let py = _mm256_fmadd_ps(b.t, b.dy, voy);
             let cx = _mm256_cvttps_epi32(px);
             let cy = _mm256_cvttps_epi32(py);
-            // Tiled index: (cy/8) << row_shift | (cx/8) << 6 | (cy%8) << 3 | cx%8.
-            let tile = _mm256_or_si256(
-                _mm256_sll_epi32(_mm256_srli_epi32(cy, 3), row_shift),
-                _mm256_slli_epi32(_mm256_srli_epi32(cx, 3), 6),
+            let q = _mm256_and_si256(
+                _mm256_i32gather_epi32::<1>(data, tiled_index(cx, cy)),
+                low_byte,
             );
-            let within = _mm256_or_si256(
-                _mm256_slli_epi32(_mm256_and_si256(cy, seven), 3),
-                _mm256_and_si256(cx, seven),
-            );
-            // Off-grid coordinates (negative, NaN, or past the padded size)
-            // read cell 0, a border wall (unsigned compares by flipping the
-            // sign bit).
-            let inside = _mm256_and_si256(
-                _mm256_cmpgt_epi32(vwidth, _mm256_xor_si256(cx, sign)),
-                _mm256_cmpgt_epi32(vheight, _mm256_xor_si256(cy, sign)),
-            );
-            let idx = _mm256_and_si256(_mm256_or_si256(tile, within), inside);
-            let q = _mm256_and_si256(_mm256_i32gather_epi32::<1>(data, idx), low_byte);
             let hit = _mm256_castsi256_ps(_mm256_cmpeq_epi32(q, _mm256_setzero_si256()));
             let stop = _mm256_or_ps(hit, _mm256_cmp_ps(b.t, vmax, _CMP_GE_OQ));
             let newly = _mm256_andnot_ps(b.done, stop);
@@ -894,7 +977,40 @@ unsafe fn cast_fan_avx2(
             );
             let exit = _mm256_min_ps(exit_x, exit_y);
             let jump = _mm256_fmadd_ps(_mm256_cvtepi32_ps(q), vquarter, vjump0);
-            let step = _mm256_max_ps(jump, _mm256_add_ps(exit, vnudge));
+            let cell_step = _mm256_add_ps(exit, vnudge);
+            let step = _mm256_max_ps(jump, cell_step);
+            // A cell step past a corner crosses both boundaries: the cell
+            // across the first one (y on a tie, as the traversal) is read
+            // too; rare, so behind a branch.
+            let corner = _mm256_andnot_ps(
+                b.done,
+                _mm256_and_ps(
+                    _mm256_cmp_ps(jump, cell_step, _CMP_LT_OQ),
+                    _mm256_cmp_ps(
+                        _mm256_and_ps(_mm256_sub_ps(exit_x, exit_y), abs_mask),
+                        vnudge,
+                        _CMP_LE_OQ,
+                    ),
+                ),
+            );
+            if _mm256_movemask_ps(corner) != 0 {
+                let x_first = _mm256_castps_si256(_mm256_cmp_ps(exit_x, exit_y, _CMP_LT_OQ));
+                // +1 or -1 a cell along each axis, the way the ray goes.
+                let sign_x = _mm256_cvtps_epi32(_mm256_sub_ps(_mm256_add_ps(b.bx, b.bx), one));
+                let sign_y = _mm256_cvtps_epi32(_mm256_sub_ps(_mm256_add_ps(b.by, b.by), one));
+                let sx = _mm256_add_epi32(cx, _mm256_and_si256(x_first, sign_x));
+                let sy = _mm256_add_epi32(cy, _mm256_andnot_si256(x_first, sign_y));
+                let sq = _mm256_and_si256(
+                    _mm256_i32gather_epi32::<1>(data, tiled_index(sx, sy)),
+                    low_byte,
+                );
+                let wall = _mm256_and_ps(
+                    corner,
+                    _mm256_castsi256_ps(_mm256_cmpeq_epi32(sq, _mm256_setzero_si256())),
+                );
+                b.res = _mm256_blendv_ps(b.res, _mm256_add_ps(b.t, exit), wall);
+                b.done = _mm256_or_ps(b.done, wall);
+            }
             b.entry = _mm256_add_ps(b.t, exit);
             b.t = _mm256_add_ps(b.t, step);
             if _mm256_movemask_ps(b.done) == 0xff {
@@ -1133,7 +1249,19 @@ mod tests {
 
     #[test]
     fn fan_cast_equals_plain_traversal() {
-        let m = boxed(200, 120);
+        // A box with pillars of one to three cells inside: rays graze their
+        // corners and pass between walls a cell apart.
+        let (w, h) = (200, 120);
+        let mut walls = boxed(w, h).walls;
+        for k in 0..60usize {
+            let (px, py, size) = (7 + (k * 37) % 185, 5 + (k * 53) % 108, 1 + k % 3);
+            for y in py..py + size {
+                for x in px..px + size {
+                    walls[y * w + x] = true;
+                }
+            }
+        }
+        let m = OccupancyMap::from_walls(boxed(w, h).info, walls);
         let dirs: Vec<(f64, f64)> = (0..1080)
             .map(|i| {
                 let a = -2.35 + i as f64 * 4.7 / 1079.0;
@@ -1143,6 +1271,7 @@ mod tests {
         let mut out = Vec::new();
         let mut worst: f64 = 0.0;
         for k in 0..40 {
+            // Some poses on the cells' diagonals (rays through corners).
             let (x, y, yaw) = (
                 1.0 + k as f64 * 0.43,
                 1.0 + k as f64 * 0.23,
@@ -1163,10 +1292,30 @@ mod tests {
                 (30.0 / m.info.resolution) as f32,
                 &mut scalar,
             );
+            // And the SSE2 one, where `cast_fan` takes the AVX2 one.
+            #[cfg(target_arch = "x86_64")]
+            let sse2 = {
+                let mut v = vec![0.0f32; dirs.len()];
+                cast_fan_sse2(
+                    &m.field,
+                    px as f32,
+                    py as f32,
+                    c,
+                    s,
+                    &dirs,
+                    (30.0 / m.info.resolution) as f32,
+                    &mut v,
+                );
+                v
+            };
+            #[cfg(not(target_arch = "x86_64"))]
+            let sse2 = scalar.clone();
             for (i, &(bc, bs)) in dirs.iter().enumerate() {
                 let slow = m.cast_reference(x, y, c * bc - s * bs, s * bc + c * bs, 30.0);
                 worst = worst.max((out[i] as f64 - slow).abs());
-                worst = worst.max(((scalar[i] as f64 * m.info.resolution).min(30.0) - slow).abs());
+                for cells in [scalar[i], sse2[i]] {
+                    worst = worst.max(((cells as f64 * m.info.resolution).min(30.0) - slow).abs());
+                }
             }
         }
         assert!(worst < 1e-3, "worst difference {worst}");

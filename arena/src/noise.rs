@@ -24,7 +24,7 @@ const A: [f64; 6] = [
     -3.969683028665376e+01,
     2.209460984245205e+02,
     -2.759285104469687e+02,
-    1.383577518672690e+02,
+    1.38357751867269e+02,
     -3.066479806614716e+01,
     2.506628277459239e+00,
 ];
@@ -211,55 +211,6 @@ mod tests {
         );
         for (r, d) in ranges.iter().zip(&draws) {
             assert_eq!(*r, (1.0 + *d as f32).clamp(0.0, 1.5));
-        }
-    }
-}
-#[cfg(test)]
-mod timing {
-    use super::*;
-    use rand::SeedableRng;
-    #[test]
-    #[ignore]
-    fn time_noise() {
-        use rand_distr::Distribution;
-        let noise = RangeNoise { std: 0.01 };
-        let zig = rand_distr::Normal::new(0.0f32, 0.01).unwrap();
-        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(7);
-        let mut out = vec![0.0f32; 1080];
-        for _ in 0..3 {
-            let t = std::time::Instant::now();
-            for _ in 0..1000 {
-                for o in out.iter_mut() {
-                    *o += rng.next_u32() as f32;
-                }
-            }
-            let a = t.elapsed().as_secs_f64() * 1e3;
-            let t = std::time::Instant::now();
-            let mut buf = vec![0.0f32; 1080];
-            for _ in 0..1000 {
-                noise.add_to(&mut rng, &mut buf, 30.0);
-                out[0] += buf[0];
-            }
-            let b = t.elapsed().as_secs_f64() * 1e3;
-            let mut x = rand_xoshiro::Xoshiro256PlusPlus::seed_from_u64(7);
-            let mut buf = vec![0.0f32; 1080];
-            for _ in 0..1000 {
-                noise.add_to(&mut x, &mut buf, 30.0);
-                out[1] += buf[0];
-            }
-            let d = t.elapsed().as_secs_f64() * 1e3 - b - a;
-            println!("xoshiro acklam {d:.2}");
-            let t = std::time::Instant::now();
-            for _ in 0..1000 {
-                for o in out.iter_mut() {
-                    *o += zig.sample(&mut rng);
-                }
-            }
-            let c = t.elapsed().as_secs_f64() * 1e3;
-            println!(
-                "per 1080: u32 {a:.2} us, acklam {b:.2} us, ziggurat {c:.2} us {}",
-                out[0]
-            );
         }
     }
 }

@@ -296,6 +296,8 @@ pub struct Race {
     gym: Option<GymScan>,
     gym_ranges: Vec<f64>,
     noise: Vec<f32>,
+    /// Threads the cars' exact scans are spread over ([`Race::set_scan_threads`]).
+    scan_pool: Option<Arc<rayon::ThreadPool>>,
 }
 
 impl Race {
@@ -394,6 +396,7 @@ impl Race {
             gym: None,
             gym_ranges: Vec::new(),
             noise: Vec::new(),
+            scan_pool: None,
         };
         if race.settings.collision == CollisionPolicy::Gym
             || race.settings.lidar.model == LidarModel::Gym
@@ -776,12 +779,59 @@ impl Race {
         }
     }
 
+    /// Spreads the cars' exact scans (walls, noise, other cars) over
+    /// `threads` threads of a pool of the race's own; 1 (the default): on
+    /// the stepping thread. Each car draws from its own generator, so the
+    /// scans are the same whatever the count. The `gym` rule and LiDAR
+    /// model scan on the stepping thread.
+    pub fn set_scan_threads(&mut self, threads: usize) -> Result<(), String> {
+        self.scan_pool = if threads > 1 {
+            let pool = rayon::ThreadPoolBuilder::new()
+                .num_threads(threads)
+                .thread_name(|i| format!("paddock-scan-{i}"))
+                .build()
+                .map_err(|e| format!("starting {threads} scan threads: {e}"))?;
+            Some(Arc::new(pool))
+        } else {
+            None
+        };
+        Ok(())
+    }
+
     fn scan_all(&mut self) {
         self.footprints.clear();
         for i in 0..self.cars.len() {
             if self.cars[i].status == CarStatus::Racing {
                 let fp = self.footprint(i);
                 self.footprints.push(fp);
+            }
+        }
+        if let (Some(pool), None) = (&self.scan_pool, &self.gym) {
+            if self.footprints.len() > 1 {
+                let (lidar, map, footprints) = (&self.lidar, &self.track.map, &self.footprints);
+                let racing: Vec<(usize, &mut CarRuntime)> = self
+                    .cars
+                    .iter_mut()
+                    .filter(|c| c.status == CarStatus::Racing)
+                    .enumerate()
+                    .collect();
+                pool.scope(|scope| {
+                    for (k, car) in racing {
+                        scope.spawn(move |_| {
+                            let s = car.vehicle.state;
+                            let pose = [s.x, s.y, s.yaw];
+                            lidar.scan_walls(map, pose, &mut car.rng, &mut car.scan);
+                            let others: Vec<Footprint> = footprints
+                                .iter()
+                                .enumerate()
+                                .filter(|(j, _)| *j != k)
+                                .map(|(_, f)| *f)
+                                .collect();
+                            lidar.add_cars(pose, &others, &mut car.scan);
+                        });
+                    }
+                });
+                return;
             }
         }
         let mut racing_index = 0;

@@ -65,6 +65,46 @@ fn scans_match_f1tenth_gym_on_the_six_shared_tracks() {
     }
 }
 
+/// The exact caster (sphere tracing plus cell steps, vectorised) against a
+/// plain f64 grid traversal, beam by beam, on the fixture's poses of the six
+/// real maps, whose walls run along diagonals of single pixels. Before the
+/// corner check (a cell step past a corner reads the side cell too), 9 of
+/// these 77,760 beams slipped between two wall pixels touching at a corner
+/// (0.04 % of beams along the centerlines, read up to 27 m long).
+#[test]
+fn the_exact_caster_is_a_plain_grid_traversal_on_the_six_shared_tracks() {
+    let Some(reference) = reference() else { return };
+    let shared = common::shared().unwrap();
+    let cfg = LidarConfig {
+        noise_std: 0.0,
+        ..LidarConfig::default()
+    };
+    let lidar = Lidar::new(cfg);
+    let mut out = Vec::new();
+    let (mut beams, mut off) = (0usize, 0usize);
+    for entry in reference["scans"].as_array().unwrap() {
+        let track = entry["track"].as_str().unwrap();
+        let map =
+            OccupancyMap::load(&shared.join(format!("tracks/{track}/{track}_map.yaml"))).unwrap();
+        for pose in entry["poses"].as_array().unwrap().iter().take(12) {
+            let p: Vec<f64> = serde_json::from_value(pose.clone()).unwrap();
+            lidar.cast_walls(&map, [p[0], p[1], p[2]], &mut out);
+            for (i, &r) in out.iter().enumerate() {
+                let a = p[2] + cfg.angle_min() + i as f64 * cfg.angle_increment();
+                let slow = map.cast_reference(p[0], p[1], a.cos(), a.sin(), cfg.max_range);
+                beams += 1;
+                if (r as f64 - slow).abs() > 1e-3 {
+                    off += 1;
+                    eprintln!("{track} pose {p:?} beam {i}: {r} against {slow}");
+                }
+            }
+        }
+    }
+    eprintln!("exact caster: {off} of {beams} beams off the plain traversal by more than 1 mm");
+    assert!(beams >= 6 * 12 * 1080);
+    assert_eq!(off, 0, "{off} of {beams} beams off the plain traversal");
+}
+
 /// f1tenth_gym's own ray marching (what its collision test reads) on the
 /// same poses: its ranges, not the exact ones, to the fixture's rounding
 /// (4 decimals: 5e-5 m).

@@ -276,12 +276,30 @@ pub fn collect_commands(
     cfg: &RaceConfig,
     sent: &[Option<Instant>],
     round_trips: &mut Vec<f64>,
+    arrived: &mut Arrived,
 ) -> Result<Vec<bool>> {
     let n = sim.cars();
     let stamp = sim.stamp();
     let mut answered = vec![false; n];
     let deadline = Instant::now() + Duration::from_secs_f64(cfg.deadline_ms / 1000.0);
     loop {
+        // Real time: what arrived while the loop waited for this tick, with
+        // its arrival time; the round trip is from the publish of the scan
+        // whose stamp it echoes.
+        if let Some((at, sample)) = arrived.samples.pop_front() {
+            if let Some(i) = io.car_index(sample.key_expr().as_str()) {
+                let bytes = sample.payload().to_bytes();
+                if let (Ok((_, answers)), Some((published, t))) =
+                    (check_drive(&bytes, cfg.mode, stamp), arrived.published[i])
+                {
+                    if answers == published {
+                        round_trips.push(at.duration_since(t).as_secs_f64() * 1e6);
+                    }
+                }
+            }
+            arrived.taken.push_back(sample);
+            continue;
+        }
         let sample = match cfg.mode {
             Mode::Lockstep => {
                 let waiting = (0..n).any(|i| sim.racing(i) && links[i].alive && !answered[i]);
@@ -293,9 +311,12 @@ pub fn collect_commands(
                     None => break,
                 }
             }
-            Mode::Realtime => match io.drives.try_recv().map_err(zerr)? {
+            Mode::Realtime => match arrived.taken.pop_front() {
                 Some(s) => s,
-                None => break,
+                None => match io.drives.try_recv().map_err(zerr)? {
+                    Some(s) => s,
+                    None => break,
+                },
             },
         };
         let Some(i) = io.car_index(sample.key_expr().as_str()) else {
@@ -323,7 +344,7 @@ pub fn collect_commands(
                 let age_ns = stamp.as_nanos().saturating_sub(answers.as_nanos());
                 links[i].ages_ns.add(age_ns);
                 links[i].last_age_ns = age_ns;
-                if let Some(t) = sent[i] {
+                if let (Mode::Lockstep, Some(t)) = (cfg.mode, sent[i]) {
                     round_trips.push(t.elapsed().as_secs_f64() * 1e6);
                 }
                 sim.log_drive(i, &bytes)?;
@@ -356,11 +377,28 @@ pub fn apply_deadlines(sim: &mut Sim, links: &mut [CarLink], answered: &[bool], 
     }
 }
 
+/// Real time: the drive commands that arrived while the loop waited for
+/// its next tick, with their arrival times, and each car's last scan
+/// published (its stamp and when).
+#[derive(Default)]
+pub struct Arrived {
+    samples: std::collections::VecDeque<(Instant, zenoh::sample::Sample)>,
+    /// Timed, waiting to be taken as commands.
+    taken: std::collections::VecDeque<zenoh::sample::Sample>,
+    published: Vec<Option<(Time, Instant)>>,
+}
+
+/// How late a real-time tick may start and still be on time.
+pub const LATE: Duration = Duration::from_millis(1);
+
 /// The loop's state besides the simulator.
 struct Loop {
     links: Vec<CarLink>,
     duel: Duel,
     round_trips: Vec<f64>,
+    arrived: Arrived,
+    /// Real time: ticks that started more than [`LATE`] after their due time.
+    late_ticks: u64,
     wall_start: Instant,
     last_status: Instant,
     last_poses: Instant,
@@ -380,13 +418,29 @@ impl Loop {
         cfg: &RaceConfig,
         progress: &RaceProgress,
     ) -> Result<()> {
+        let period = Duration::from_nanos(sim.dt_ns());
+        if cfg.mode == Mode::Realtime {
+            let due = self.wall_start + period * (sim.race.ticks() as u32);
+            if Instant::now().saturating_duration_since(due) > LATE {
+                self.late_ticks += 1;
+            }
+        }
         io.liveliness(sim, &mut self.links);
         let sent = publish_observations(io, sim)?;
         for (link, s) in self.links.iter_mut().zip(&sent) {
             link.scans += u64::from(s.is_some());
         }
-        let answered =
-            collect_commands(io, sim, &mut self.links, cfg, &sent, &mut self.round_trips)?;
+        let answered = collect_commands(
+            io,
+            sim,
+            &mut self.links,
+            cfg,
+            &sent,
+            &mut self.round_trips,
+            &mut self.arrived,
+        )?;
+        let stamp = sim.stamp();
+        self.arrived.published = sent.iter().map(|t| t.map(|t| (stamp, t))).collect();
         if cfg.mode == Mode::Lockstep {
             apply_deadlines(sim, &mut self.links, &answered, cfg.max_missed);
         }
@@ -412,10 +466,12 @@ impl Loop {
             progress.status(&sim.race, &sim.names, wall);
         }
         if cfg.mode == Mode::Realtime {
-            let period = Duration::from_nanos(sim.dt_ns());
+            // Until the next tick is due, each drive is taken off as it
+            // arrives (its arrival time is its round trip's end); they take
+            // effect at that tick, as if it had found them waiting.
             let next = self.wall_start + period * (sim.race.ticks() as u32);
-            if let Some(wait) = next.checked_duration_since(Instant::now()) {
-                std::thread::sleep(wait);
+            while let Some(s) = io.drives.recv_deadline(next).map_err(zerr)? {
+                self.arrived.samples.push_back((Instant::now(), s));
             }
         }
         Ok(())
@@ -537,6 +593,8 @@ pub fn run(p: &Prepared, opts: &ArenaOptions) -> Result<RaceResults> {
         links: vec![CarLink::default(); sim.cars()],
         duel: Duel::new(sim.cars()),
         round_trips: Vec::new(),
+        arrived: Arrived::default(),
+        late_ticks: 0,
         wall_start: Instant::now(),
         last_status: Instant::now() - Duration::from_secs(1),
         last_poses: Instant::now() - Duration::from_secs(1),
@@ -607,6 +665,7 @@ fn finish(
         real_time_factor: race.time() / loop_seconds.max(1e-9),
         round_trip_us_p50: wire::stats::percentile(&mut lp.round_trips, 0.5),
         round_trip_us_p99: wire::stats::percentile(&mut lp.round_trips, 0.99),
+        late_ticks: (cfg.mode == Mode::Realtime).then_some(lp.late_ticks),
     };
     let results = RaceResults {
         race: cfg.name.clone(),

@@ -193,11 +193,15 @@ pub struct Timing {
     pub ticks: u64,
     pub ticks_per_second: f64,
     pub real_time_factor: f64,
-    /// From a car's scan publish to its drive command's arrival (lockstep).
+    /// From a car's scan publish to the arrival of the drive command that
+    /// answers it (in real time, a command echoing that scan's stamp).
     #[serde(with = "nan_as_null")]
     pub round_trip_us_p50: f64,
     #[serde(with = "nan_as_null")]
     pub round_trip_us_p99: f64,
+    /// Real time: ticks that started more than 1 ms after their due time.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub late_ticks: Option<u64>,
 }
 
 /// `paddock/league/next`: what a league server is about to race (or is

@@ -55,6 +55,25 @@ impl Dense {
     fn outputs(&self) -> usize {
         self.b.len()
     }
+    /// The layer's inputs `c0..c1` alone: `W[:, c0..c1]`, its bias kept or zero.
+    fn columns(&self, c0: usize, c1: usize, bias: bool) -> Self {
+        let w = (0..self.outputs())
+            .flat_map(|o| {
+                self.w[o * self.inputs + c0..o * self.inputs + c1]
+                    .iter()
+                    .copied()
+            })
+            .collect();
+        Self {
+            w,
+            b: if bias {
+                self.b.clone()
+            } else {
+                vec![0.0; self.outputs()]
+            },
+            inputs: c1 - c0,
+        }
+    }
     fn apply(&self, x: &[f32], y: &mut Vec<f32>) {
         debug_assert_eq!(x.len(), self.inputs);
         y.clear();
@@ -199,11 +218,31 @@ pub struct FastNp {
     mu: Dense,
     log_sigma: Dense,
     decoder: FastMlp,
+    /// The decoder's first layer split by its input `[rep, z, x_emb_t,
+    /// prior]`: the parts the context alone decides are computed once the
+    /// context is known ([`FastNp::prepare`]).
+    dec_rep: Dense,
+    dec_z: Dense,
+    dec_tx: Dense,
+    /// Its column for the control prior (empty without one).
+    dec_prior: Vec<f32>,
     s: Scratch,
     cx: Vec<f32>,
     tx: Vec<f32>,
     rep: Vec<f32>,
     z: Vec<f32>,
+    ctx: Prepared,
+}
+
+/// What [`FastNp::prepare`] computed from one context point.
+#[derive(Clone, Default)]
+pub struct Prepared {
+    /// The latent prior's mean and (when asked) sigma.
+    pub mu: Vec<f32>,
+    pub sigma: Vec<f32>,
+    /// `W_rep rep + b` and `W_z mu` of the decoder's first layer.
+    base: Vec<f32>,
+    z_mu: Vec<f32>,
 }
 
 /// The latent prior's mean and std, for sampling.
@@ -215,7 +254,9 @@ pub struct LatentOut<'a> {
 impl FastNp {
     pub fn from(np: &AttNp) -> Result<Self> {
         let e = np.config.hidden;
+        let x_emb = np.config.bins + np.config.vel_embed;
         let sa = &np.self_attn;
+        let dec0 = Dense::from(&np.decoder.to_hidden)?;
         Ok(Self {
             bins: np.config.bins,
             vel_max: np.config.vel_max as f32,
@@ -230,12 +271,98 @@ impl FastNp {
             mu: Dense::from(&np.latent.mu)?,
             log_sigma: Dense::from(&np.latent.log_sigma)?,
             decoder: FastMlp::from(&np.decoder)?,
+            dec_rep: dec0.columns(0, e, true),
+            dec_z: dec0.columns(e, 2 * e, false),
+            dec_tx: dec0.columns(2 * e, 2 * e + x_emb, false),
+            dec_prior: if np.with_prior {
+                dec0.columns(2 * e + x_emb, 2 * e + x_emb + 1, false).w
+            } else {
+                Vec::new()
+            },
             s: Scratch::default(),
             cx: Vec::new(),
             tx: Vec::new(),
             rep: Vec::new(),
             z: Vec::new(),
+            ctx: Prepared::default(),
         })
+    }
+
+    /// Everything of a tick that depends on its context point alone (the
+    /// previous tick's input and the steering sent for it): the latent
+    /// prior, the deterministic representation, and their part of the
+    /// decoder's first layer. An agent computes it once its command is out
+    /// ([`crate::runtime::Policy::after_send`]), so that a scan waits only
+    /// for [`Self::decode_prepared`].
+    pub fn prepare(&mut self, context_x: &[f32], context_y: f32, with_sigma: bool) -> &Prepared {
+        let lat = self.prior(context_x, context_y, with_sigma);
+        let (mu, sigma) = (lat.mu.to_vec(), lat.sigma);
+        self.representation(context_y);
+        let mut ctx = std::mem::take(&mut self.ctx);
+        self.dec_rep.apply(&self.rep, &mut ctx.base);
+        self.dec_z.apply(&mu, &mut ctx.z_mu);
+        ctx.mu = mu;
+        ctx.sigma = sigma;
+        self.ctx = ctx;
+        &self.ctx
+    }
+
+    /// The last [`Self::prepare`]'s latent prior.
+    pub fn prepared(&self) -> &Prepared {
+        &self.ctx
+    }
+
+    /// [`Self::decode`] for the context of the last [`Self::prepare`]:
+    /// the target's embedding, its part (and the prior's, and a sampled z's)
+    /// of the decoder's first layer, then the rest of the decoder.
+    pub fn decode_prepared(
+        &mut self,
+        target_x: &[f32],
+        control_prior: f32,
+        z: Option<&[f32]>,
+    ) -> (f32, f32) {
+        let s = &mut self.s;
+        embed(
+            &self.vel,
+            self.bins,
+            self.vel_max,
+            target_x,
+            s,
+            &mut self.tx,
+        );
+        self.dec_tx.apply(&self.tx, &mut s.h);
+        let zpart = match z {
+            Some(z) => {
+                self.dec_z.apply(z, &mut s.c);
+                &s.c
+            }
+            None => &self.ctx.z_mu,
+        };
+        for (o, h) in s.h.iter_mut().enumerate() {
+            *h += self.ctx.base[o] + zpart[o];
+            if let Some(w) = self.dec_prior.get(o) {
+                *h += w * control_prior;
+            }
+        }
+        relu(&mut s.h);
+        self.decoder.1.apply(&s.h, &mut s.b);
+        (s.b[0], 0.1 + 0.9 * softplus(s.b[1]))
+    }
+
+    /// The deterministic path: the combined encoder, then self-attention
+    /// over the one context point, into `rep`.
+    fn representation(&mut self, context_y: f32) {
+        let s = &mut self.s;
+        s.a.clear();
+        s.a.push(context_y);
+        s.a.extend_from_slice(&self.cx);
+        self.combined.apply(&s.a, &mut s.h, &mut s.b); // r
+        self.v_proj.apply(&s.b, &mut s.c);
+        self.out_proj.apply(&s.c, &mut self.rep);
+        for (o, r) in self.rep.iter_mut().zip(&s.b) {
+            *o += r;
+        }
+        self.ln.apply(&mut self.rep);
     }
 
     /// The latent prior from the context point `(x, y)`; its mean stays in
@@ -275,18 +402,9 @@ impl FastNp {
         control_prior: f32,
         z: Option<&[f32]>,
     ) -> (f32, f32) {
-        let s = &mut self.s;
         // Deterministic path: combined encoder, self-attention over one point.
-        s.a.clear();
-        s.a.push(context_y);
-        s.a.extend_from_slice(&self.cx);
-        self.combined.apply(&s.a, &mut s.h, &mut s.b); // r
-        self.v_proj.apply(&s.b, &mut s.c);
-        self.out_proj.apply(&s.c, &mut self.rep);
-        for (o, r) in self.rep.iter_mut().zip(&s.b) {
-            *o += r;
-        }
-        self.ln.apply(&mut self.rep);
+        self.representation(context_y);
+        let s = &mut self.s;
         // Decoder on [det, z, x_emb_t, (prior)].
         embed(
             &self.vel,

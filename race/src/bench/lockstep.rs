@@ -1,5 +1,6 @@
 //! `paddock bench loop`: the arena's lockstep loop with N real FTG agent
-//! processes on loopback. `round_trip_us` is from a car's scan publish to
+//! processes on loopback, after its floor (a bare Zenoh ping-pong with the
+//! same traffic, [`super::pingpong`]) in the same run. `round_trip_us` is from a car's scan publish to
 //! its drive's arrival, `policy_us_p50` the agents' own FTG compute per scan
 //! (the median of their medians), `ticks_per_second` the whole loop
 //! (physics, scans, publish, wait for every car). With `record`, a reference
@@ -311,6 +312,33 @@ pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
         missed_deadlines: results.cars.iter().map(|c| c.missed_deadlines).sum(),
         log: o.log,
         record: record.is_some(),
+    })
+}
+
+/// The plain loop beside its floor, measured in the same run.
+#[derive(Debug, Clone, Serialize)]
+pub struct FloorLoopBench {
+    #[serde(flatten)]
+    pub run: LoopBench,
+    /// A bare Zenoh ping-pong with the loop's payloads and session settings
+    /// ([`super::pingpong`]), just before the loop.
+    pub ping_pong: super::pingpong::PingPong,
+    /// The loop's round trip p50 over (ping-pong p50 + the agents' policy p50).
+    pub round_trip_over_floor_p50: f64,
+    /// The loop's round trip p99 over the ping-pong's p99.
+    pub round_trip_over_ping_pong_p99: f64,
+}
+
+/// The ping-pong (as many rounds as the loop's ticks), then the loop.
+pub fn run_with_floor(o: &LoopOptions) -> Result<FloorLoopBench> {
+    let ping_pong = super::pingpong::run(&o.exe, o.ticks as usize)?;
+    let run = run(o, None)?;
+    Ok(FloorLoopBench {
+        round_trip_over_floor_p50: run.round_trip_us_p50
+            / (ping_pong.round_trip_us_p50 + run.policy_us_p50),
+        round_trip_over_ping_pong_p99: run.round_trip_us_p99 / ping_pong.round_trip_us_p99,
+        run,
+        ping_pong,
     })
 }
 

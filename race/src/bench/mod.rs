@@ -4,12 +4,16 @@
 //!
 //! - [`sim`]: the simulator alone, one thread;
 //! - [`lockstep`]: the arena's loop with real agent processes over Zenoh;
+//! - [`pingpong`]: the loop's floor, a bare Zenoh ping-pong with its traffic;
+//! - [`realtime`]: concurrent real-time races, their late ticks;
 //! - [`policy`]: one policy's compute per tick on simulated scans;
 //! - [`ingest`]: a trainer's ingest against a bare Zenoh subscriber.
 
 pub mod ingest;
 pub mod lockstep;
+pub mod pingpong;
 pub mod policy;
+pub mod realtime;
 pub mod sim;
 
 use std::path::Path;

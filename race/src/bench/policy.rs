@@ -27,8 +27,13 @@ pub struct CbfChanged {
 pub struct PolicyBench {
     pub kind: Kind,
     pub cbf: bool,
+    /// From the scan to the command (what the agent's answer waits for).
     pub us_p50: f64,
     pub us_p99: f64,
+    /// The policy's work once the command is out (the NP's next context).
+    pub after_send_us_p50: f64,
+    /// Both: the compute a tick costs.
+    pub tick_us_p50: f64,
     pub ticks: usize,
     pub threads: usize,
     /// The weights file, `none` (FTG) or `fresh init`.
@@ -114,6 +119,7 @@ pub fn run(kind: Kind, mut params: PolicyParams, ticks: usize, track: &str) -> R
     }
     let mut policy = built?;
     let mut times = Vec::with_capacity(obs.len());
+    let (mut after, mut whole) = (Vec::with_capacity(obs.len()), Vec::with_capacity(obs.len()));
     for (scan, odom) in &obs {
         let o = agents::Observation {
             scan,
@@ -121,8 +127,13 @@ pub fn run(kind: Kind, mut params: PolicyParams, ticks: usize, track: &str) -> R
         };
         let t0 = Instant::now();
         let d = agents::decide(policy.as_mut(), &o);
-        times.push(t0.elapsed().as_secs_f64() * 1e6);
+        let t1 = Instant::now();
         std::hint::black_box(d);
+        policy.after_send();
+        let t2 = Instant::now();
+        times.push((t1 - t0).as_secs_f64() * 1e6);
+        after.push((t2 - t1).as_secs_f64() * 1e6);
+        whole.push((t2 - t0).as_secs_f64() * 1e6);
     }
     let (cf_us, cf_changed) = cbf_alone(&obs, CbfSolver::ClosedForm);
     let (cl_us, cl_changed) = cbf_alone(&obs, CbfSolver::Clarabel);
@@ -131,6 +142,8 @@ pub fn run(kind: Kind, mut params: PolicyParams, ticks: usize, track: &str) -> R
         cbf: params.cbf_config()?.is_some(),
         us_p50: percentile(&mut times, 0.5),
         us_p99: percentile(&mut times, 0.99),
+        after_send_us_p50: percentile(&mut after, 0.5),
+        tick_us_p50: percentile(&mut whole, 0.5),
         ticks: obs.len(),
         threads: 1,
         weights: label,

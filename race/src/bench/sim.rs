@@ -1,4 +1,5 @@
-//! `paddock bench sim`: steps a race of scripted cars on one thread.
+//! `paddock bench sim`: steps a race of scripted cars on one thread (the
+//! cars' scans on `--threads`).
 //! `steps_per_second` is race ticks (physics, collisions, laps and every
 //! car's scan) plus the drivers, per wall second; `step_us_p50` the median
 //! tick; `scan_us_p50` the median of one car's scan timed on its own at each
@@ -16,6 +17,8 @@ use wire::stats::percentile;
 #[derive(Debug, Serialize)]
 pub struct SimBench {
     pub cars: usize,
+    /// Threads the cars' scans were spread over.
+    pub threads: usize,
     pub steps_per_second: f64,
     pub scan_us_p50: f64,
     /// The walls' exact ranges alone (no noise, no cars) at the same poses.
@@ -27,7 +30,13 @@ pub struct SimBench {
     pub collisions: u32,
 }
 
-pub fn run(track: &str, cars: usize, steps: usize, beams: usize) -> Result<SimBench> {
+pub fn run(
+    track: &str,
+    cars: usize,
+    steps: usize,
+    beams: usize,
+    threads: usize,
+) -> Result<SimBench> {
     let f = bounds::Fields::new("");
     f.int("cars", cars, 1, crate::config::MAX_CARS)?;
     f.int("steps", steps, 1, 1_000_000_000)?;
@@ -46,7 +55,9 @@ pub fn run(track: &str, cars: usize, steps: usize, beams: usize) -> Result<SimBe
     let specs = (0..cars)
         .map(|i| CarSpec::new(format!("car{}", i + 1)))
         .collect();
+    f.int("threads", threads, 1, 64)?;
     let mut race = Race::new(track.clone(), settings, specs)?;
+    race.set_scan_threads(threads).map_err(anyhow::Error::msg)?;
     let drivers: Vec<PurePursuit> = (0..cars).map(demo_driver).collect();
     let lidar = Lidar::new(lidar_cfg);
     let mut rng = <rand_xoshiro::Xoshiro256PlusPlus as rand::SeedableRng>::seed_from_u64(1);
@@ -80,6 +91,7 @@ pub fn run(track: &str, cars: usize, steps: usize, beams: usize) -> Result<SimBe
     }
     Ok(SimBench {
         cars,
+        threads,
         steps_per_second: steps as f64 / loop_time,
         scan_us_p50: percentile(&mut scan_us, 0.5),
         cast_us_p50: percentile(&mut cast_us, 0.5),

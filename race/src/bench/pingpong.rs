@@ -1,0 +1,186 @@
+//! The floor under `paddock bench loop`: a bare Zenoh ping-pong between two
+//! processes with the loop's own traffic and session settings, and nothing
+//! else. Each round the ping side (this process, listening on loopback as
+//! the arena does) puts a car's odometry and a 1080-beam LaserScan, encoded
+//! as the arena encodes them, on the car's keys with the arena's publisher
+//! settings (CDR, congestion control Drop, not express), and waits on a FIFO
+//! subscriber for the answer, as the arena's loop does. The pong side
+//! (`paddock bench pong`, its own process, connecting as an agent does)
+//! answers each scan from its subscriber's callback with a pre-encoded
+//! AckermannDriveStamped on the car's drive key (Block, express), as the
+//! agent runtime does, without decoding or computing anything.
+//!
+//! `round_trip = t(drive arrives) - t(scan put)`, the loop's own definition,
+//! so `loop / (ping-pong + policy)` is what the arena and the agent runtime
+//! add over Zenoh.
+
+use anyhow::{Context, Result};
+use serde::Serialize;
+use std::path::Path;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+use wire::keys;
+use wire::session::{loopback_endpoint, zerr, Endpoints};
+use wire::{AckermannDriveStamped, Header, LaserScan, Odometry};
+use zenoh::bytes::Encoding;
+use zenoh::qos::CongestionControl;
+use zenoh::sample::{Locality, SampleKind};
+use zenoh::Wait;
+
+const RACE: &str = "benchpingpong";
+const CAR: &str = "car1";
+
+#[derive(Debug, Clone, Serialize)]
+pub struct PingPong {
+    pub rounds: usize,
+    pub round_trip_us_p50: f64,
+    pub round_trip_us_p99: f64,
+    /// Bytes out (odometry + scan) and back (drive) a round.
+    pub bytes_out: usize,
+    pub bytes_back: usize,
+    /// Rounds whose answer did not come within 1 s.
+    pub lost: usize,
+}
+
+fn scan_bytes(beams: usize) -> Vec<u8> {
+    LaserScan {
+        header: Header {
+            frame_id: format!("{CAR}/laser"),
+            ..Default::default()
+        },
+        angle_min: -2.35,
+        angle_max: 2.35,
+        angle_increment: 4.7 / (beams - 1) as f32,
+        scan_time: 0.01,
+        range_max: 30.0,
+        ranges: (0..beams).map(|i| 1.0 + (i % 97) as f32 * 0.1).collect(),
+        ..Default::default()
+    }
+    .encode()
+}
+
+fn odom_bytes() -> Vec<u8> {
+    Odometry {
+        header: Header {
+            frame_id: "map".into(),
+            ..Default::default()
+        },
+        child_frame_id: CAR.into(),
+        position: [1.0, 2.0, 0.0],
+        orientation: Odometry::quaternion_from_yaw(0.3),
+        linear: [3.0, 0.1, 0.0],
+        ..Default::default()
+    }
+    .encode()
+}
+
+fn drive_bytes() -> Vec<u8> {
+    AckermannDriveStamped {
+        header: Header {
+            frame_id: CAR.into(),
+            ..Default::default()
+        },
+        ..Default::default()
+    }
+    .encode()
+}
+
+/// `rounds` ping-pongs with a `paddock bench pong` child (`exe`).
+pub fn run(exe: &Path, rounds: usize) -> Result<PingPong> {
+    bounds::Fields::new("").int("rounds", rounds, 1, 10_000_000)?;
+    let endpoint = loopback_endpoint()?;
+    let session = wire::session::open(&Endpoints::new(vec![endpoint.clone()], vec![]))?;
+    let publisher = |key: String, ty: &str| {
+        session
+            .declare_publisher(key)
+            .encoding(Encoding::APPLICATION_CDR.with_schema(ty))
+            .congestion_control(CongestionControl::Drop)
+            .wait()
+            .map_err(zerr)
+    };
+    let scan_pub = publisher(keys::scan(RACE, CAR), wire::msgs::LASER_SCAN)?;
+    let odom_pub = publisher(keys::odom(RACE, CAR), wire::msgs::ODOMETRY)?;
+    let drives = session
+        .declare_subscriber(keys::drives(RACE))
+        .wait()
+        .map_err(zerr)?;
+    let mut pong = Command::new(exe);
+    crate::local::die_with_parent(&mut pong);
+    let mut children = crate::local::Children::new();
+    children.push(
+        "pong",
+        pong.args(["bench", "pong", "--connect", &endpoint])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .context("starting paddock bench pong")?,
+    );
+    let (scan, odom) = (scan_bytes(1080), odom_bytes());
+    // Until the pong side answers (its session connected, its subscriber
+    // declared): the first rounds are not timed.
+    let ready = Instant::now() + Duration::from_secs(20);
+    loop {
+        odom_pub.put(odom.clone()).wait().map_err(zerr)?;
+        scan_pub.put(scan.clone()).wait().map_err(zerr)?;
+        if drives
+            .recv_timeout(Duration::from_millis(100))
+            .map_err(zerr)?
+            .is_some()
+        {
+            break;
+        }
+        anyhow::ensure!(Instant::now() < ready, "paddock bench pong never answered");
+    }
+    while drives.try_recv().map_err(zerr)?.is_some() {}
+    let mut times = Vec::with_capacity(rounds);
+    let mut lost = 0;
+    for _ in 0..100 + rounds {
+        odom_pub.put(odom.clone()).wait().map_err(zerr)?;
+        let t0 = Instant::now();
+        scan_pub.put(scan.clone()).wait().map_err(zerr)?;
+        match drives.recv_timeout(Duration::from_secs(1)).map_err(zerr)? {
+            Some(_) => times.push(t0.elapsed().as_secs_f64() * 1e6),
+            None => lost += 1,
+        }
+    }
+    drop(children);
+    // The first 100 warm the links and caches.
+    let mut timed = times.split_off(times.len().min(100));
+    anyhow::ensure!(!timed.is_empty(), "no ping-pong round came back");
+    Ok(PingPong {
+        rounds: timed.len(),
+        round_trip_us_p50: wire::stats::percentile(&mut timed, 0.5),
+        round_trip_us_p99: wire::stats::percentile(&mut timed, 0.99),
+        bytes_out: scan.len() + odom.len(),
+        bytes_back: drive_bytes().len(),
+        lost,
+    })
+}
+
+/// The pong side: answers every scan on the bench's car with a drive, from
+/// the subscriber's callback, until `stop`.
+pub fn pong(connect: Vec<String>, stop: &std::sync::atomic::AtomicBool) -> Result<()> {
+    let session = wire::session::open(&Endpoints::connecting(connect))?;
+    let publisher = session
+        .declare_publisher(keys::drive(RACE, CAR))
+        .encoding(Encoding::APPLICATION_CDR.with_schema(wire::msgs::ACKERMANN_DRIVE_STAMPED))
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .wait()
+        .map_err(zerr)?;
+    let drive = drive_bytes();
+    let _sub = session
+        .declare_subscriber(format!("{}/{RACE}/{CAR}/*", keys::ROOT))
+        .allowed_origin(Locality::Remote)
+        .callback(move |sample| {
+            if sample.kind() == SampleKind::Put && sample.key_expr().as_str().ends_with("/scan") {
+                let _ = publisher.put(drive.clone()).wait();
+            }
+        })
+        .wait()
+        .map_err(zerr)?;
+    while !stop.load(std::sync::atomic::Ordering::Relaxed) {
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    Ok(())
+}
