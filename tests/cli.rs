@@ -331,6 +331,11 @@ fn bench_sim_prints_its_figures() {
     let (sps, scan, step) = (f("steps_per_second"), f("scan_us_p50"), f("step_us_p50"));
     assert!((20.0..2e6).contains(&sps), "steps_per_second: {v}");
     assert!((0.5..50_000.0).contains(&scan), "scan_us_p50: {v}");
+    assert_eq!(v["threads"], 1, "{v}");
+    assert!(
+        (0.2..50_000.0).contains(&f("cast_us_p50")),
+        "cast_us_p50: {v}"
+    );
     // A tick holds both cars' scans.
     assert!(step >= scan && step < 500_000.0, "step_us_p50: {v}");
     // The median tick is no slower than the mean one by much.

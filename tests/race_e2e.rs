@@ -443,6 +443,63 @@ fn bench_loop_prints_its_figures() {
         "round trip {p50} us under the policy's {policy} us: {v}"
     );
     assert!((1.0..200_000.0).contains(&tps), "ticks_per_second: {v}");
+    // Its floor, in the same run: a bare ping-pong with the loop's payloads.
+    let pp = &v["ping_pong"];
+    let g = |k: &str| {
+        pp[k]
+            .as_f64()
+            .unwrap_or_else(|| panic!("ping_pong.{k} missing: {v}"))
+    };
+    assert_eq!(pp["rounds"], 300, "{v}");
+    assert_eq!(pp["lost"], 0, "{v}");
+    // Odometry and 1,080 f32 ranges out, a drive back.
+    assert!(g("bytes_out") > 4320.0 && g("bytes_back") < 200.0, "{v}");
+    assert!((5.0..200_000.0).contains(&g("round_trip_us_p50")), "{v}");
+    assert!(g("round_trip_us_p99") >= g("round_trip_us_p50"), "{v}");
+    let over = f("round_trip_over_floor_p50");
+    assert!(
+        (over - p50 / (g("round_trip_us_p50") + policy)).abs() < 1e-9,
+        "round_trip_over_floor_p50: {v}"
+    );
+}
+
+#[test]
+fn bench_realtime_counts_late_ticks_of_concurrent_races() {
+    let _serial = testkit::serial();
+    let o = Command::new(testkit::paddock())
+        .args([
+            "bench",
+            "realtime",
+            "--races",
+            "2",
+            "--cars",
+            "1",
+            "--seconds",
+            "2",
+        ])
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: Value = serde_json::from_slice(&o.stdout).unwrap();
+    // Two races of 2 s at 100 Hz.
+    assert_eq!(v["ticks"], 400, "{v}");
+    let per: Vec<(u64, u64)> = serde_json::from_value(v["per_race"].clone()).unwrap();
+    assert_eq!(per.len(), 2, "{v}");
+    assert!(per.iter().all(|&(t, late)| t == 200 && late <= t), "{v}");
+    let late: u64 = per.iter().map(|r| r.1).sum();
+    assert_eq!(v["late_ticks"], late, "{v}");
+    let share = v["late_share"].as_f64().unwrap();
+    assert!((share - late as f64 / 400.0).abs() < 1e-12, "{v}");
+    // Real time: each command's round trip from the scan it answers, a
+    // drive for most ticks.
+    let (p50, p99) = (
+        v["round_trip_us_p50"].as_f64().unwrap(),
+        v["round_trip_us_p99"].as_f64().unwrap(),
+    );
+    assert!((5.0..20_000.0).contains(&p50) && p99 >= p50, "{v}");
+    // Real time holds the rate: 200 ticks in about 2 s.
+    let tps = v["ticks_per_second"].as_f64().unwrap();
+    assert!((50.0..=101.0).contains(&tps), "{v}");
 }
 
 #[test]

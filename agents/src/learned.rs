@@ -323,3 +323,62 @@ impl Policy for CbfFiltered {
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::models::ModelConfig;
+    use wire::{LaserScan, Odometry};
+
+    fn scans() -> Vec<(LaserScan, Odometry)> {
+        (0..40)
+            .map(|k| {
+                let ranges = (0..1080)
+                    .map(|i| 1.0 + ((i * 7 + k * 13) % 300) as f32 * 0.01)
+                    .collect();
+                let scan = LaserScan {
+                    angle_min: -2.35,
+                    angle_max: 2.35,
+                    angle_increment: 4.7 / 1079.0,
+                    range_max: 30.0,
+                    ranges,
+                    ..Default::default()
+                };
+                let odom = Odometry {
+                    linear: [2.0 + k as f64 * 0.05, 0.0, 0.0],
+                    angular: [0.0, 0.0, 0.1],
+                    ..Default::default()
+                };
+                (scan, odom)
+            })
+            .collect()
+    }
+
+    /// Preparing the next context once the command is out (`after_send`)
+    /// changes when the work is done, not what is decided: the same
+    /// commands, to the bit, as a policy that prepares it in `act`; with
+    /// the latent sampled too.
+    #[test]
+    fn the_context_prepared_after_the_send_decides_the_same() {
+        for sample_z in [false, true] {
+            let model = || Model::new_seeded(ModelConfig::new(ModelKind::Pinp), 3).unwrap();
+            let mut early = LearnedPolicy::new(model(), None).unwrap();
+            let mut late = LearnedPolicy::new(model(), None).unwrap();
+            for p in [&mut early, &mut late] {
+                p.sample_z = sample_z;
+                p.seed(11);
+            }
+            for (scan, odom) in &scans() {
+                let obs = Observation {
+                    scan,
+                    odom: Some(odom),
+                };
+                let a = crate::runtime::decide(&mut early, &obs);
+                early.after_send();
+                let b = crate::runtime::decide(&mut late, &obs);
+                assert_eq!(a, b, "sample_z {sample_z}");
+                assert!(a.steer.is_finite() && a.steer != 0.0, "{a:?}");
+            }
+        }
+    }
+}

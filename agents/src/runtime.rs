@@ -133,6 +133,21 @@ impl AgentState {
     }
 }
 
+/// The publisher of car `car`'s drive commands in race `race`.
+pub fn drive_publisher(
+    session: &zenoh::Session,
+    race: &str,
+    car: &str,
+) -> Result<zenoh::pubsub::Publisher<'static>> {
+    session
+        .declare_publisher(keys::drive(race, car))
+        .encoding(Encoding::APPLICATION_CDR.with_schema(wire::msgs::ACKERMANN_DRIVE_STAMPED))
+        .congestion_control(CongestionControl::Block)
+        .express(true)
+        .wait()
+        .map_err(zerr)
+}
+
 /// Runs `policy` for car `car` of race `race` until the race ends, its
 /// arena goes (its liveliness token `paddock/<race>/arena` is dropped, as
 /// when the arena is killed), `stop` is set, or no scan arrives for
@@ -151,13 +166,7 @@ pub fn run(
         "--race and --car must be non-empty names of [A-Za-z0-9_.-]"
     );
     let session = open_unless(endpoints, &stop)?;
-    let publisher = session
-        .declare_publisher(keys::drive(race, car))
-        .encoding(Encoding::APPLICATION_CDR.with_schema(wire::msgs::ACKERMANN_DRIVE_STAMPED))
-        .congestion_control(CongestionControl::Block)
-        .express(true)
-        .wait()
-        .map_err(zerr)?;
+    let publisher = drive_publisher(&session, race, car)?;
     let state = Arc::new(Mutex::new(AgentState {
         policy,
         odom: None,

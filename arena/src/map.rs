@@ -485,16 +485,10 @@ fn cast_fan_cells(
     out: &mut [f32],
 ) {
     let n = dirs.len();
-    let origin_q = if ox >= 0.0 && oy >= 0.0 {
-        field.get(ox as i64, oy as i64)
-    } else {
-        0
-    };
-    if origin_q == 0 {
+    let Some(t0) = first_jump(field, ox, oy) else {
         out.iter_mut().for_each(|r| *r = 0.0);
         return;
-    }
-    let t0 = (origin_q.saturating_sub(1) as f32 * 0.25 - JUMP_MARGIN).max(0.0);
+    };
     let mut beam = [NO_BEAM; LANES];
     let mut t = [0.0f32; LANES];
     let mut entry = [0.0f32; LANES];
@@ -632,16 +626,10 @@ fn cast_fan_sse2(
     const V: usize = 2; // vectors in flight
     const W: usize = 4 * V;
     let n = dirs.len();
-    let origin_q = if ox >= 0.0 && oy >= 0.0 {
-        field.get(ox as i64, oy as i64)
-    } else {
-        0
-    };
-    if origin_q == 0 {
+    let Some(t0) = first_jump(field, ox, oy) else {
         out.iter_mut().for_each(|r| *r = 0.0);
         return;
-    }
-    let t0 = (origin_q.saturating_sub(1) as f32 * 0.25 - JUMP_MARGIN).max(0.0);
+    };
     let mut lanes = RayLanes::<W> {
         t: Lanes([0.0; W]),
         entry: Lanes([0.0; W]),
@@ -837,16 +825,10 @@ unsafe fn cast_fan_avx2(
 ) {
     use std::arch::x86_64::*;
     let n = dirs.len();
-    let origin_q = if ox >= 0.0 && oy >= 0.0 {
-        field.get(ox as i64, oy as i64)
-    } else {
-        0
-    };
-    if origin_q == 0 {
+    let Some(t0) = first_jump(field, ox, oy) else {
         out.iter_mut().for_each(|r| *r = 0.0);
         return;
-    }
-    let t0 = (origin_q.saturating_sub(1) as f32 * 0.25 - JUMP_MARGIN).max(0.0);
+    };
     let data = field.data.as_ptr() as *const i32;
     debug_assert!(field.data.len() >= field.tiles_x * TILE * field.height + 3);
     let vox = _mm256_set1_ps(ox);
@@ -1074,6 +1056,17 @@ impl<const W: usize> RayLanes<W> {
 }
 
 const NO_BEAM: usize = usize::MAX;
+
+/// The jump every beam starts with, out of the origin's free disk (cells);
+/// None when the origin is in a wall or off the grid (every range 0).
+fn first_jump(field: &TiledField, ox: f32, oy: f32) -> Option<f32> {
+    let q = if ox >= 0.0 && oy >= 0.0 {
+        field.get(ox as i64, oy as i64)
+    } else {
+        0
+    };
+    (q != 0).then(|| (q.saturating_sub(1) as f32 * 0.25 - JUMP_MARGIN).max(0.0))
+}
 
 /// Builds the padded, tiled clearance field with the exact
 /// Felzenszwalb-Huttenlocher squared Euclidean distance transform: 0 for a

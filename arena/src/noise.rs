@@ -122,14 +122,7 @@ impl RangeNoise {
         while at < n {
             let m = (n - at).min(CHUNK);
             rand::Rng::fill(rng, &mut k[..m]);
-            for (e, &k) in e.iter_mut().zip(&k) {
-                // q = u - 1/2 = (k - 2^31 + 1/2) / 2^32, exact in i32 first.
-                let q = (((k ^ 0x8000_0000) as i32) as f32 + 0.5) * (1.0 / 4_294_967_296.0);
-                let r = q * q;
-                let num = ((((a[0] * r + a[1]) * r + a[2]) * r + a[3]) * r + a[4]) * r + a[5];
-                let den = ((((b[0] * r + b[1]) * r + b[2]) * r + b[3]) * r + b[4]) * r + 1.0;
-                *e = self.std * q * num / den;
-            }
+            central_dispatch(&a, &b, self.std, &k, &mut e);
             for (e, &k) in e[..m].iter_mut().zip(&k[..m]) {
                 if k.wrapping_add(K_LOW) < 2 * K_LOW {
                     *e = (self.std as f64 * normal_quantile(uniform(k))) as f32;
@@ -138,6 +131,42 @@ impl RangeNoise {
             f(at, &e[..m]);
             at += m;
         }
+    }
+}
+
+/// The central formula for a whole chunk, eight lanes wide where the CPU
+/// has AVX2 (the same operations in the same order: the same bits).
+fn central_dispatch(a: &[f32; 6], b: &[f32; 5], std: f32, k: &[u32; CHUNK], e: &mut [f32; CHUNK]) {
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        unsafe { central_avx2(a, b, std, k, e) };
+        return;
+    }
+    central(a, b, std, k, e)
+}
+
+#[cfg(target_arch = "x86_64")]
+#[target_feature(enable = "avx2")]
+unsafe fn central_avx2(
+    a: &[f32; 6],
+    b: &[f32; 5],
+    std: f32,
+    k: &[u32; CHUNK],
+    e: &mut [f32; CHUNK],
+) {
+    central(a, b, std, k, e)
+}
+
+#[inline(always)]
+fn central(a: &[f32; 6], b: &[f32; 5], std: f32, k: &[u32; CHUNK], e: &mut [f32; CHUNK]) {
+    for (e, &k) in e.iter_mut().zip(k) {
+        // q = u - 1/2 = (k - 2^31 + 1/2) / 2^32, exact in i32 first.
+        let q = (((k ^ 0x8000_0000) as i32) as f32 + 0.5) * (1.0 / 4_294_967_296.0);
+        let r = q * q;
+        let num = ((((a[0] * r + a[1]) * r + a[2]) * r + a[3]) * r + a[4]) * r + a[5];
+        let den = ((((b[0] * r + b[1]) * r + b[2]) * r + b[3]) * r + b[4]) * r + 1.0;
+        *e = std * q * num / den;
     }
 }
 

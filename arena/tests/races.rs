@@ -277,6 +277,11 @@ fn a_car_two_metres_ahead_shortens_the_forward_beam() {
 }
 
 fn race_run(seed: u64) -> (Vec<arena::CarResult>, Vec<Vec<f32>>) {
+    race_run_on(seed, 1)
+}
+
+/// The race with its cars' scans spread over `threads` threads.
+fn race_run_on(seed: u64, threads: usize) -> (Vec<arena::CarResult>, Vec<Vec<f32>>) {
     let settings = RaceSettings {
         laps: 1,
         seed,
@@ -284,6 +289,7 @@ fn race_run(seed: u64) -> (Vec<arena::CarResult>, Vec<Vec<f32>>) {
     };
     let specs = (0..3).map(|i| CarSpec::new(format!("car{i}"))).collect();
     let mut race = Race::new(track("paddock_esses"), settings, specs).unwrap();
+    race.set_scan_threads(threads).unwrap();
     let drivers: Vec<PurePursuit> = (0..3)
         .map(|i| PurePursuit {
             max_speed: 4.0 + i as f64,
@@ -297,7 +303,7 @@ fn race_run(seed: u64) -> (Vec<arena::CarResult>, Vec<Vec<f32>>) {
             .collect();
         race.step(&cmds);
         if race.ticks().is_multiple_of(500) {
-            scans.push(race.scan(0).to_vec());
+            scans.extend((0..3).map(|i| race.scan(i).to_vec()));
         }
     }
     (race.results(), scans)
@@ -313,6 +319,11 @@ fn same_config_and_seed_give_bit_identical_results() {
     // The seed matters: the noise differs.
     let (_, s3) = race_run(8);
     assert_ne!(s1, s3);
+    // Scanned on three threads (each car draws from its own generator):
+    // the same race to the bit.
+    let (r4, s4) = race_run_on(7, 3);
+    assert_eq!(r1, r4);
+    assert_eq!(s1, s4);
 }
 
 #[test]

@@ -7,8 +7,11 @@
 //! echoing that stamp, up to `deadline_ms` of wall time. A car that misses
 //! keeps its previous command and the miss is counted; after `max_missed`
 //! misses in a row it retires. Real-time: ticks on the wall clock at
-//! `rate_hz` with each car's latest command. A car whose agent's liveliness
-//! token goes away retires at once.
+//! `rate_hz` with each car's latest command; while it waits for the next
+//! tick it takes each command off as it arrives (timed from the publish of
+//! the scan whose stamp it echoes), to take effect at that tick, and counts
+//! a tick that starts more than [`LATE`] after its due time as late. A car
+//! whose agent's liveliness token goes away retires at once.
 //!
 //! [`run`] is these steps: [`Io::declare`], [`wait_for_agents`], then each
 //! tick [`Io::liveliness`], [`publish_observations`], [`collect_commands`],
@@ -108,24 +111,30 @@ pub struct Io {
     names: Vec<String>,
 }
 
+/// The publisher of a car's scan or odometry (CDR of ROS type `ty`).
+pub fn observation_publisher(
+    session: &zenoh::Session,
+    key: String,
+    ty: &str,
+) -> Result<Publisher<'static>> {
+    session
+        .declare_publisher(key)
+        .encoding(Encoding::APPLICATION_CDR.with_schema(ty))
+        .congestion_control(CongestionControl::Drop)
+        // Not express: on a default-transport link (a spectator's), express
+        // messages take a batch each, and a burst of them left the link's
+        // queue marked congested for good (zenoh 1.10: the viewer then
+        // received nothing, 6 runs of 6). The agents' low-latency links do
+        // not batch, so they lose nothing by it (bench loop, 2 agents: p50
+        // 332/344 us with express, 350/373 us without; ticks/s within noise).
+        .wait()
+        .map_err(zerr)
+}
+
 impl Io {
     /// Declares every key of race `race` with cars `names`.
     pub fn declare(session: &zenoh::Session, race: &str, names: &[String]) -> Result<Self> {
-        let cdr_publisher = |key: String, ty: &str| {
-            session
-                .declare_publisher(key)
-                .encoding(Encoding::APPLICATION_CDR.with_schema(ty))
-                .congestion_control(CongestionControl::Drop)
-                // Not express: on a default-transport link (a spectator's),
-                // express messages take a batch each, and a burst of them
-                // left the link's queue marked congested for good (zenoh
-                // 1.10: the viewer then received nothing, 6 runs of 6). The
-                // agents' low-latency links do not batch, so they lose
-                // nothing by it (bench loop, 2 agents: p50 332/344 us with
-                // express, 350/373 us without; ticks/s within noise).
-                .wait()
-                .map_err(zerr)
-        };
+        let cdr_publisher = |key: String, ty: &str| observation_publisher(session, key, ty);
         let json_publisher = |key: String| {
             session
                 .declare_publisher(key)

@@ -22,8 +22,6 @@ use std::time::{Duration, Instant};
 use wire::keys;
 use wire::session::{loopback_endpoint, zerr, Endpoints};
 use wire::{AckermannDriveStamped, Header, LaserScan, Odometry};
-use zenoh::bytes::Encoding;
-use zenoh::qos::CongestionControl;
 use zenoh::sample::{Locality, SampleKind};
 use zenoh::Wait;
 
@@ -90,14 +88,7 @@ pub fn run(exe: &Path, rounds: usize) -> Result<PingPong> {
     bounds::Fields::new("").int("rounds", rounds, 1, 10_000_000)?;
     let endpoint = loopback_endpoint()?;
     let session = wire::session::open(&Endpoints::new(vec![endpoint.clone()], vec![]))?;
-    let publisher = |key: String, ty: &str| {
-        session
-            .declare_publisher(key)
-            .encoding(Encoding::APPLICATION_CDR.with_schema(ty))
-            .congestion_control(CongestionControl::Drop)
-            .wait()
-            .map_err(zerr)
-    };
+    let publisher = |key: String, ty: &str| crate::arena::observation_publisher(&session, key, ty);
     let scan_pub = publisher(keys::scan(RACE, CAR), wire::msgs::LASER_SCAN)?;
     let odom_pub = publisher(keys::odom(RACE, CAR), wire::msgs::ODOMETRY)?;
     let drives = session
@@ -161,13 +152,7 @@ pub fn run(exe: &Path, rounds: usize) -> Result<PingPong> {
 /// the subscriber's callback, until `stop`.
 pub fn pong(connect: Vec<String>, stop: &std::sync::atomic::AtomicBool) -> Result<()> {
     let session = wire::session::open(&Endpoints::connecting(connect))?;
-    let publisher = session
-        .declare_publisher(keys::drive(RACE, CAR))
-        .encoding(Encoding::APPLICATION_CDR.with_schema(wire::msgs::ACKERMANN_DRIVE_STAMPED))
-        .congestion_control(CongestionControl::Block)
-        .express(true)
-        .wait()
-        .map_err(zerr)?;
+    let publisher = agents::runtime::drive_publisher(&session, RACE, CAR)?;
     let drive = drive_bytes();
     let _sub = session
         .declare_subscriber(format!("{}/{RACE}/{CAR}/*", keys::ROOT))
