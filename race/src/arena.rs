@@ -298,8 +298,9 @@ pub fn collect_commands(
         if let Some((at, sample)) = arrived.samples.pop_front() {
             if let Some(i) = io.car_index(sample.key_expr().as_str()) {
                 let bytes = sample.payload().to_bytes();
+                let published = arrived.published.get(i).copied().flatten();
                 if let (Ok((_, answers)), Some((published, t))) =
-                    (check_drive(&bytes, cfg.mode, stamp), arrived.published[i])
+                    (check_drive(&bytes, cfg.mode, stamp), published)
                 {
                     if answers == published {
                         round_trips.push(at.duration_since(t).as_secs_f64() * 1e6);
