@@ -111,6 +111,44 @@ fn every_bad_number_is_one_line_exit_2_and_nothing_starts() {
         "100000000",
     ]);
     assert!(c == 2 && err.contains("beams = 100000000"), "{err}");
+    // The benches' own numbers, refused before anything starts.
+    for (args, want) in [
+        (
+            &["bench", "sim", "--track", "paddock_ring", "--threads", "0"][..],
+            "threads = 0",
+        ),
+        (
+            &[
+                "bench",
+                "sim",
+                "--track",
+                "paddock_ring",
+                "--threads",
+                "1000",
+            ][..],
+            "threads = 1000",
+        ),
+        (&["bench", "realtime", "--races", "0"][..], "races = 0"),
+        (
+            &["bench", "realtime", "--races", "1000"][..],
+            "races = 1000",
+        ),
+        (&["bench", "realtime", "--cars", "0"][..], "cars = 0"),
+        (&["bench", "realtime", "--seconds", "0"][..], "seconds = 0"),
+        (
+            &["bench", "realtime", "--seconds", "nan"][..],
+            "seconds = NaN",
+        ),
+    ] {
+        let started = Instant::now();
+        let (c, err) = code(args);
+        assert!(c == 2 && err.contains(want), "{args:?}: {c} {err}");
+        assert!(!err.trim().contains('\n'), "{args:?}: one line: {err}");
+        assert!(
+            started.elapsed() < Duration::from_secs(5),
+            "{args:?}: at once"
+        );
+    }
 }
 
 /// A PNG that says it is `w` x `h` pixels and holds almost no data: what
@@ -632,6 +670,36 @@ fn the_trainer_starts_on_damaged_shards_repairs_what_it_can_and_says_what_it_los
     assert!(wire::log::is_finished(
         &std::fs::read(data.join("shard-00001.mcap")).unwrap()
     ));
+}
+
+/// `paddock bench pong` (the far side of `bench loop`'s ping-pong), its
+/// session opening towards an endpoint nobody listens on: it ends within
+/// 1 s of SIGINT or SIGTERM.
+#[test]
+fn the_ping_pong_side_connecting_to_nobody_stops_within_a_second_of_sigint_or_sigterm() {
+    let nobody = format!("tcp/127.0.0.1:{}", testkit::free_port());
+    for sig in ["-INT", "-TERM"] {
+        let mut child = paddock()
+            .args(["bench", "pong", "--connect", &nobody])
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(1500));
+        assert!(child.try_wait().unwrap().is_none(), "{sig}: ended unasked");
+        signal(&child, sig);
+        let asked = Instant::now();
+        loop {
+            if child.try_wait().unwrap().is_some() {
+                break;
+            }
+            if asked.elapsed() > Duration::from_secs(1) {
+                let _ = child.kill();
+                panic!("bench pong still running 1 s after {sig}");
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
 }
 
 /// A team's agent started while its league server is not up blocks opening

@@ -126,7 +126,15 @@ pub struct FootprintFilter {
     layout: (f32, f32, usize),
     /// The candidates, nearest the raw command first (reused tick to tick).
     grid: Vec<f64>,
-    /// A rollout's points near its footprints (reused).
+    /// A rollout's poses and the points near its footprints (reused).
+    scratch: Scratch,
+}
+
+/// The buffers of one rollout, kept from candidate to candidate.
+#[derive(Debug, Clone, Default)]
+struct Scratch {
+    /// (x, y, sin psi, cos psi) at each step.
+    poses: Vec<(f32, f32, f32, f32)>,
     near: Vec<(f32, f32)>,
 }
 
@@ -144,8 +152,9 @@ fn first_contact(
     steer0: f64,
     steer: f64,
     speed: f64,
-    near: &mut Vec<(f32, f32)>,
+    scratch: &mut Scratch,
 ) -> Option<usize> {
+    let Scratch { poses, near } = scratch;
     let wheelbase = c.lf + c.lr;
     let (hl, hw) = (
         (c.length / 2.0 + c.margin) as f32,
@@ -154,7 +163,7 @@ fn first_contact(
     let target = steer.clamp(-c.s_max, c.s_max);
     let (dsv, dv) = (c.sv_max * c.dt, c.a_max * c.dt);
     let (mut x, mut y, mut psi, mut v, mut delta) = (0.0f64, 0.0f64, 0.0f64, v0, steer0);
-    let mut poses = Vec::with_capacity(c.steps());
+    poses.clear();
     let radius = hl.hypot(hw);
     let (mut lo, mut hi) = ([f32::INFINITY; 2], [f32::NEG_INFINITY; 2]);
     for _ in 1..=c.steps() {
@@ -249,9 +258,9 @@ impl FootprintFilter {
         } else {
             0.0
         };
-        let mut near = std::mem::take(&mut self.near);
-        let filtered = self.choose(&c, v, steer0, raw, speed, &mut near);
-        self.near = near;
+        let mut scratch = std::mem::take(&mut self.scratch);
+        let filtered = self.choose(&c, v, steer0, raw, speed, &mut scratch);
+        self.scratch = scratch;
         filtered
     }
 
@@ -264,11 +273,11 @@ impl FootprintFilter {
         steer0: f64,
         raw: f64,
         speed: &SpeedConfig,
-        near: &mut Vec<(f32, f32)>,
+        scratch: &mut Scratch,
     ) -> Filtered {
         let (px, py) = (&self.px, &self.py);
         let mut contact =
-            |s: f64| first_contact(c, px, py, v, steer0, s, speed.speed(s), &mut *near);
+            |s: f64| first_contact(c, px, py, v, steer0, s, speed.speed(s), &mut *scratch);
         let Some(raw_contact) = contact(raw) else {
             return Filtered {
                 steer: raw,

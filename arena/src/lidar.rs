@@ -187,9 +187,17 @@ impl Lidar {
 
     /// Shortens a scan taken from `pose` to the footprints in `cars`.
     pub fn add_cars(&self, pose: [f64; 3], cars: &[Footprint], out: &mut [f32]) {
+        self.add_cars_but(pose, cars, usize::MAX, out);
+    }
+
+    /// [`Self::add_cars`] for every footprint but `cars[skip]` (the
+    /// scanning car's own).
+    pub fn add_cars_but(&self, pose: [f64; 3], cars: &[Footprint], skip: usize, out: &mut [f32]) {
         let (sx, sy) = self.sensor(pose);
-        for car in cars {
-            self.add_car(sx, sy, pose[2], car, out);
+        for (k, car) in cars.iter().enumerate() {
+            if k != skip {
+                self.add_car(sx, sy, pose[2], car, out);
+            }
         }
     }
 

@@ -821,13 +821,7 @@ impl Race {
                             let s = car.vehicle.state;
                             let pose = [s.x, s.y, s.yaw];
                             lidar.scan_walls(map, pose, &mut car.rng, &mut car.scan);
-                            let others: Vec<Footprint> = footprints
-                                .iter()
-                                .enumerate()
-                                .filter(|(j, _)| *j != k)
-                                .map(|(_, f)| *f)
-                                .collect();
-                            lidar.add_cars(pose, &others, &mut car.scan);
+                            lidar.add_cars_but(pose, footprints, k, &mut car.scan);
                         });
                     }
                 });
@@ -835,27 +829,19 @@ impl Race {
             }
         }
         let mut racing_index = 0;
-        let mut others: Vec<Footprint> = Vec::with_capacity(self.footprints.len());
         for i in 0..self.cars.len() {
             let car = &mut self.cars[i];
             if car.status != CarStatus::Racing {
                 continue;
             }
-            others.clear();
-            others.extend(
-                self.footprints
-                    .iter()
-                    .enumerate()
-                    .filter(|(k, _)| *k != racing_index)
-                    .map(|(_, f)| *f),
-            );
             let s = car.vehicle.state;
             let pose = [s.x, s.y, s.yaw];
             let cfg = &self.lidar.config;
             let Some(gym) = &self.gym else {
                 self.lidar
                     .scan_walls(&self.track.map, pose, &mut car.rng, &mut car.scan);
-                self.lidar.add_cars(pose, &others, &mut car.scan);
+                self.lidar
+                    .add_cars_but(pose, &self.footprints, racing_index, &mut car.scan);
                 racing_index += 1;
                 continue;
             };
@@ -899,7 +885,8 @@ impl Race {
                 }
                 car.wall_contact = hit;
             }
-            self.lidar.add_cars(pose, &others, &mut car.scan);
+            self.lidar
+                .add_cars_but(pose, &self.footprints, racing_index, &mut car.scan);
             racing_index += 1;
         }
     }

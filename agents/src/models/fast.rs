@@ -295,14 +295,13 @@ impl FastNp {
     /// ([`crate::runtime::Policy::after_send`]), so that a scan waits only
     /// for [`Self::decode_prepared`].
     pub fn prepare(&mut self, context_x: &[f32], context_y: f32, with_sigma: bool) -> &Prepared {
-        let lat = self.prior(context_x, context_y, with_sigma);
-        let (mu, sigma) = (lat.mu.to_vec(), lat.sigma);
+        let sigma = self.prior(context_x, context_y, with_sigma).sigma;
         self.representation(context_y);
         let mut ctx = std::mem::take(&mut self.ctx);
-        self.dec_rep.apply(&self.rep, &mut ctx.base);
-        self.dec_z.apply(&mu, &mut ctx.z_mu);
-        ctx.mu = mu;
+        ctx.mu.clone_from(&self.z);
         ctx.sigma = sigma;
+        self.dec_rep.apply(&self.rep, &mut ctx.base);
+        self.dec_z.apply(&ctx.mu, &mut ctx.z_mu);
         self.ctx = ctx;
         &self.ctx
     }

@@ -151,7 +151,8 @@ pub fn run(exe: &Path, rounds: usize) -> Result<PingPong> {
 /// The pong side: answers every scan on the bench's car with a drive, from
 /// the subscriber's callback, until `stop`.
 pub fn pong(connect: Vec<String>, stop: &std::sync::atomic::AtomicBool) -> Result<()> {
-    let session = wire::session::open(&Endpoints::connecting(connect))?;
+    // Asked to stop while still connecting: `wire::session::Stopped`.
+    let session = wire::session::open_unless(&Endpoints::connecting(connect), stop)?;
     let publisher = agents::runtime::drive_publisher(&session, RACE, CAR)?;
     let drive = drive_bytes();
     let _sub = session
