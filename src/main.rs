@@ -10,6 +10,7 @@ mod tools_cmd;
 mod tournament_cmd;
 mod train_cmd;
 mod view_cmd;
+mod worker_cmd;
 
 use anyhow::Result;
 use clap::{Parser, Subcommand};
@@ -76,6 +77,10 @@ enum Command {
     /// A league server: a Zenoh router with TLS, credentials and access
     /// control for remote teams, and the league's races one after another.
     Serve(serve_cmd::ServeArgs),
+    /// Lends this host's race slots to tournaments run with --workers:
+    /// claims races from the coordinators it reaches, runs them as local
+    /// races and sends back their files.
+    Worker(worker_cmd::WorkerArgs),
 }
 
 #[derive(Subcommand)]
@@ -239,6 +244,7 @@ fn run(command: Command) -> Result<()> {
         Command::View(a) => view_cmd::view(a),
         Command::Teams(c) => teams_cmd::teams(c),
         Command::Serve(a) => serve_cmd::serve(a),
+        Command::Worker(a) => worker_cmd::worker(a),
         Command::Track(TrackCommand::List) => {
             tools_cmd::list_tracks();
             Ok(())

@@ -1,11 +1,11 @@
 //! `paddock serve LEAGUE.toml`: a league server for teams on other hosts
-//! (`tournament::league`).
+//! (`league::serve`).
 
 use crate::common::{exe, run_dir};
 use anyhow::Result;
 use clap::Args;
+use league::serve::{ServeOptions, TlsFiles};
 use std::path::PathBuf;
-use tournament::league::{ServeOptions, TlsFiles};
 use tournament::runner::RunOptions;
 use tournament::TournamentConfig;
 
@@ -14,13 +14,16 @@ pub struct ServeArgs {
     /// The league: a tournament config whose entrants may be
     /// `agent = "remote"` with `team = "NAME"`.
     league: PathBuf,
-    /// Where remote teams connect (repeatable), e.g. tls/0.0.0.0:7447.
-    #[arg(long, default_value = "tls/0.0.0.0:7447")]
+    /// Where remote teams connect (repeatable): quic/0.0.0.0:7447 (the
+    /// default), tls/0.0.0.0:7447 (TCP; zenoh's tls/ link is unsound in
+    /// real time, eclipse-zenoh/zenoh#2557: docs/teams.md), tcp/ on a
+    /// trusted network only.
+    #[arg(long, default_value = "quic/0.0.0.0:7447")]
     listen: Vec<String>,
     /// The teams folder (`paddock teams add --dir`).
     #[arg(long, default_value = "teams")]
     teams: PathBuf,
-    /// The router's TLS certificate (PEM), for tls/ listeners.
+    /// The router's TLS certificate (PEM), for quic/ and tls/ listeners.
     #[arg(long)]
     tls_cert: Option<PathBuf>,
     /// Its private key (PEM).
@@ -60,10 +63,12 @@ pub fn serve(a: ServeArgs) -> Result<()> {
             quiet: a.quiet,
             before_race: None,
             zenoh_config: None,
+            abort: None,
         },
+        link_lease_ms: None,
     };
     let text = std::fs::read_to_string(&a.league)?;
-    let summary = tournament::league::serve(&c, &text, &o)?;
+    let summary = league::serve::serve(&c, &text, &o)?;
     tournament::report::print_standings(&summary);
     println!("report: {}", out.join("index.html").display());
     Ok(())

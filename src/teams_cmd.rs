@@ -1,10 +1,10 @@
 //! `paddock teams add|list|remove`: a league's teams and the client config
-//! each one is handed (`tournament::teams`).
+//! each one is handed (`league::teams`).
 
 use anyhow::Result;
 use clap::{Args, Subcommand};
+use league::teams;
 use std::path::PathBuf;
-use tournament::teams;
 
 #[derive(Subcommand)]
 pub enum TeamsCommand {
@@ -29,18 +29,19 @@ pub struct AddArgs {
     /// The team's name (its Zenoh user; letters, digits, '_', '-', '.').
     name: String,
     /// The league server's endpoint as the team reaches it, e.g.
-    /// tls/league.example.org:7447.
+    /// quic/league.example.org:7447 (the league's transport; tls/ works
+    /// in lockstep but is unsound upstream: docs/teams.md).
     #[arg(long)]
     server: String,
     /// The CA certificate (PEM) that signed the server's TLS certificate;
-    /// goes inline into the team's config. Needed for a tls/ server.
+    /// goes inline into the team's config. Needed for a quic/ or tls/ server.
     #[arg(long)]
     ca: Option<PathBuf>,
     /// What the team may do (repeatable): racer (the default: drives its
     /// own car), spectator, recorder (samples for the league's trainer),
     /// follower (the trainer's weights).
-    #[arg(long, value_parser = crate::common::choice::<tournament::access::Role>())]
-    role: Vec<tournament::access::Role>,
+    #[arg(long, value_parser = crate::common::choice::<league::access::Role>())]
+    role: Vec<league::access::Role>,
     /// Mutual TLS (a server run with --tls-client-ca): the team's
     /// certificate (PEM, signed by that CA), inline in its file.
     #[arg(long, requires = "key")]

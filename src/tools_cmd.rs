@@ -529,7 +529,7 @@ pub fn bench_loop(a: LoopBenchArgs) -> Result<()> {
     };
     use race::bench::lockstep::{run_beside, Beside};
     if a.secure {
-        return print(&tournament::league::bench_secure_loop(&o, a.rounds)?);
+        return print(&league::serve::bench_secure_loop(&o, a.rounds)?);
     }
     if a.view {
         return print(&run_beside(&o, Beside::Viewer, a.rounds)?);

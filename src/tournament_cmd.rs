@@ -19,24 +19,49 @@ pub struct TournamentArgs {
     pub jobs: Option<usize>,
     #[arg(long)]
     pub quiet: bool,
+    /// Spread the races over `paddock worker` hosts (the config's
+    /// `[workers]`, or its defaults: listen on tcp/127.0.0.1:7448, wait for
+    /// one worker, --jobs local slots beside them). docs/workers.md.
+    #[arg(long)]
+    pub workers: bool,
 }
 
 pub fn tournament(a: TournamentArgs) -> Result<()> {
     let c = TournamentConfig::load(&a.config)?;
     let out = a.out.clone().unwrap_or_else(|| run_dir("-tournament"));
-    let o = RunOptions {
+    let run = RunOptions {
         exe: exe()?,
         out: out.clone(),
         jobs: a.jobs.unwrap_or_else(cores),
         quiet: a.quiet,
         before_race: None,
         zenoh_config: None,
+        abort: None,
     };
     let text = std::fs::read_to_string(&a.config)?;
-    let summary = tournament::run_tournament(&c, &text, &o)?;
+    let summary = if a.workers || c.workers.is_some() {
+        on_workers(&c, &text, run)?
+    } else {
+        tournament::run_tournament(&c, &text, &run)?
+    };
     tournament::report::print_standings(&summary);
     println!("report: {}", out.join("index.html").display());
     failed_races(&summary)
+}
+
+/// The tournament spread over workers (`league::coordinator`).
+fn on_workers(c: &TournamentConfig, text: &str, run: RunOptions) -> Result<tournament::Summary> {
+    league::coordinator::check(c)?;
+    // The coordinator's session only: its local races meet on loopback.
+    let config_file = wire::session::config_file();
+    std::env::remove_var(wire::session::CONFIG_ENV);
+    let o = league::coordinator::CoordinatorOptions {
+        run,
+        workers: c.workers.clone().unwrap_or_default(),
+        config_file,
+        stop: crate::common::stop_flag()?,
+    };
+    league::coordinator::run(c, text, &o)
 }
 
 /// An error naming the races that failed for a reason other than a car's

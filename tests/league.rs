@@ -43,7 +43,7 @@ fn paddock_ok(args: &[&str]) {
 }
 
 #[test]
-fn a_league_of_two_remote_teams_runs_over_tls_and_every_attack_fails() {
+fn a_league_of_two_remote_teams_runs_over_quic_and_every_attack_fails() {
     let _serial = testkit::serial();
     let Some(py) = testkit::python(&["zenoh", "numpy"]) else {
         return;
@@ -62,12 +62,14 @@ fn a_league_of_two_remote_teams_runs_over_tls_and_every_attack_fails() {
     let d = |f: &str| dir.join(f).to_str().unwrap().to_string();
     let teams = d("teams");
     let ca = d("ca.pem");
-    // Red reaches the hub from A over TLS; blue and the watchers from B over
-    // QUIC (TLS 1.3 inside): the Python processes' zenoh-link-tls, the same
-    // unsound one as ours (eclipse-zenoh/zenoh#2557, docs/teams.md), lost
-    // or garbled blue's full-duplex link in about one run of four.
+    // Every team reaches the hub over QUIC (TLS 1.3 inside), the league's
+    // transport: zenoh-link-tls is unsound (eclipse-zenoh/zenoh#2557,
+    // docs/teams.md); it lost or garbled blue's Python link in about one run
+    // of four, and red's Rust one in CI (2026-12-18, its car retired "agent
+    // left" at its first scan). The server still listens on tls/ too: a
+    // wrong password there and a plain TCP client of it are refused.
     for (team, server, roles) in [
-        ("red", "tls/10.77.1.1:7447", vec![]),
+        ("red", "quic/10.77.1.1:7447", vec![]),
         ("blue", "quic/10.77.2.1:7447", vec![]),
         (
             "watch",
@@ -556,8 +558,8 @@ fn latency_setup(tag: &str) -> Option<(Hosts, testkit::TempDir)> {
     let teams = tmp.path().join("teams");
     let ca = tmp.path().join("ca.pem");
     for (team, server) in [
-        ("red", "tls/10.77.1.1:7447"),
-        ("blue", "tls/10.77.2.1:7447"),
+        ("red", "quic/10.77.1.1:7447"),
+        ("blue", "quic/10.77.2.1:7447"),
     ] {
         paddock_ok(&[
             "teams",
@@ -602,7 +604,7 @@ fn across_delayed_links_lockstep_at_5_ms_and_realtime_at_25_ms_finish_and_a_floo
     let dir = tmp.path();
     // Lockstep, 5 ms (± 20 %) each way: every tick waits for both teams'
     // commands across their links, and none misses its deadline.
-    let lock = latency_league(&mut hosts, dir, "tls", "lockstep", 5, None, 120.0);
+    let lock = latency_league(&mut hosts, dir, "quic", "lockstep", 5, None, 120.0);
     for c in &lock.cars {
         assert!(c["finished"] == true, "{c}");
         answered_or_missed(c);
@@ -711,18 +713,22 @@ fn red_drives_the_same_line_with_and_without_blues_attack() {
     };
     // The same lockstep league twice (deterministic: seeded noise, FTG on
     // both sides), once with blue attacking red's keys throughout.
-    let plain = latency_league(&mut hosts, tmp.path(), "tls", "lockstep", 0, None, 120.0);
+    let plain = latency_league(&mut hosts, tmp.path(), "quic", "lockstep", 0, None, 120.0);
     let attacked = latency_league(
         &mut hosts,
         tmp.path(),
-        "tls",
+        "quic",
         "lockstep",
         0,
         Some("attack"),
         120.0,
     );
+    // One fake command a scan of blue's: how many is the lockstep's pace
+    // (over QUIC with the attack's puts, 314 in 10 s in one run, against
+    // over 1,000 over TLS), so only that it ran throughout is asserted.
+    println!("attacked: {}", attacked.timing);
     assert!(
-        attacked.flood["sent"]["victim_drive"].as_u64().unwrap_or(0) > 1000,
+        attacked.flood["sent"]["victim_drive"].as_u64().unwrap_or(0) > 100,
         "the attack did not run: {}\n{}",
         attacked.flood,
         attacked.logs
@@ -772,7 +778,7 @@ fn with_mutual_tls_only_a_team_with_its_certificate_gets_in() {
         return;
     }
     let d = |f: &str| dir.join(f).to_str().unwrap().to_string();
-    let server = format!("tls/127.0.0.1:{}", testkit::free_port());
+    let server = format!("quic/127.0.0.1:{}", testkit::free_port());
     let teams = d("teams");
     paddock_ok(&[
         "teams",

@@ -52,7 +52,7 @@ pub struct ArenaOptions {
     pub startup_check: Option<Arc<dyn Fn() -> Option<String> + Send + Sync>>,
     /// A session to race on instead of opening one from `endpoints` (`bench
     /// loop --secure` races on its router's own session: one hop from each
-    /// agent; the league does not, see `tournament::league::bench_secure_loop`).
+    /// agent; the league does not, see `league::serve::bench_secure_loop`).
     pub session: Option<zenoh::Session>,
 }
 

@@ -176,6 +176,95 @@ pub struct TournamentConfig {
     /// race config's). Across sites it must exceed the round trip.
     #[serde(default)]
     pub deadline_ms: Option<f64>,
+    /// Spread the races over `paddock worker` hosts (`league::coordinator`).
+    #[serde(default)]
+    pub workers: Option<WorkersConfig>,
+}
+
+/// `[workers]`: where the coordinator meets its workers and how many it
+/// waits for.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(default, deny_unknown_fields)]
+pub struct WorkersConfig {
+    /// Zenoh endpoints the coordinator connects to (a router the workers
+    /// also reach).
+    pub connect: Vec<String>,
+    /// Endpoints it listens on for the workers (default, with no `connect`
+    /// either: tcp/127.0.0.1:7448, this host's workers).
+    pub listen: Vec<String>,
+    /// Workers (besides this host) present before the first race is
+    /// handed out: [0, 64].
+    pub min: i64,
+    /// Races this host runs itself beside the workers (default: `--jobs`;
+    /// 0: none): [0, 64].
+    pub local_slots: Option<i64>,
+    /// Seconds a worker's token may be gone (its link lost) before its races
+    /// go to others: [0, 600].
+    pub grace_s: f64,
+    /// A folder of `paddock teams add NAME --role worker`: the coordinator
+    /// then runs a Zenoh router on `listen` with their credentials and the
+    /// generated access control (docs/workers.md, Security).
+    pub teams: Option<PathBuf>,
+    /// The router's TLS certificate and key (PEM), for quic/ and tls/
+    /// listeners.
+    pub tls_cert: Option<PathBuf>,
+    pub tls_key: Option<PathBuf>,
+}
+
+impl Default for WorkersConfig {
+    fn default() -> Self {
+        Self {
+            connect: Vec::new(),
+            listen: Vec::new(),
+            min: 1,
+            local_slots: None,
+            grace_s: 3.0,
+            teams: None,
+            tls_cert: None,
+            tls_key: None,
+        }
+    }
+}
+
+impl WorkersConfig {
+    /// The ranges of the table's doc.
+    pub fn validate(&self, f: &Fields) -> Result<(), Invalid> {
+        f.int("min", self.min, 0, 64)?;
+        if let Some(n) = self.local_slots {
+            f.int("local_slots", n, 0, 64)?;
+        }
+        f.float("grace_s", self.grace_s, 0.0, 600.0)?;
+        if self.teams.is_some() && self.listen.is_empty() {
+            return Err(f.invalid("listen", "[]", "an endpoint to listen on, with teams"));
+        }
+        if self.tls_cert.is_some() != self.tls_key.is_some() {
+            return Err(f.invalid(
+                "tls_cert",
+                format!("{:?}", self.tls_cert),
+                "tls_cert and tls_key together",
+            ));
+        }
+        let secure = |e: &String| e.starts_with("quic/") || e.starts_with("tls/");
+        if self.teams.is_some() && self.tls_cert.is_none() && self.listen.iter().any(secure) {
+            return Err(f.invalid(
+                "tls_cert",
+                "none",
+                "a certificate for the quic/ or tls/ listener",
+            ));
+        }
+        for (k, eps) in [("connect", &self.connect), ("listen", &self.listen)] {
+            for (i, e) in eps.iter().enumerate() {
+                if !e.contains('/') {
+                    return Err(f.invalid(
+                        &format!("{k}[{i}]"),
+                        e,
+                        "an endpoint, e.g. tcp/HOST:7448",
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
 }
 
 fn default_name() -> String {
@@ -269,6 +358,8 @@ impl TournamentConfig {
     /// | noise_std | [0, 10] m |
     /// | time_trial.laps, head_to_head.laps | [1, 10000] |
     /// | head_to_head.rounds | [0, 1000] |
+    /// | workers.min, workers.local_slots | [0, 64] |
+    /// | workers.grace_s | [0, 600] s |
     /// | entrants.params | [`agents::PolicyParams::validate`] |
     pub fn validate(&self) -> Result<(), Invalid> {
         let f = Fields::new("");
@@ -309,6 +400,9 @@ impl TournamentConfig {
         if let Some(h) = &self.head_to_head {
             f.int("head_to_head.laps", h.laps, 1, 10_000)?;
             f.int("head_to_head.rounds", h.rounds, 0, 1000)?;
+        }
+        if let Some(w) = &self.workers {
+            w.validate(&f.nested("workers"))?;
         }
         let mut names = std::collections::HashSet::new();
         for (i, e) in self.entrants.iter().enumerate() {

@@ -8,22 +8,19 @@
 //! - [`elo`]: ratings from the head-to-head races;
 //! - [`summary`]: the typed `results.json`, standings;
 //! - [`report`]: `results.md` and `index.html` from a summary;
-//! - [`reproduce`]: the paper end to end;
-//! - [`teams`]: a league's teams, their credentials and client configs;
-//! - [`access`]: the league router's access rules for the teams' roles;
-//! - [`league`]: `paddock serve`: the router, announcements, the races.
+//! - [`reproduce`]: the paper end to end.
+//!
+//! Who may join and where races run (teams, access control, the league
+//! server, workers) is the `league` crate's, which builds on this one.
 
-pub mod access;
 pub mod config;
 pub mod elo;
-pub mod league;
 pub mod metrics;
 pub mod report;
 pub mod reproduce;
 pub mod runner;
 pub mod schedule;
 pub mod summary;
-pub mod teams;
 
 pub use config::TournamentConfig;
 pub use summary::Summary;

@@ -286,6 +286,7 @@ fn race_all(
     let cfg = TournamentConfig {
         mode: None,
         deadline_ms: None,
+        workers: None,
         name: if o.quick {
             "reproduce-quick"
         } else {
@@ -329,6 +330,7 @@ fn race_all(
         quiet: o.quiet,
         before_race: None,
         zenoh_config: None,
+        abort: None,
     };
     let (mut races, mut rows) = run_races(&cfg, &run);
     // The paper's track raced as the paper's simulator races it: under
@@ -370,6 +372,7 @@ fn race_all(
             quiet: o.quiet,
             before_race: None,
             zenoh_config: None,
+            abort: None,
         };
         let (r, w) = run_races(&g, &gym_run);
         Some(crate::summary::summarise(&g, &r, &w))
@@ -379,6 +382,7 @@ fn race_all(
     let h2h = TournamentConfig {
         mode: None,
         deadline_ms: None,
+        workers: None,
         tracks: o.h2h_tracks.clone(),
         entrants: cfg.entrants[..paper_entrants].to_vec(),
         time_trial: None,
@@ -418,6 +422,7 @@ fn race_all(
     let full = TournamentConfig {
         mode: None,
         deadline_ms: None,
+        workers: None,
         head_to_head: h2h.head_to_head.clone(),
         tracks,
         ..cfg

@@ -34,6 +34,8 @@ pub struct RunOptions {
     /// The Zenoh config file every race process (and its agents) starts
     /// from (`--zenoh-config`): a league server's, whose router they meet at.
     pub zenoh_config: Option<PathBuf>,
+    /// Set: the races running end at once (killed), as failed ("aborted").
+    pub abort: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
 }
 
 /// One entrant's row of one race.
@@ -242,6 +244,18 @@ pub fn run_race(
             let _ = race.kill();
             bail!("the race did not end within {limit:?}");
         }
+        if o.abort
+            .as_ref()
+            .is_some_and(|a| a.load(std::sync::atomic::Ordering::Relaxed))
+        {
+            let _ = race.kill();
+            let _ = race.wait();
+            for mut ch in externals {
+                let _ = ch.kill();
+                let _ = ch.wait();
+            }
+            bail!("aborted");
+        }
         std::thread::sleep(Duration::from_millis(50));
     };
     for mut ch in externals {
@@ -355,6 +369,7 @@ mod tests {
         let c = TournamentConfig {
             mode: None,
             deadline_ms: None,
+            workers: None,
             name: "t".into(),
             seed: 0,
             tracks: vec!["paddock_ring".into()],

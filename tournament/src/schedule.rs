@@ -83,6 +83,7 @@ mod tests {
         TournamentConfig {
             mode: None,
             deadline_ms: None,
+            workers: None,
             name: "t".into(),
             seed: 0,
             tracks: vec!["a".into(), "b".into()],

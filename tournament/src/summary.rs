@@ -69,6 +69,10 @@ pub struct Provenance {
     pub wall_seconds: f64,
     pub machine: Machine,
     pub unix_time: u64,
+    /// Where each race ran (`paddock tournament --workers`): race name to
+    /// worker (`local`: the coordinator's own host).
+    #[serde(skip_serializing_if = "BTreeMap::is_empty")]
+    pub ran_on: BTreeMap<String, String>,
 }
 
 impl Provenance {
@@ -105,6 +109,7 @@ impl Provenance {
                 .duration_since(std::time::UNIX_EPOCH)
                 .map(|d| d.as_secs())
                 .unwrap_or(0),
+            ran_on: BTreeMap::new(),
         }
     }
 }

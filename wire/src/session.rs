@@ -67,6 +67,13 @@ pub struct Endpoints {
     /// low-latency transport cannot fragment a message larger than one
     /// batch (64 KiB), so bulk sessions use the default transport.
     pub bulk: bool,
+    /// Open without waiting for the connect endpoints (they are retried in
+    /// the background): a process that waits for peers which may come
+    /// later, or never (a worker before its coordinator).
+    pub background_connect: bool,
+    /// The link lease (ms; Zenoh's default 10 s): a peer not heard from for
+    /// this long is gone (its tokens with it).
+    pub lease_ms: Option<u64>,
 }
 
 impl Endpoints {
@@ -88,6 +95,16 @@ impl Endpoints {
     /// Starts from this Zenoh config file instead of `ZENOH_CONFIG`'s.
     pub fn with_config_file(mut self, path: std::path::PathBuf) -> Self {
         self.config_file = Some(path);
+        self
+    }
+    /// [`Endpoints::background_connect`].
+    pub fn connect_in_background(mut self) -> Self {
+        self.background_connect = true;
+        self
+    }
+    /// [`Endpoints::lease_ms`].
+    pub fn with_lease_ms(mut self, ms: u64) -> Self {
+        self.lease_ms = Some(ms);
         self
     }
     /// Zenoh's default transport, for messages larger than 64 KiB.
@@ -148,7 +165,11 @@ pub fn config_on(mut c: zenoh::Config, e: &Endpoints, from_file: bool) -> Result
     }
     // Keep retrying a connect endpoint that is not up yet, soon: an agent
     // started just before its arena joins within 100 ms of it listening.
-    set(&mut c, "connect/timeout_ms", "-1".into())?;
+    if let Some(ms) = e.lease_ms {
+        set(&mut c, "transport/link/tx/lease", ms.to_string())?;
+    }
+    let timeout = if e.background_connect { "500" } else { "-1" };
+    set(&mut c, "connect/timeout_ms", timeout.into())?;
     set(
         &mut c,
         "connect/retry",

@@ -23,10 +23,7 @@
 //!    league goes on. At the end, `done` for a few seconds.
 
 use crate::access::{access_control, Role, SERVER_USER};
-use crate::config::{EntrantAgent, TournamentConfig};
-use crate::runner::RunOptions;
 use crate::teams::{self, ClientConfig, Credentials};
-use crate::Summary;
 use anyhow::{Context, Result};
 use bounds::Invalid;
 use serde_json::{json, Value};
@@ -35,6 +32,9 @@ use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, SystemTime, UNIX_EPOCH};
+use tournament::config::{EntrantAgent, TournamentConfig};
+use tournament::runner::RunOptions;
+use tournament::Summary;
 use wire::json::{AnnouncedCar, LeagueAnnouncement};
 use zenoh::Wait;
 
@@ -52,17 +52,19 @@ pub struct ServeOptions {
     pub league: PathBuf,
     /// The teams folder (`paddock teams add --dir`).
     pub teams: PathBuf,
-    /// Endpoints remote teams reach (e.g. `tls/0.0.0.0:7447`).
+    /// Endpoints remote teams reach (e.g. `quic/0.0.0.0:7447`).
     pub listen: Vec<String>,
     pub tls: Option<TlsFiles>,
     /// The races: `exe`, `out`, `quiet` (jobs is 1: a team's one process
     /// drives its races one after another).
     pub run: RunOptions,
+    /// The router's link lease (ms; None: Zenoh's 10 s).
+    pub link_lease_ms: Option<u64>,
 }
 
 /// What `paddock serve` checks before anything starts: every remote
 /// entrant's team exists and may race, the TLS files are there, every
-/// listener is an endpoint (a `tls/` one needs the certificate).
+/// listener is an endpoint (a `quic/` or `tls/` one needs the certificate).
 pub fn check(
     c: &TournamentConfig,
     o: &ServeOptions,
@@ -106,7 +108,7 @@ pub fn check(
     }
     if o.listen.is_empty() {
         return Err(Invalid::config(
-            "paddock serve needs --listen EP (e.g. tls/0.0.0.0:7447)",
+            "paddock serve needs --listen EP (e.g. quic/0.0.0.0:7447)",
         ));
     }
     for l in &o.listen {
@@ -177,7 +179,10 @@ pub fn open(roster: &BTreeMap<String, Vec<Role>>, o: &ServeOptions, dir: &Path) 
         key: abs(&t.key),
         client_ca: t.client_ca.as_ref().map(abs),
     });
-    let cfg = router_config(roster, &listen, &Credentials::path(&dir), tls.as_ref());
+    let mut cfg = router_config(roster, &listen, &Credentials::path(&dir), tls.as_ref());
+    if let Some(ms) = o.link_lease_ms {
+        cfg["transport"]["link"]["tx"] = json!({ "lease": ms });
+    }
     let router_file = dir.join("router.json5");
     teams::write_private(&router_file, &serde_json::to_vec_pretty(&cfg)?)?;
     let local = dir.join("local.json5");
@@ -259,13 +264,13 @@ pub fn serve(c: &TournamentConfig, config_text: &str, o: &ServeOptions) -> Resul
         .collect();
     let base = LeagueAnnouncement {
         league: c.name.clone(),
-        races: crate::schedule::schedule(c).len(),
+        races: tournament::schedule::schedule(c).len(),
         ..Default::default()
     };
     let announcer = Arc::new(Announcer::start(&server.router, base.clone())?);
     let a = announcer.clone();
     let timeout = c.start_timeout_s;
-    let before: crate::runner::BeforeRace = Arc::new(move |i, s, rc| {
+    let before: tournament::runner::BeforeRace = Arc::new(move |i, s, rc| {
         a.set(LeagueAnnouncement {
             race: rc.name.clone(),
             index: i + 1,
@@ -293,7 +298,7 @@ pub fn serve(c: &TournamentConfig, config_text: &str, o: &ServeOptions) -> Resul
         zenoh_config: Some(server.local.clone()),
         ..o.run.clone()
     };
-    let summary = crate::run_tournament(c, config_text, &run);
+    let summary = tournament::run_tournament(c, config_text, &run);
     announcer.set(LeagueAnnouncement {
         league: c.name.clone(),
         done: true,
@@ -307,24 +312,27 @@ pub fn serve(c: &TournamentConfig, config_text: &str, o: &ServeOptions) -> Resul
 }
 
 /// `paddock bench loop --secure`: the lockstep loop as a league runs it
-/// (each agent a team connecting over TLS with its password to the router
+/// (each agent a team connecting over QUIC with its password to the router
 /// and its access control, the arena a client of the router as the server,
 /// on loopback) beside the plain loop (agents straight to the arena's
-/// port), and the same with the arena in the router's process on the
-/// router's own session (one hop each way instead of two), in interleaved
-/// rounds.
+/// port), the same with the arena in the router's process on the router's
+/// own session (one hop each way instead of two), and the league's loop
+/// over `tls/` for the record, in interleaved rounds.
 ///
-/// The league does not run its arenas in the router's process, though that
-/// is faster: there, in lockstep races, a team's TLS link was lost in about
-/// one league test of three (the agent's token went, its car retired "agent
-/// left"), which I put down to zenoh-link-tls's concurrent use of one
-/// rustls connection for reading and writing (eclipse-zenoh/zenoh#2557): the
-/// arena's next scan then goes out the moment the team's command is read.
+/// The league's transport is `quic/`: zenoh-link-tls shares one rustls
+/// connection between its reader and writer unsoundly
+/// (eclipse-zenoh/zenoh#2557), and a team's `tls/` link was lost in lockstep
+/// leagues (one league test of four to five, the agent's token gone, its car
+/// retired "agent left"), in real time within seconds.
 #[derive(Debug, Clone, serde::Serialize)]
 pub struct SecureLoopBench {
+    /// The league's transport the `secure` rounds ran on.
+    pub transport: &'static str,
     pub plain: Vec<race::bench::lockstep::LoopBench>,
     pub secure: Vec<race::bench::lockstep::LoopBench>,
     pub secure_arena_in_router: Vec<race::bench::lockstep::LoopBench>,
+    /// The league's loop with every team on `tls/` instead.
+    pub secure_tls: Vec<race::bench::lockstep::LoopBench>,
     /// Medians over the rounds of secure / plain.
     pub round_trip_p50_ratio: f64,
     pub round_trip_p99_ratio: f64,
@@ -337,6 +345,10 @@ pub struct SecureLoopBench {
     pub in_router_round_trip_p99_ratio: f64,
     pub in_router_ticks_per_second_ratio: f64,
     pub in_router_round_trip_us_p99: f64,
+    /// Medians over the rounds of secure_tls / plain.
+    pub tls_round_trip_p50_ratio: f64,
+    pub tls_round_trip_p99_ratio: f64,
+    pub tls_round_trip_us_p99: f64,
 }
 
 /// A CA and a certificate for 127.0.0.1 signed by it, as PEM files in
@@ -370,11 +382,15 @@ pub fn bench_secure_loop(
     let _ = std::fs::remove_dir_all(&dir);
     std::fs::create_dir_all(&dir)?;
     let (ca, cert, key) = loopback_certificates(&dir)?;
-    let server = format!("tls/127.0.0.1:{}", wire::session::free_port()?);
+    let port = wire::session::free_port()?;
+    let (server, tls_server) = (
+        format!("quic/127.0.0.1:{port}"),
+        format!("tls/127.0.0.1:{port}"),
+    );
     let teams_dir = dir.join("teams");
-    let mut agents = Vec::new();
+    let (mut agents, mut tls_agents) = (Vec::new(), Vec::new());
     for i in 1..=o.agents {
-        agents.push(teams::add(
+        let file = teams::add(
             &teams_dir,
             &teams::NewTeam {
                 name: &format!("car{i}"),
@@ -383,12 +399,19 @@ pub fn bench_secure_loop(
                 roles: &[],
                 client: None,
             },
-        )?);
+        )?;
+        // The same team reaching the router's tls/ listener.
+        let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&file)?)?;
+        v["connect"]["endpoints"] = serde_json::json!([tls_server]);
+        let tls_file = dir.join(format!("car{i}-tls.json5"));
+        teams::write_private(&tls_file, v.to_string().as_bytes())?;
+        agents.push(file);
+        tls_agents.push(tls_file);
     }
     let so = ServeOptions {
         league: dir.join("bench"),
         teams: teams_dir.clone(),
-        listen: vec![server],
+        listen: vec![server, tls_server],
         tls: Some(TlsFiles {
             cert,
             key,
@@ -401,7 +424,9 @@ pub fn bench_secure_loop(
             quiet: true,
             before_race: None,
             zenoh_config: None,
+            abort: None,
         },
+        link_lease_ms: None,
     };
     let roster = teams::roster(&teams_dir)?;
     let srv = open(&roster, &so, &dir.join("server"))?;
@@ -417,11 +442,17 @@ pub fn bench_secure_loop(
     if let Some(n) = &mut in_router_o.network {
         n.router = Some(srv.router.clone());
     }
-    let (mut plain, mut secure, mut in_router) = (Vec::new(), Vec::new(), Vec::new());
+    let mut tls_o = secure_o.clone();
+    if let Some(n) = &mut tls_o.network {
+        n.agents = tls_agents;
+    }
+    let (mut plain, mut secure, mut in_router, mut tls) =
+        (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for _ in 0..rounds.max(1) {
         plain.push(race::bench::lockstep::run(o, None)?);
         secure.push(race::bench::lockstep::run(&secure_o, None)?);
         in_router.push(race::bench::lockstep::run(&in_router_o, None)?);
+        tls.push(race::bench::lockstep::run(&tls_o, None)?);
     }
     drop(srv);
     let _ = std::fs::remove_dir_all(&dir);
@@ -436,6 +467,10 @@ pub fn bench_secure_loop(
     let p99: Figure = |b| b.round_trip_us_p99;
     let tps: Figure = |b| b.ticks_per_second;
     Ok(SecureLoopBench {
+        transport: "quic",
+        tls_round_trip_p50_ratio: ratio(&tls, p50),
+        tls_round_trip_p99_ratio: ratio(&tls, p99),
+        tls_round_trip_us_p99: median(&|i| tls[i].round_trip_us_p99),
         round_trip_p50_ratio: ratio(&secure, p50),
         round_trip_p99_ratio: ratio(&secure, p99),
         ticks_per_second_ratio: ratio(&secure, tps),
@@ -448,5 +483,6 @@ pub fn bench_secure_loop(
         plain,
         secure,
         secure_arena_in_router: in_router,
+        secure_tls: tls,
     })
 }

@@ -11,6 +11,7 @@
 //! | spectator | queries for `paddock/*/map`, `paddock/league/**` | status, events, poses, every car's odometry, the league; arena and agent tokens |
 //! | recorder `T` | `put paddock/samples/T/**` (its stream's host is the team); queries for its acks | its acks, the trainer's status |
 //! | follower | queries for `paddock/models/**` | `paddock/models/**` (weights and their updates) |
+//! | worker `W` | token `paddock/workers/W/**`; queries `paddock/tournaments/*/claim/W` and `.../report/W`; queryable and replies on `paddock/workers/W/files/**` | the tournaments' tokens, the answers to its claims and reports, the coordinator's queries for its files |
 //! | the server's own processes | everything | everything |
 //!
 //! Every subject may *declare* subscriptions (and liveliness subscriptions)
@@ -59,14 +60,19 @@ pub enum Role {
     Recorder,
     /// Fetches the trainer's weights and their updates.
     Follower,
+    /// Lends its host to tournaments (`paddock worker`): claims races,
+    /// reports them, serves their files; nothing else.
+    Worker,
 }
 
 /// Keys only a role opens (denied to everyone else, even where a wider
 /// allow would match).
-const PRIVATE: [(&str, Role); 3] = [
+const PRIVATE: [(&str, Role); 5] = [
     ("paddock/samples/**", Role::Recorder),
     ("paddock/trainer/**", Role::Recorder),
     ("paddock/models/**", Role::Follower),
+    ("paddock/workers/**", Role::Worker),
+    ("paddock/tournaments/**", Role::Worker),
 ];
 
 const ALL: [&str; 9] = [
@@ -221,6 +227,37 @@ fn team_rules(team: &str, roles: &[Role]) -> Vec<Value> {
                     &keys(&["paddock/trainer/status"]),
                 ));
             }
+            Role::Worker => {
+                r.push(rule(
+                    id("worker-token"),
+                    "allow",
+                    IN,
+                    &["liveliness_token"],
+                    &[format!("paddock/workers/{t}/**")],
+                ));
+                r.push(rule(
+                    id("tournaments"),
+                    "allow",
+                    OUT,
+                    &["liveliness_token"],
+                    &keys(&["paddock/tournaments/*"]),
+                ));
+                let asks = [
+                    format!("paddock/tournaments/*/claim/{t}"),
+                    format!("paddock/tournaments/*/report/{t}"),
+                ];
+                r.push(rule(id("work-ask"), "allow", IN, &["query"], &asks));
+                r.push(rule(id("work-answers"), "allow", OUT, &["reply"], &asks));
+                let files = [format!("paddock/workers/{t}/files/**")];
+                r.push(rule(
+                    id("files-serve"),
+                    "allow",
+                    IN,
+                    &["declare_queryable", "reply"],
+                    &files,
+                ));
+                r.push(rule(id("files-asked"), "allow", OUT, &["query"], &files));
+            }
             Role::Follower => {
                 r.push(rule(
                     id("models-ask"),
@@ -315,6 +352,26 @@ mod tests {
             .as_array()
             .unwrap()
             .contains(&json!("paddock/models/**")));
+        // A worker's rules name it; nobody else may touch the work keys.
+        teams.insert("lab".to_string(), vec![Role::Worker]);
+        let acl = access_control(&teams);
+        let rules = acl["rules"].as_array().unwrap();
+        let find = |id: &str| rules.iter().find(|r| r["id"] == id).cloned();
+        assert_eq!(
+            find("lab-work-ask").unwrap()["key_exprs"],
+            json!([
+                "paddock/tournaments/*/claim/lab",
+                "paddock/tournaments/*/report/lab"
+            ])
+        );
+        assert!(find("lab-private").is_some_and(|p| !p["key_exprs"]
+            .as_array()
+            .unwrap()
+            .contains(&json!("paddock/workers/**"))));
+        assert!(find("red-private").is_some_and(|p| p["key_exprs"]
+            .as_array()
+            .unwrap()
+            .contains(&json!("paddock/tournaments/**"))));
         // Unique ids, every policy's rules exist.
         let ids: std::collections::HashSet<_> =
             rules.iter().map(|r| r["id"].as_str().unwrap()).collect();

@@ -1,0 +1,850 @@
+//! Tournaments over `paddock worker` hosts (docs/workers.md): real
+//! processes, the coordinator on host C and workers on hosts A and B of
+//! network namespaces (`testkit::netns`), or on loopback where hosts do not
+//! matter.
+
+use serde_json::Value;
+use std::path::Path;
+use std::process::{Child, Command, Stdio};
+use std::time::{Duration, Instant};
+use testkit::netns::Hosts;
+
+fn read_json(p: &Path) -> Value {
+    serde_json::from_str(&std::fs::read_to_string(p).unwrap_or_default()).unwrap_or(Value::Null)
+}
+
+fn tail(p: &Path) -> String {
+    let s = std::fs::read_to_string(p).unwrap_or_default();
+    s.lines().rev().take(15).collect::<Vec<_>>().join("\n")
+}
+
+/// A lockstep tournament on built-in tracks: per track, `tt` time trials
+/// and `field` field races of three FTG entrants, one lap each.
+fn config(name: &str, tracks: &[&str], field: usize, workers: &str) -> String {
+    let tracks: Vec<String> = tracks.iter().map(|t| format!("{t:?}")).collect();
+    format!(
+        r#"name = "{name}"
+tracks = [{}]
+time_limit = 120
+seed = 7
+[time_trial]
+laps = 1
+[head_to_head]
+laps = 1
+format = "field"
+rounds = {field}
+[[entrants]]
+name = "FTG"
+agent = "ftg"
+[[entrants]]
+name = "FTG narrow"
+agent = "ftg"
+params = {{ max_steer = 0.3 }}
+[[entrants]]
+name = "FTG+CBF"
+agent = "ftg"
+params = {{ cbf = true }}
+{workers}"#,
+        tracks.join(", ")
+    )
+}
+
+/// What must be equal between two runs of one seed: everything a car did.
+fn driving(summary: &Value) -> Vec<Value> {
+    let mut rows: Vec<Value> = summary["rows"]
+        .as_array()
+        .unwrap_or(&Vec::new())
+        .iter()
+        .map(|r| {
+            let mut o = serde_json::Map::new();
+            for k in [
+                "race",
+                "entrant",
+                "grid",
+                "laps_completed",
+                "lap_times",
+                "finished",
+                "position",
+                "collisions",
+                "car_contacts",
+                "overtakes",
+                "abs_mean_steer_rate",
+                "mean_abs_steer_rate",
+                "dnf_reason",
+            ] {
+                o.insert(k.into(), r[k].clone());
+            }
+            Value::Object(o)
+        })
+        .collect();
+    rows.sort_by_key(|r| format!("{}/{}", r["race"], r["entrant"]));
+    rows
+}
+
+fn ran_on(summary: &Value) -> serde_json::Map<String, Value> {
+    summary["provenance"]["ran_on"]
+        .as_object()
+        .cloned()
+        .unwrap_or_default()
+}
+
+fn count_on(summary: &Value, worker: &str) -> usize {
+    ran_on(summary).values().filter(|w| *w == worker).count()
+}
+
+fn worker_args<'a>(name: &'a str, hub: &'a str, dir: &'a str) -> Vec<&'a str> {
+    vec![
+        "worker",
+        "--name",
+        name,
+        "--slots",
+        "1",
+        "--connect",
+        hub,
+        "--dir",
+        dir,
+    ]
+}
+
+/// The bytes of every file under `dir`.
+fn walk_bytes(dir: &Path) -> u64 {
+    std::fs::read_dir(dir)
+        .map(|r| {
+            r.flatten()
+                .map(|e| {
+                    let p = e.path();
+                    if p.is_dir() {
+                        walk_bytes(&p)
+                    } else {
+                        e.metadata().map(|m| m.len()).unwrap_or(0)
+                    }
+                })
+                .sum()
+        })
+        .unwrap_or(0)
+}
+
+/// Waits until `log` holds `needle`.
+fn wait_for(log: &Path, needle: &str, limit: Duration) -> bool {
+    let start = Instant::now();
+    while start.elapsed() < limit {
+        if std::fs::read_to_string(log).is_ok_and(|s| s.contains(needle)) {
+            return true;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    false
+}
+
+#[test]
+fn twelve_races_over_two_worker_hosts_give_the_rows_of_a_local_run() {
+    let _serial = testkit::serial();
+    let Some(mut hosts) = Hosts::new("W").or_else(|| {
+        testkit::missing("`ip netns add` is not permitted here (needs root and CAP_SYS_ADMIN)")
+    }) else {
+        return;
+    };
+    let tmp = testkit::tmpdir("workers");
+    let dir = tmp.path();
+    let d = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let tracks = ["paddock_ring", "paddock_esses"];
+    // 2 tracks x (3 time trials + 3 field races) = 12 races.
+    std::fs::write(
+        dir.join("spread.toml"),
+        config(
+            "spread",
+            &tracks,
+            3,
+            "[workers]\nlisten = [\"tcp/0.0.0.0:7448\"]\nmin = 2\nlocal_slots = 0\n",
+        ),
+    )
+    .unwrap();
+    std::fs::write(dir.join("local.toml"), config("spread", &tracks, 3, "")).unwrap();
+    let a = hosts.spawn(
+        0,
+        &worker_args("wa", "tcp/10.77.1.1:7448", &d("wa")),
+        &dir.join("wa.log"),
+    );
+    let b = hosts.spawn(
+        1,
+        &worker_args("wb", "tcp/10.77.2.1:7448", &d("wb")),
+        &dir.join("wb.log"),
+    );
+    let started = Instant::now();
+    let coord = hosts.spawn(
+        2,
+        &[
+            "tournament",
+            &d("spread.toml"),
+            "--out",
+            &d("spread"),
+            "--quiet",
+        ],
+        &dir.join("coord.log"),
+    );
+    assert!(
+        hosts.wait(coord, Duration::from_secs(600)),
+        "the tournament did not end: {}",
+        tail(&dir.join("coord.err"))
+    );
+    let spread_s = started.elapsed().as_secs_f64();
+    assert!(
+        hosts.children[coord].wait().unwrap().success(),
+        "{}",
+        tail(&dir.join("coord.err"))
+    );
+    let started = Instant::now();
+    let (ok, _, err) = testkit::run(&[
+        "tournament",
+        &d("local.toml"),
+        "--out",
+        &d("local"),
+        "--jobs",
+        "2",
+        "--quiet",
+    ]);
+    let local_s = started.elapsed().as_secs_f64();
+    assert!(ok, "{err}");
+    println!("12 races: two workers {spread_s:.1} s, --jobs 2 locally {local_s:.1} s");
+
+    let spread = read_json(&dir.join("spread/results.json"));
+    let local = read_json(&dir.join("local/results.json"));
+    assert_eq!(spread["races"].as_array().map(Vec::len), Some(12));
+    assert_eq!(driving(&spread), driving(&local));
+    assert_eq!(spread["standings"], local["standings"]);
+    // Each race ran once, on a worker, and each worker ran at least 3.
+    assert_eq!(ran_on(&spread).len(), 12, "{}", spread["provenance"]);
+    let (on_a, on_b) = (count_on(&spread, "wa"), count_on(&spread, "wb"));
+    assert!(on_a >= 3 && on_b >= 3, "wa {on_a}, wb {on_b}");
+    assert_eq!(on_a + on_b, 12);
+    // Every race's files are where a local run puts them, whole.
+    for r in spread["races"].as_array().unwrap() {
+        let name = r["name"].as_str().unwrap();
+        let race = dir.join("spread/races").join(name);
+        let res = read_json(&race.join("results.json"));
+        assert_eq!(
+            res["cars"].as_array().map(Vec::len),
+            r["grid"].as_array().map(Vec::len)
+        );
+        let here = std::fs::metadata(race.join("race.mcap")).unwrap().len();
+        let there = std::fs::metadata(dir.join("local/races").join(name).join("race.mcap"))
+            .unwrap()
+            .len();
+        assert!(
+            here > 1000 && here.abs_diff(there) < here / 10,
+            "{name}: {here} {there}"
+        );
+    }
+    let bytes: u64 = walk_bytes(&dir.join("spread/races"));
+    println!("files sent per race: {} bytes on average", bytes / 12);
+    let report = std::fs::read_to_string(dir.join("spread/results.md")).unwrap();
+    assert!(report.contains("\"ran_on\""), "the report's provenance");
+    // The workers deleted their copies; a signal ends an idle worker.
+    for (k, w) in [(a, "wa"), (b, "wb")] {
+        let pid = hosts.children[k].id().to_string();
+        Command::new("kill").args(["-INT", &pid]).status().unwrap();
+        assert!(hosts.wait(k, Duration::from_secs(5)), "{w} did not end");
+        let left: Vec<_> = std::fs::read_dir(dir.join(w))
+            .map(|r| r.flatten().map(|e| e.path()).collect())
+            .unwrap_or_default();
+        assert!(left.is_empty(), "{w} kept {left:?}");
+        let out = read_json(&dir.join(format!("{w}.out")));
+        assert_eq!(
+            out["accepted"].as_u64(),
+            Some(count_on(&spread, w) as u64),
+            "{out}"
+        );
+    }
+}
+
+#[test]
+fn a_killed_worker_and_a_worker_cut_off_for_10_s_lose_their_races_to_the_other() {
+    let _serial = testkit::serial();
+    let Some(mut hosts) = Hosts::new("K").or_else(|| {
+        testkit::missing("`ip netns add` is not permitted here (needs root and CAP_SYS_ADMIN)")
+    }) else {
+        return;
+    };
+    let tmp = testkit::tmpdir("killed");
+    let dir = tmp.path();
+    let d = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let workers =
+        "[workers]\nlisten = [\"tcp/0.0.0.0:7448\"]\nmin = 2\nlocal_slots = 0\ngrace_s = 1.0\n";
+    for (name, field) in [("killed", 1), ("cut", 1)] {
+        std::fs::write(
+            dir.join(format!("{name}.toml")),
+            config(name, &["paddock_ring", "paddock_esses"], field, workers),
+        )
+        .unwrap();
+    }
+
+    // kill -9 of worker A while it runs a race.
+    let a = hosts.spawn(
+        0,
+        &worker_args("wa", "tcp/10.77.1.1:7448", &d("wa")),
+        &dir.join("wa.log"),
+    );
+    let b = hosts.spawn(
+        1,
+        &worker_args("wb", "tcp/10.77.2.1:7448", &d("wb")),
+        &dir.join("wb.log"),
+    );
+    let coord = hosts.spawn(
+        2,
+        &[
+            "tournament",
+            &d("killed.toml"),
+            "--out",
+            &d("killed"),
+            "--quiet",
+        ],
+        &dir.join("coord.log"),
+    );
+    assert!(
+        wait_for(
+            &dir.join("wa.err"),
+            "worker wa: race ",
+            Duration::from_secs(60)
+        ),
+        "wa never got a race: {}",
+        tail(&dir.join("coord.err"))
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let _ = hosts.children[a].kill();
+    let killed = Instant::now();
+    let wa_err = std::fs::read_to_string(dir.join("wa.err")).unwrap();
+    let lost = wa_err
+        .lines()
+        .filter_map(|l| l.strip_prefix("worker wa: race "))
+        .next_back()
+        .and_then(|l| l.split(' ').next())
+        .unwrap()
+        .to_string();
+    assert!(
+        wait_for(
+            &dir.join("wb.err"),
+            &format!("worker wb: race {lost} "),
+            Duration::from_secs(120)
+        ),
+        "{lost} did not go to wb: {}",
+        tail(&dir.join("coord.err"))
+    );
+    println!(
+        "from wa's death to {lost} restarting on wb: {:.2} s (grace 1 s)",
+        killed.elapsed().as_secs_f64()
+    );
+    assert!(
+        hosts.wait(coord, Duration::from_secs(600)),
+        "{}",
+        tail(&dir.join("coord.err"))
+    );
+    assert!(
+        hosts.children[coord].wait().unwrap().success(),
+        "{}",
+        tail(&dir.join("coord.err"))
+    );
+    let s = read_json(&dir.join("killed/results.json"));
+    let on = ran_on(&s);
+    assert_eq!(on.len(), 8, "{on:?}");
+    assert_eq!(on[&lost], "wb", "{on:?}");
+    assert_eq!(driving(&s).len(), 6 + 2 * 3);
+    assert!(
+        s["failed"].as_array().unwrap().is_empty(),
+        "{}",
+        s["failed"]
+    );
+    for r in s["rows"].as_array().unwrap() {
+        assert_eq!(r["finished"], true, "{r}");
+    }
+
+    // Worker B's link down for 10 s mid-race, then back: its race is
+    // reported once, by it or (re-run) by A, never both, never neither.
+    let pid = hosts.children[b].id().to_string();
+    Command::new("kill").args(["-INT", &pid]).status().unwrap();
+    assert!(hosts.wait(b, Duration::from_secs(10)));
+    let a = hosts.spawn(
+        0,
+        &worker_args("wa", "tcp/10.77.1.1:7448", &d("wa2")),
+        &dir.join("wa2.log"),
+    );
+    let b = hosts.spawn(
+        1,
+        &worker_args("wb", "tcp/10.77.2.1:7448", &d("wb2")),
+        &dir.join("wb2.log"),
+    );
+    let coord = hosts.spawn(
+        2,
+        &["tournament", &d("cut.toml"), "--out", &d("cut"), "--quiet"],
+        &dir.join("cut.log"),
+    );
+    assert!(
+        wait_for(
+            &dir.join("wb2.err"),
+            "worker wb: race ",
+            Duration::from_secs(60)
+        ),
+        "wb never got a race: {}",
+        tail(&dir.join("cut.err"))
+    );
+    let wb_race = std::fs::read_to_string(dir.join("wb2.err"))
+        .unwrap()
+        .lines()
+        .filter_map(|l| l.strip_prefix("worker wb: race "))
+        .next_back()
+        .and_then(|l| l.split(' ').next())
+        .unwrap()
+        .to_string();
+    hosts.link(1, false);
+    let cut = Instant::now();
+    if wait_for(
+        &dir.join("wa2.err"),
+        &format!("worker wa: race {wb_race} "),
+        Duration::from_secs(10),
+    ) {
+        println!(
+            "from wb's link going to {wb_race} restarting on wa: {:.2} s (lease 3 s, grace 1 s)",
+            cut.elapsed().as_secs_f64()
+        );
+    }
+    std::thread::sleep(Duration::from_secs(10).saturating_sub(cut.elapsed()));
+    hosts.link(1, true);
+    assert!(
+        hosts.wait(coord, Duration::from_secs(600)),
+        "{}",
+        tail(&dir.join("cut.err"))
+    );
+    assert!(
+        hosts.children[coord].wait().unwrap().success(),
+        "{}",
+        tail(&dir.join("cut.err"))
+    );
+    let s = read_json(&dir.join("cut/results.json"));
+    assert_eq!(ran_on(&s).len(), 8, "{}", s["provenance"]);
+    let rows = driving(&s);
+    assert_eq!(rows.len(), 6 + 2 * 3);
+    let mut names: Vec<String> = rows
+        .iter()
+        .map(|r| format!("{}/{}", r["race"], r["entrant"]))
+        .collect();
+    names.dedup();
+    assert_eq!(names.len(), rows.len(), "a race counted twice");
+    for r in s["rows"].as_array().unwrap() {
+        assert_eq!(r["finished"], true, "{r}\n{}", tail(&dir.join("cut.err")));
+    }
+    for k in [a, b] {
+        let pid = hosts.children[k].id().to_string();
+        Command::new("kill").args(["-INT", &pid]).status().unwrap();
+    }
+    let coord_log = std::fs::read_to_string(dir.join("cut.err")).unwrap();
+    println!("coordinator, the cut run:\n{coord_log}");
+}
+
+fn paddock() -> Command {
+    Command::new(testkit::paddock())
+}
+
+fn stops_within_a_second(what: &str, mut child: Child, sig: &str) {
+    std::thread::sleep(Duration::from_millis(1500));
+    assert!(child.try_wait().unwrap().is_none(), "{what}: ended unasked");
+    Command::new("kill")
+        .args([sig, &child.id().to_string()])
+        .status()
+        .unwrap();
+    let asked = Instant::now();
+    while child.try_wait().unwrap().is_none() {
+        if asked.elapsed() > Duration::from_secs(1) {
+            let _ = child.kill();
+            panic!("{what} still running 1 s after {sig}");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// An idle worker (its coordinator not there: its session still connecting)
+/// and a coordinator waiting for workers end within 1 s of SIGINT or
+/// SIGTERM.
+#[test]
+fn a_waiting_worker_and_coordinator_stop_within_a_second_of_sigint_or_sigterm() {
+    let tmp = testkit::tmpdir("wstop");
+    let nobody = format!("tcp/127.0.0.1:{}", testkit::free_port());
+    let cfg = tmp.path().join("t.toml");
+    let listen = format!("tcp/127.0.0.1:{}", testkit::free_port());
+    std::fs::write(
+        &cfg,
+        config(
+            "waits",
+            &["paddock_ring"],
+            1,
+            &format!("[workers]\nlisten = [{listen:?}]\nmin = 3\nlocal_slots = 0\n"),
+        ),
+    )
+    .unwrap();
+    // A worker's client config (client mode: its open gives up and is
+    // tried again every 2 s while no router answers).
+    let teams = tmp.path().join("teams");
+    let (ok, _, err) = testkit::run(&[
+        "teams",
+        "add",
+        "lab",
+        "--role",
+        "worker",
+        "--server",
+        &nobody,
+        "--dir",
+        teams.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    let creds = teams.join("lab.json5");
+    for sig in ["-INT", "-TERM"] {
+        let w = paddock()
+            .args(["worker", "--connect", &nobody, "--dir"])
+            .arg(tmp.path().join("w"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        stops_within_a_second("paddock worker", w, sig);
+        let w = paddock()
+            .args(["worker", "--credentials"])
+            .arg(&creds)
+            .arg("--dir")
+            .arg(tmp.path().join("w"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        stops_within_a_second("paddock worker --credentials", w, sig);
+        let c = paddock()
+            .arg("tournament")
+            .arg(&cfg)
+            .arg("--out")
+            .arg(tmp.path().join("out"))
+            .stdout(Stdio::null())
+            .stderr(Stdio::null())
+            .spawn()
+            .unwrap();
+        stops_within_a_second("paddock tournament --workers", c, sig);
+    }
+}
+
+/// One line naming what is wrong, exit code 2, nothing started.
+#[test]
+fn bad_worker_settings_are_refused_with_one_line_and_exit_code_2() {
+    let tmp = testkit::tmpdir("wbad");
+    let code = |args: &[&str]| {
+        let o = paddock().args(args).output().unwrap();
+        (
+            o.status.code(),
+            String::from_utf8_lossy(&o.stderr).to_string(),
+        )
+    };
+    for (table, field) in [
+        ("min = 65", "workers.min"),
+        ("min = -1", "workers.min"),
+        ("local_slots = 65", "workers.local_slots"),
+        ("grace_s = -1.0", "workers.grace_s"),
+        ("listen = [\"nowhere\"]", "workers.listen[0]"),
+    ] {
+        let cfg = tmp.path().join("bad.toml");
+        std::fs::write(
+            &cfg,
+            config(
+                "bad",
+                &["paddock_ring"],
+                1,
+                &format!("[workers]\n{table}\n"),
+            ),
+        )
+        .unwrap();
+        let (c, err) = code(&["tournament", cfg.to_str().unwrap()]);
+        assert_eq!(c, Some(2), "{table}: {err}");
+        assert!(
+            err.contains(field) && err.trim().lines().count() == 1,
+            "{table}: {err}"
+        );
+    }
+    let dir = tmp.path().join("w");
+    let d = dir.to_str().unwrap();
+    for (args, needle) in [
+        (vec!["worker", "--slots", "0", "--dir", d], "--slots"),
+        (vec!["worker", "--slots", "257", "--dir", d], "--slots"),
+        (vec!["worker", "--slots", "x", "--dir", d], "--slots"),
+        (vec!["worker", "--dir", "/proc/paddock-worker"], "--dir"),
+        (vec!["worker", "--name", "a/b", "--dir", d], "--name"),
+    ] {
+        let (c, err) = code(&args);
+        assert_eq!(c, Some(2), "{args:?}: {err}");
+        assert!(
+            err.contains(needle) && err.trim().lines().count() == 1,
+            "{args:?}: {err}"
+        );
+    }
+}
+
+/// A worker of another Paddock version is left out (the coordinator names
+/// both versions) and the tournament goes on with the others.
+#[test]
+fn a_worker_of_another_version_is_left_out_and_the_tournament_goes_on() {
+    let _serial = testkit::serial();
+    let tmp = testkit::tmpdir("wversion");
+    let dir = tmp.path();
+    let listen = format!("tcp/127.0.0.1:{}", testkit::free_port());
+    let cfg = dir.join("t.toml");
+    std::fs::write(
+        &cfg,
+        config(
+            "versions",
+            &["paddock_ring"],
+            1,
+            &format!("[workers]\nlisten = [{listen:?}]\nmin = 1\nlocal_slots = 0\n"),
+        ),
+    )
+    .unwrap();
+    let spawn = |name: &str, version: Option<&str>| {
+        let mut c = paddock();
+        c.args([
+            "worker",
+            "--name",
+            name,
+            "--slots",
+            "1",
+            "--connect",
+            &listen,
+            "--dir",
+        ])
+        .arg(dir.join(name))
+        .stdout(std::fs::File::create(dir.join(format!("{name}.out"))).unwrap())
+        .stderr(std::fs::File::create(dir.join(format!("{name}.err"))).unwrap());
+        if let Some(v) = version {
+            c.env("PADDOCK_WORKER_VERSION", v);
+        }
+        c.spawn().unwrap()
+    };
+    let mut old = spawn("old", Some("0.0.1"));
+    let mut good = spawn("good", None);
+    let o = paddock()
+        .arg("tournament")
+        .arg(&cfg)
+        .arg("--out")
+        .arg(dir.join("out"))
+        .arg("--quiet")
+        .output()
+        .unwrap();
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let version = env!("CARGO_PKG_VERSION");
+    assert!(
+        err.contains("worker old on")
+            && err.contains("runs paddock 0.0.1")
+            && err.contains(&format!("this coordinator {version}: left out")),
+        "{err}"
+    );
+    let s = read_json(&dir.join("out/results.json"));
+    assert_eq!(count_on(&s, "good"), 4, "{}", s["provenance"]);
+    for c in [&mut old, &mut good] {
+        Command::new("kill")
+            .args(["-INT", &c.id().to_string()])
+            .status()
+            .unwrap();
+        let _ = c.wait();
+    }
+    let old_err = std::fs::read_to_string(dir.join("old.err")).unwrap();
+    assert!(
+        old_err.contains(&format!(
+            "refused this worker: this worker runs paddock 0.0.1, the coordinator {version}"
+        )),
+        "{old_err}"
+    );
+}
+
+/// Over QUIC, with credentials and the generated access control: a worker
+/// with a wrong password, a worker claiming under another's name, a team
+/// without the worker role, and a client that is not the coordinator
+/// handing out races of its own: none of them gets or gives a race; the
+/// real worker runs every one.
+#[test]
+fn only_a_worker_with_its_credentials_gets_races_and_only_the_coordinator_gives_them() {
+    let _serial = testkit::serial();
+    let tmp = testkit::tmpdir("wsecure");
+    let dir = tmp.path();
+    let d = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    let sh = format!(
+        "set -e; cd {}; \
+         openssl req -x509 -newkey rsa:2048 -nodes -keyout ca.key -out ca.pem -days 2 -subj /CN=paddock-test-ca; \
+         openssl req -newkey rsa:2048 -nodes -keyout server.key -out server.csr -subj /CN=coordinator; \
+         printf 'subjectAltName=IP:127.0.0.1\\n' > san.ext; \
+         openssl x509 -req -in server.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out server.pem -days 2 -extfile san.ext",
+        dir.display()
+    );
+    if !Command::new("sh")
+        .args(["-c", &sh])
+        .output()
+        .is_ok_and(|o| o.status.success())
+    {
+        testkit::missing::<()>("openssl cannot make the test's certificates (apt install openssl)");
+        return;
+    }
+    let server = format!("quic/127.0.0.1:{}", testkit::free_port());
+    for (team, role) in [("wa", "worker"), ("wb", "worker"), ("rogue", "racer")] {
+        let (ok, _, err) = testkit::run(&[
+            "teams",
+            "add",
+            team,
+            "--role",
+            role,
+            "--server",
+            &server,
+            "--ca",
+            &d("ca.pem"),
+            "--dir",
+            &d("teams"),
+        ]);
+        assert!(ok, "{err}");
+    }
+    let mut wrong = read_json(&dir.join("teams/wa.json5"));
+    wrong["transport"]["auth"]["usrpwd"]["password"] = "0".repeat(32).into();
+    std::fs::write(dir.join("wrong.json5"), wrong.to_string()).unwrap();
+    let workers = format!(
+        "[workers]\nlisten = [{server:?}]\nteams = {:?}\ntls_cert = {:?}\ntls_key = {:?}\nmin = 1\nlocal_slots = 0\n",
+        d("teams"),
+        d("server.pem"),
+        d("server.key")
+    );
+    std::fs::write(
+        dir.join("secure.toml"),
+        config("secure", &["paddock_ring"], 1, &workers),
+    )
+    .unwrap();
+    std::fs::write(
+        dir.join("rogue.toml"),
+        config(
+            "rogue",
+            &["paddock_ring"],
+            1,
+            &format!("[workers]\nconnect = [{server:?}]\nmin = 1\nlocal_slots = 0\n"),
+        ),
+    )
+    .unwrap();
+    let spawn = |args: &[&str], log: &str| {
+        paddock()
+            .args(args)
+            .stdout(std::fs::File::create(dir.join(format!("{log}.out"))).unwrap())
+            .stderr(std::fs::File::create(dir.join(format!("{log}.err"))).unwrap())
+            .spawn()
+            .unwrap()
+    };
+    let coord = spawn(
+        &[
+            "tournament",
+            &d("secure.toml"),
+            "--out",
+            &d("out"),
+            "--quiet",
+        ],
+        "coord",
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    let mut others = [
+        spawn(
+            &[
+                "worker",
+                "--credentials",
+                &d("wrong.json5"),
+                "--dir",
+                &d("w-wrong"),
+            ],
+            "wrong",
+        ),
+        spawn(
+            &[
+                "worker",
+                "--credentials",
+                &d("teams/wb.json5"),
+                "--name",
+                "wa",
+                "--dir",
+                &d("w-imp"),
+            ],
+            "impostor",
+        ),
+        spawn(
+            &[
+                "worker",
+                "--credentials",
+                &d("teams/rogue.json5"),
+                "--dir",
+                &d("w-rogue"),
+            ],
+            "rogue",
+        ),
+        spawn(
+            &[
+                "--zenoh-config",
+                &d("teams/rogue.json5"),
+                "tournament",
+                &d("rogue.toml"),
+                "--out",
+                &d("rogue-out"),
+                "--quiet",
+            ],
+            "rogue-coord",
+        ),
+        spawn(
+            &[
+                "--zenoh-config",
+                &d("teams/wb.json5"),
+                "tournament",
+                &d("rogue.toml"),
+                "--out",
+                &d("rogue-out2"),
+                "--quiet",
+            ],
+            "worker-coord",
+        ),
+    ];
+    // Nobody may start the tournament but wa, which is not there yet.
+    std::thread::sleep(Duration::from_secs(4));
+    let coord_err = std::fs::read_to_string(dir.join("coord.err")).unwrap_or_default();
+    assert!(!coord_err.contains("joined"), "{coord_err}");
+    let mut wa = spawn(
+        &[
+            "worker",
+            "--credentials",
+            &d("teams/wa.json5"),
+            "--dir",
+            &d("w-wa"),
+        ],
+        "wa",
+    );
+    let o = testkit::wait(coord, Duration::from_secs(300));
+    let coord_err = std::fs::read_to_string(dir.join("coord.err")).unwrap_or_default();
+    assert!(o.status.success(), "{coord_err}");
+    let s = read_json(&dir.join("out/results.json"));
+    assert_eq!(count_on(&s, "wa"), 4, "{}\n{coord_err}", s["provenance"]);
+    for c in others.iter_mut().chain([&mut wa]) {
+        Command::new("kill")
+            .args(["-INT", &c.id().to_string()])
+            .status()
+            .unwrap();
+        let _ = c.wait();
+    }
+    for who in ["wrong", "impostor", "rogue"] {
+        let err = std::fs::read_to_string(dir.join(format!("{who}.err"))).unwrap_or_default();
+        assert!(!err.contains(": race "), "{who} got a race: {err}");
+    }
+    // The wrong password never got a session (it kept trying).
+    let wrong = std::fs::read_to_string(dir.join("wrong.err")).unwrap_or_default();
+    assert!(
+        wrong.contains("no session yet") && !wrong.contains("slots on"),
+        "{wrong}"
+    );
+    // wa never saw the other tournaments: every race it ran is the real one's.
+    let wa_err = std::fs::read_to_string(dir.join("wa.err")).unwrap();
+    let runs: Vec<&str> = wa_err.lines().filter(|l| l.contains(": race ")).collect();
+    assert_eq!(runs.len(), 4, "{wa_err}");
+    assert!(runs.iter().all(|l| l.contains(" of secure-")), "{wa_err}");
+    for who in ["rogue-coord", "worker-coord"] {
+        let err = std::fs::read_to_string(dir.join(format!("{who}.err"))).unwrap_or_default();
+        assert!(!err.contains("joined"), "{who} met a worker: {err}");
+    }
+}
