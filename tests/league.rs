@@ -20,23 +20,6 @@ fn tail(p: &Path) -> String {
     s.lines().rev().take(12).collect::<Vec<_>>().join("\n")
 }
 
-/// A CA and a server certificate for the hub's two addresses (and
-/// loopback, where a host reaches it through a delaying proxy).
-fn certificates(dir: &Path) -> bool {
-    let sh = format!(
-        "set -e; cd {d}; \
-         openssl req -x509 -newkey rsa:2048 -nodes -keyout ca.key -out ca.pem -days 2 -subj /CN=paddock-test-ca; \
-         openssl req -newkey rsa:2048 -nodes -keyout server.key -out server.csr -subj /CN=league; \
-         printf 'subjectAltName=IP:10.77.1.1,IP:10.77.2.1,IP:127.0.0.1\\n' > san.ext; \
-         openssl x509 -req -in server.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out server.pem -days 2 -extfile san.ext",
-        d = dir.display()
-    );
-    Command::new("sh")
-        .args(["-c", &sh])
-        .output()
-        .is_ok_and(|o| o.status.success())
-}
-
 fn paddock_ok(args: &[&str]) {
     let (ok, _, err) = testkit::run(args);
     assert!(ok, "paddock {args:?}: {err}");
@@ -55,7 +38,7 @@ fn a_league_of_two_remote_teams_runs_over_quic_and_every_attack_fails() {
     };
     let tmp = testkit::tmpdir("league");
     let dir = tmp.path().to_path_buf();
-    if !certificates(&dir) {
+    if !testkit::certificates(&dir) {
         testkit::missing::<()>("openssl cannot make the test's certificates (apt install openssl)");
         return;
     }
@@ -550,7 +533,7 @@ fn latency_setup(tag: &str) -> Option<(Hosts, testkit::TempDir)> {
         testkit::missing("`ip netns add` is not permitted here (needs root and CAP_SYS_ADMIN)")
     })?;
     let tmp = testkit::tmpdir("latency");
-    if !certificates(tmp.path()) {
+    if !testkit::certificates(tmp.path()) {
         return testkit::missing(
             "openssl cannot make the test's certificates (apt install openssl)",
         );

@@ -92,18 +92,64 @@ fn count_on(summary: &Value, worker: &str) -> usize {
     ran_on(summary).values().filter(|w| *w == worker).count()
 }
 
-fn worker_args<'a>(name: &'a str, hub: &'a str, dir: &'a str) -> Vec<&'a str> {
-    vec![
+/// A worker on a host of [`Hosts`]: `paddock worker` with its team file
+/// (its name is the file's user), one slot.
+fn worker_args(dir: &Path, name: &str, folder: &str) -> Vec<String> {
+    let creds = dir.join(format!("teams/{name}.json5"));
+    let folder = dir.join(folder);
+    [
         "worker",
-        "--name",
-        name,
+        "--credentials",
+        creds.to_str().unwrap(),
         "--slots",
         "1",
-        "--connect",
-        hub,
         "--dir",
-        dir,
+        folder.to_str().unwrap(),
     ]
+    .map(String::from)
+    .to_vec()
+}
+
+fn spawn_worker(hosts: &mut Hosts, host: usize, dir: &Path, name: &str, folder: &str) -> usize {
+    let args = worker_args(dir, name, folder);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    hosts.spawn(host, &args, &dir.join(format!("{folder}.log")))
+}
+
+/// The hub's certificates and the workers wa (host A) and wb (host B) as
+/// teams with the worker role, reaching the coordinator over QUIC; the
+/// `[workers]` table's first lines (the coordinator listens beyond
+/// loopback, so with credentials and access control). None where openssl
+/// cannot make certificates.
+fn secure_workers(dir: &Path) -> Option<String> {
+    if !testkit::certificates(dir) {
+        return testkit::missing(
+            "openssl cannot make the test's certificates (apt install openssl)",
+        );
+    }
+    let d = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    for (name, hub) in [("wa", "10.77.1.1"), ("wb", "10.77.2.1")] {
+        let (ok, _, err) = testkit::run(&[
+            "teams",
+            "add",
+            name,
+            "--role",
+            "worker",
+            "--server",
+            &format!("quic/{hub}:7448"),
+            "--ca",
+            &d("ca.pem"),
+            "--dir",
+            &d("teams"),
+        ]);
+        assert!(ok, "{err}");
+    }
+    Some(format!(
+        "[workers]\nlisten = [\"quic/0.0.0.0:7448\"]\nteams = {:?}\ntls_cert = {:?}\ntls_key = {:?}\n",
+        d("teams"),
+        d("server.pem"),
+        d("server.key")
+    ))
 }
 
 /// The bytes of every file under `dir`.
@@ -148,6 +194,9 @@ fn twelve_races_over_two_worker_hosts_give_the_rows_of_a_local_run() {
     let dir = tmp.path();
     let d = |f: &str| dir.join(f).to_str().unwrap().to_string();
     let tracks = ["paddock_ring", "paddock_esses"];
+    let Some(workers) = secure_workers(dir) else {
+        return;
+    };
     // 2 tracks x (3 time trials + 3 field races) = 12 races.
     std::fs::write(
         dir.join("spread.toml"),
@@ -155,21 +204,13 @@ fn twelve_races_over_two_worker_hosts_give_the_rows_of_a_local_run() {
             "spread",
             &tracks,
             3,
-            "[workers]\nlisten = [\"tcp/0.0.0.0:7448\"]\nmin = 2\nlocal_slots = 0\n",
+            &format!("{workers}min = 2\nlocal_slots = 0\n"),
         ),
     )
     .unwrap();
     std::fs::write(dir.join("local.toml"), config("spread", &tracks, 3, "")).unwrap();
-    let a = hosts.spawn(
-        0,
-        &worker_args("wa", "tcp/10.77.1.1:7448", &d("wa")),
-        &dir.join("wa.log"),
-    );
-    let b = hosts.spawn(
-        1,
-        &worker_args("wb", "tcp/10.77.2.1:7448", &d("wb")),
-        &dir.join("wb.log"),
-    );
+    let a = spawn_worker(&mut hosts, 0, dir, "wa", "wa");
+    let b = spawn_worker(&mut hosts, 1, dir, "wb", "wb");
     let started = Instant::now();
     let coord = hosts.spawn(
         2,
@@ -243,7 +284,7 @@ fn twelve_races_over_two_worker_hosts_give_the_rows_of_a_local_run() {
     for (k, w) in [(a, "wa"), (b, "wb")] {
         let pid = hosts.children[k].id().to_string();
         Command::new("kill").args(["-INT", &pid]).status().unwrap();
-        assert!(hosts.wait(k, Duration::from_secs(5)), "{w} did not end");
+        assert!(hosts.wait(k, Duration::from_secs(2)), "{w} did not end");
         let left: Vec<_> = std::fs::read_dir(dir.join(w))
             .map(|r| r.flatten().map(|e| e.path()).collect())
             .unwrap_or_default();
@@ -268,27 +309,21 @@ fn a_killed_worker_and_a_worker_cut_off_for_10_s_lose_their_races_to_the_other()
     let tmp = testkit::tmpdir("killed");
     let dir = tmp.path();
     let d = |f: &str| dir.join(f).to_str().unwrap().to_string();
-    let workers =
-        "[workers]\nlisten = [\"tcp/0.0.0.0:7448\"]\nmin = 2\nlocal_slots = 0\ngrace_s = 1.0\n";
+    let Some(workers) = secure_workers(dir) else {
+        return;
+    };
+    let workers = format!("{workers}min = 2\nlocal_slots = 0\ngrace_s = 1.0\n");
     for (name, field) in [("killed", 1), ("cut", 1)] {
         std::fs::write(
             dir.join(format!("{name}.toml")),
-            config(name, &["paddock_ring", "paddock_esses"], field, workers),
+            config(name, &["paddock_ring", "paddock_esses"], field, &workers),
         )
         .unwrap();
     }
 
     // kill -9 of worker A while it runs a race.
-    let a = hosts.spawn(
-        0,
-        &worker_args("wa", "tcp/10.77.1.1:7448", &d("wa")),
-        &dir.join("wa.log"),
-    );
-    let b = hosts.spawn(
-        1,
-        &worker_args("wb", "tcp/10.77.2.1:7448", &d("wb")),
-        &dir.join("wb.log"),
-    );
+    let a = spawn_worker(&mut hosts, 0, dir, "wa", "wa");
+    let b = spawn_worker(&mut hosts, 1, dir, "wb", "wb");
     let coord = hosts.spawn(
         2,
         &[
@@ -361,17 +396,9 @@ fn a_killed_worker_and_a_worker_cut_off_for_10_s_lose_their_races_to_the_other()
     // reported once, by it or (re-run) by A, never both, never neither.
     let pid = hosts.children[b].id().to_string();
     Command::new("kill").args(["-INT", &pid]).status().unwrap();
-    assert!(hosts.wait(b, Duration::from_secs(10)));
-    let a = hosts.spawn(
-        0,
-        &worker_args("wa", "tcp/10.77.1.1:7448", &d("wa2")),
-        &dir.join("wa2.log"),
-    );
-    let b = hosts.spawn(
-        1,
-        &worker_args("wb", "tcp/10.77.2.1:7448", &d("wb2")),
-        &dir.join("wb2.log"),
-    );
+    assert!(hosts.wait(b, Duration::from_secs(2)), "wb did not end");
+    let a = spawn_worker(&mut hosts, 0, dir, "wa", "wa2");
+    let b = spawn_worker(&mut hosts, 1, dir, "wb", "wb2");
     let coord = hosts.spawn(
         2,
         &["tournament", &d("cut.toml"), "--out", &d("cut"), "--quiet"],
@@ -402,7 +429,7 @@ fn a_killed_worker_and_a_worker_cut_off_for_10_s_lose_their_races_to_the_other()
         Duration::from_secs(10),
     ) {
         println!(
-            "from wb's link going to {wb_race} restarting on wa: {:.2} s (lease 3 s, grace 1 s)",
+            "from wb's link going to {wb_race} restarting on wa: {:.2} s (lease 2 s, grace 1 s)",
             cut.elapsed().as_secs_f64()
         );
     }
@@ -480,7 +507,7 @@ fn a_waiting_worker_and_coordinator_stop_within_a_second_of_sigint_or_sigterm() 
     )
     .unwrap();
     // A worker's client config (client mode: its open gives up and is
-    // tried again every 2 s while no router answers).
+    // tried again every 0.5 s while no router answers).
     let teams = tmp.path().join("teams");
     let (ok, _, err) = testkit::run(&[
         "teams",
@@ -544,6 +571,9 @@ fn bad_worker_settings_are_refused_with_one_line_and_exit_code_2() {
         ("local_slots = 65", "workers.local_slots"),
         ("grace_s = -1.0", "workers.grace_s"),
         ("listen = [\"nowhere\"]", "workers.listen[0]"),
+        // Beyond loopback without credentials: anyone could claim races.
+        ("listen = [\"tcp/0.0.0.0:7448\"]", "workers.listen[0]"),
+        ("teams = \"t\"", "workers.listen"),
     ] {
         let cfg = tmp.path().join("bad.toml");
         std::fs::write(
@@ -847,4 +877,128 @@ fn only_a_worker_with_its_credentials_gets_races_and_only_the_coordinator_gives_
         let err = std::fs::read_to_string(dir.join(format!("{who}.err"))).unwrap_or_default();
         assert!(!err.contains("joined"), "{who} met a worker: {err}");
     }
+}
+
+/// The first SIGINT lets a worker finish and report the race it holds,
+/// then it ends; a second gives the race back at once, and another worker
+/// runs it. Every race is reported once.
+#[test]
+fn one_signal_finishes_the_race_held_and_a_second_gives_it_back() {
+    let _serial = testkit::serial();
+    let tmp = testkit::tmpdir("wsignals");
+    let dir = tmp.path();
+    let listen = format!("tcp/127.0.0.1:{}", testkit::free_port());
+    let cfg = dir.join("t.toml");
+    std::fs::write(
+        &cfg,
+        config(
+            "signals",
+            &["paddock_ring"],
+            1,
+            &format!("[workers]\nlisten = [{listen:?}]\nmin = 1\nlocal_slots = 0\n"),
+        ),
+    )
+    .unwrap();
+    let spawn = |name: &str| {
+        paddock()
+            .args([
+                "worker",
+                "--name",
+                name,
+                "--slots",
+                "1",
+                "--connect",
+                &listen,
+                "--dir",
+            ])
+            .arg(dir.join(name))
+            .stdout(std::fs::File::create(dir.join(format!("{name}.out"))).unwrap())
+            .stderr(std::fs::File::create(dir.join(format!("{name}.err"))).unwrap())
+            .spawn()
+            .unwrap()
+    };
+    let held = |name: &str| {
+        let log = dir.join(format!("{name}.err"));
+        assert!(
+            wait_for(
+                &log,
+                &format!("worker {name}: race "),
+                Duration::from_secs(60)
+            ),
+            "{name} got no race"
+        );
+        std::fs::read_to_string(&log)
+            .unwrap()
+            .lines()
+            .find_map(|l| {
+                l.strip_prefix(&format!("worker {name}: race "))
+                    .map(String::from)
+            })
+            .and_then(|l| l.split(' ').next().map(String::from))
+            .unwrap()
+    };
+    let kill = |c: &Child, sig: &str| {
+        Command::new("kill")
+            .args([sig, &c.id().to_string()])
+            .status()
+            .unwrap();
+    };
+    let coord = paddock()
+        .arg("tournament")
+        .arg(&cfg)
+        .arg("--out")
+        .arg(dir.join("out"))
+        .arg("--quiet")
+        .stdout(Stdio::null())
+        .stderr(std::fs::File::create(dir.join("coord.err")).unwrap())
+        .spawn()
+        .unwrap();
+    // One signal: the race goes on to its end and is reported.
+    let a = spawn("a");
+    let on_a = held("a");
+    kill(&a, "-INT");
+    let out = testkit::wait(a, Duration::from_secs(120));
+    assert!(out.status.success());
+    let sa = read_json(&dir.join("a.out"));
+    assert_eq!(
+        (sa["accepted"].as_u64(), sa["released"].as_u64()),
+        (Some(1), Some(0)),
+        "{sa}"
+    );
+    // Two: the race is given back at once.
+    let b = spawn("b");
+    let on_b = held("b");
+    kill(&b, "-INT");
+    std::thread::sleep(Duration::from_millis(300));
+    kill(&b, "-INT");
+    let asked = Instant::now();
+    let out = testkit::wait(b, Duration::from_secs(30));
+    let took = asked.elapsed();
+    assert!(out.status.success());
+    assert!(
+        took < Duration::from_secs(3),
+        "b took {took:?} to give its race back"
+    );
+    let sb = read_json(&dir.join("b.out"));
+    assert_eq!(
+        (sb["accepted"].as_u64(), sb["released"].as_u64()),
+        (Some(0), Some(1)),
+        "{sb}"
+    );
+    let mut c = spawn("c");
+    let o = testkit::wait(coord, Duration::from_secs(300));
+    let coord_err = std::fs::read_to_string(dir.join("coord.err")).unwrap_or_default();
+    assert!(o.status.success(), "{coord_err}");
+    assert!(
+        coord_err.contains(&format!("b gave {on_b} back")),
+        "{coord_err}"
+    );
+    let s = read_json(&dir.join("out/results.json"));
+    let on = ran_on(&s);
+    assert_eq!(on.len(), 4, "{on:?}");
+    assert_eq!(on[&on_a], "a");
+    assert_eq!(on[&on_b], "c", "{on:?}");
+    assert_eq!(count_on(&s, "c"), 3, "{on:?}");
+    kill(&c, "-INT");
+    let _ = c.wait();
 }

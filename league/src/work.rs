@@ -28,9 +28,9 @@ use tournament::TournamentConfig;
 pub const VERSION: &str = env!("CARGO_PKG_VERSION");
 
 /// The link lease of the coordinator's and the workers' sessions: a worker
-/// unplugged is seen gone within 3 s (Zenoh's default, 10 s), its races
+/// unplugged (or killed, over QUIC) is seen gone within 2 s (Zenoh's default, 10 s), its races
 /// handed out again `grace_s` later.
-pub const LINK_LEASE_MS: u64 = 3000;
+pub const LINK_LEASE_MS: u64 = 2000;
 
 /// Every worker's token.
 pub const WORKER_TOKENS: &str = "paddock/workers/*/*/*/*";

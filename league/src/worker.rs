@@ -97,13 +97,15 @@ struct Shared<'a> {
     session: zenoh::Session,
     tournaments: Mutex<BTreeMap<String, Seen>>,
     summary: Mutex<WorkerSummary>,
+    /// Reports still being sent (their races are done; the slots are free).
+    reporting: std::sync::atomic::AtomicUsize,
 }
 
 fn log(o: &WorkerOptions, msg: impl std::fmt::Display) {
     eprintln!("worker {}: {msg}", o.name);
 }
 
-/// Opens the session, again every 2 s while it cannot: a client (a
+/// Opens the session, again every 0.5 s while it cannot: a client (a
 /// worker's credentials) gives up opening when no router answers, and a
 /// worker may start before its coordinator. A wrong password looks the
 /// same from here: such a worker never gets a session.
@@ -115,11 +117,11 @@ fn open(o: &WorkerOptions) -> Result<zenoh::Session> {
             Err(e) if e.is::<wire::session::Stopped>() => return Err(e),
             Err(e) => {
                 if !said {
-                    log(o, format_args!("no session yet, trying every 2 s: {e:#}"));
+                    log(o, format_args!("no session yet, trying every 0.5 s: {e:#}"));
                     said = true;
                 }
                 let t = Instant::now();
-                while t.elapsed() < Duration::from_secs(2) {
+                while t.elapsed() < Duration::from_millis(500) {
                     if o.stop.load(Ordering::Relaxed) {
                         return Err(wire::session::Stopped.into());
                     }
@@ -166,10 +168,14 @@ pub fn run(o: &WorkerOptions) -> Result<WorkerSummary> {
             worker: o.name.clone(),
             ..Default::default()
         }),
+        reporting: Default::default(),
     };
     std::thread::scope(|sc| {
-        let slots: Vec<_> = (0..o.slots).map(|_| sc.spawn(|| slot(&sh))).collect();
-        while !slots.iter().all(|h| h.is_finished()) {
+        let sh = &sh;
+        let slots: Vec<_> = (0..o.slots)
+            .map(|_| sc.spawn(move || slot(sh, sc)))
+            .collect();
+        while !slots.iter().all(|h| h.is_finished()) || sh.reporting.load(Ordering::SeqCst) > 0 {
             while let Ok(Some(s)) = tokens.recv_timeout(Duration::from_millis(100)) {
                 let Some(t) = work::parse_tournament_token(s.key_expr().as_str()) else {
                     continue;
@@ -183,11 +189,23 @@ pub fn run(o: &WorkerOptions) -> Result<WorkerSummary> {
             }
         }
     });
-    Ok(sh.summary.into_inner().unwrap_or_else(|e| e.into_inner()))
+    let summary = sh.summary.into_inner().unwrap_or_else(|e| e.into_inner());
+    // A client session whose router is gone took 8 s to close (its token
+    // undeclared into a dead link, its connector retrying): it winds down
+    // in the background; a worker ending now waits 0.5 s for it at most.
+    let (done, wait) = std::sync::mpsc::channel();
+    std::thread::spawn(move || {
+        drop((tokens, _token, sh.session));
+        let _ = session.close().wait();
+        let _ = done.send(());
+    });
+    let _ = wait.recv_timeout(Duration::from_millis(500));
+    Ok(summary)
 }
 
-/// One slot's loop: claim, run, report, until stopped.
-fn slot(sh: &Shared) {
+/// One slot's loop: claim, run, until stopped; each race's report is sent
+/// beside the next race (the coordinator fetches the files meanwhile).
+fn slot<'s, 'e>(sh: &'s Shared<'e>, sc: &'s std::thread::Scope<'s, 'e>) {
     let o = sh.o;
     let mut turn = 0usize;
     while !o.stop.load(Ordering::Relaxed) {
@@ -205,7 +223,14 @@ fn slot(sh: &Shared) {
         turn += 1;
         let t = &open[turn % open.len()];
         match claim(sh, t) {
-            Some(ClaimReply::Race(job)) => run_job(sh, &job),
+            Some(ClaimReply::Race(job)) => {
+                let ran = run_job(sh, &job);
+                sh.reporting.fetch_add(1, Ordering::SeqCst);
+                sc.spawn(move || {
+                    report(sh, &job, ran);
+                    sh.reporting.fetch_sub(1, Ordering::SeqCst);
+                });
+            }
             Some(ClaimReply::Done) => mark(sh, t, Seen::Done),
             Some(ClaimReply::Refused { reason }) => {
                 log(
@@ -239,7 +264,7 @@ fn claim(sh: &Shared, t: &str) -> Option<ClaimReply> {
         .timeout(CLAIM_TIMEOUT)
         .wait()
         .ok()?;
-    while let Ok(r) = replies.recv() {
+    while let Some(r) = next_reply(&replies, &sh.o.stop) {
         if let Ok(s) = r.result() {
             if let Ok(c) = serde_json::from_slice(&s.payload().to_bytes()) {
                 return Some(c);
@@ -249,8 +274,31 @@ fn claim(sh: &Shared, t: &str) -> Option<ClaimReply> {
     None
 }
 
-/// Runs a race it was given, reports it, and cleans up.
-fn run_job(sh: &Shared, job: &Job) {
+/// The next reply, None when there are no more or `stop` is set (checked
+/// every 50 ms: a claim must not hold a stopping worker for its timeout).
+fn next_reply(
+    replies: &zenoh::handlers::FifoChannelHandler<zenoh::query::Reply>,
+    stop: &AtomicBool,
+) -> Option<zenoh::query::Reply> {
+    loop {
+        match replies.recv_timeout(Duration::from_millis(50)) {
+            Ok(Some(r)) => return Some(r),
+            Ok(None) if !stop.load(Ordering::Relaxed) => continue,
+            _ => return None,
+        }
+    }
+}
+
+/// A race run here: its folders, how it went, its files.
+struct Ran {
+    out: PathBuf,
+    race_dir: PathBuf,
+    outcome: Outcome,
+    files: Vec<crate::work::FileMeta>,
+}
+
+/// Runs a race it was given.
+fn run_job(sh: &Shared, job: &Job) -> Ran {
     let o = sh.o;
     let out = o.dir.join(&job.tournament).join(job.lease.to_string());
     log(
@@ -282,6 +330,23 @@ fn run_job(sh: &Shared, job: &Job) {
         };
         (outcome, transfer::offer(&race_dir).unwrap_or_default())
     };
+    Ran {
+        out,
+        race_dir,
+        outcome,
+        files,
+    }
+}
+
+/// Serves a race's files, reports it, and cleans up once answered.
+fn report(sh: &Shared, job: &Job, ran: Ran) {
+    let o = sh.o;
+    let Ran {
+        out,
+        race_dir,
+        outcome,
+        files,
+    } = ran;
     let server = match FileServer::start(
         &sh.session,
         &work::files_key(&o.name, &job.tournament, job.lease),
@@ -343,15 +408,24 @@ fn run_job(sh: &Shared, job: &Job) {
 fn send_report(sh: &Shared, t: &str, report: &Report) -> Option<ReportReply> {
     let body = serde_json::to_vec(report).ok()?;
     let start = Instant::now();
+    // Giving a race back is one ask, quick, and not cut short by the
+    // second signal that asked for it.
+    let released = report.outcome == Outcome::Released;
+    let never = AtomicBool::new(false);
+    let (timeout, interrupt) = if released {
+        (Duration::from_secs(1), &never)
+    } else {
+        (REPORT_TIMEOUT, &*sh.o.abort)
+    };
     loop {
         if let Ok(replies) = sh
             .session
             .get(work::report_key(t, &sh.o.name))
             .payload(body.clone())
-            .timeout(REPORT_TIMEOUT)
+            .timeout(timeout)
             .wait()
         {
-            while let Ok(r) = replies.recv() {
+            while let Some(r) = next_reply(&replies, interrupt) {
                 if let Ok(s) = r.result() {
                     if let Ok(rep) = serde_json::from_slice(&s.payload().to_bytes()) {
                         return Some(rep);

@@ -244,6 +244,16 @@ impl WorkersConfig {
                 "tls_cert and tls_key together",
             ));
         }
+        // Beyond loopback, only workers with credentials get in.
+        if self.teams.is_none() {
+            if let Some((i, e)) = self.listen.iter().enumerate().find(|(_, e)| !loopback(e)) {
+                return Err(f.invalid(
+                    &format!("listen[{i}]"),
+                    e,
+                    "a loopback endpoint, or `teams` (workers with credentials and access control: docs/workers.md)",
+                ));
+            }
+        }
         let secure = |e: &String| e.starts_with("quic/") || e.starts_with("tls/");
         if self.teams.is_some() && self.tls_cert.is_none() && self.listen.iter().any(secure) {
             return Err(f.invalid(
@@ -265,6 +275,13 @@ impl WorkersConfig {
         }
         Ok(())
     }
+}
+
+/// Whether endpoint `proto/host:port` listens on loopback only.
+fn loopback(endpoint: &str) -> bool {
+    let addr = endpoint.split_once('/').map_or(endpoint, |(_, a)| a);
+    let host = addr.rsplit_once(':').map_or(addr, |(h, _)| h);
+    host.starts_with("127.") || matches!(host, "localhost" | "[::1]" | "::1")
 }
 
 fn default_name() -> String {

@@ -22,6 +22,24 @@ use std::time::{Duration, Instant};
 /// arena/tests/f1tenth_gym_parity.rs).
 pub const ROLLOUT_TOLERANCE: f64 = 1e-12;
 
+/// Writes `ca.pem`, `server.pem` and `server.key` into `dir`: a CA and a
+/// server certificate it signed for the hub's two addresses of
+/// [`netns::Hosts`] and loopback. False where openssl cannot.
+pub fn certificates(dir: &Path) -> bool {
+    let sh = format!(
+        "set -e; cd {d}; \
+         openssl req -x509 -newkey rsa:2048 -nodes -keyout ca.key -out ca.pem -days 2 -subj /CN=paddock-test-ca; \
+         openssl req -newkey rsa:2048 -nodes -keyout server.key -out server.csr -subj /CN=league; \
+         printf 'subjectAltName=IP:10.77.1.1,IP:10.77.2.1,IP:127.0.0.1\\n' > san.ext; \
+         openssl x509 -req -in server.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out server.pem -days 2 -extfile san.ext",
+        d = dir.display()
+    );
+    Command::new("sh")
+        .args(["-c", &sh])
+        .output()
+        .is_ok_and(|o| o.status.success())
+}
+
 /// The workspace root.
 pub fn root() -> PathBuf {
     Path::new(env!("CARGO_MANIFEST_DIR")).join("../..")
