@@ -390,6 +390,11 @@ fn report(sh: &Shared, job: &Job, ran: Ran) {
             let _ = std::fs::remove_dir(o.dir.join(&job.tournament));
             log(o, format_args!("{} reported: {r:?}", job.race.name));
         }
+        // Given back unrun: nothing to keep (the coordinator takes the race
+        // back when this worker's token goes, if it did not hear).
+        None if outcome == Outcome::Released => {
+            let _ = std::fs::remove_dir_all(&out);
+        }
         None => {
             log(
                 o,
