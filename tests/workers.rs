@@ -832,6 +832,26 @@ fn only_a_worker_with_its_credentials_gets_races_and_only_the_coordinator_gives_
             "worker-coord",
         ),
     ];
+    // A worker with valid credentials turned hostile (Python, as any Zenoh
+    // client could): reports races it does not hold, claims and asks files
+    // under wa's name, announces a tournament of its own.
+    let attack = testkit::python(&["zenoh"]).map(|py| {
+        let script = testkit::root().join("tests/python/worker_peer.py");
+        Command::new(py)
+            .arg(script)
+            .args([
+                "--credentials",
+                &d("teams/wb.json5"),
+                "--me",
+                "wb",
+                "--victim",
+                "wa",
+            ])
+            .args(["--seconds", "12", "--out", &d("attack.json")])
+            .stderr(std::fs::File::create(dir.join("attack.err")).unwrap())
+            .spawn()
+            .unwrap()
+    });
     // Nobody may start the tournament but wa, which is not there yet.
     std::thread::sleep(Duration::from_secs(4));
     let coord_err = std::fs::read_to_string(dir.join("coord.err")).unwrap_or_default();
@@ -873,6 +893,20 @@ fn only_a_worker_with_its_credentials_gets_races_and_only_the_coordinator_gives_
     let runs: Vec<&str> = wa_err.lines().filter(|l| l.contains(": race ")).collect();
     assert_eq!(runs.len(), 4, "{wa_err}");
     assert!(runs.iter().all(|l| l.contains(" of secure-")), "{wa_err}");
+    if let Some(child) = attack {
+        testkit::wait(child, Duration::from_secs(60));
+        let a = read_json(&dir.join("attack.json"));
+        let n = |k: &str| a[k].as_u64().unwrap_or_else(|| panic!("{k}: {a}"));
+        assert!(n("report_ignored") > 0 && n("report_accepted") == 0, "{a}");
+        assert_eq!(n("report_other"), 0, "{a}");
+        for k in [
+            "victim_claim_replies",
+            "victim_file_replies",
+            "fake_claims_received",
+        ] {
+            assert_eq!(n(k), 0, "{k}: {a}");
+        }
+    }
     for who in ["rogue-coord", "worker-coord"] {
         let err = std::fs::read_to_string(dir.join(format!("{who}.err"))).unwrap_or_default();
         assert!(!err.contains("joined"), "{who} met a worker: {err}");
