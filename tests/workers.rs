@@ -574,6 +574,7 @@ fn bad_worker_settings_are_refused_with_one_line_and_exit_code_2() {
         // Beyond loopback without credentials: anyone could claim races.
         ("listen = [\"tcp/0.0.0.0:7448\"]", "workers.listen[0]"),
         ("teams = \"t\"", "workers.listen"),
+        ("tls_cert = \"c.pem\"", "workers.tls_cert"),
     ] {
         let cfg = tmp.path().join("bad.toml");
         std::fs::write(
@@ -698,19 +699,7 @@ fn only_a_worker_with_its_credentials_gets_races_and_only_the_coordinator_gives_
     let tmp = testkit::tmpdir("wsecure");
     let dir = tmp.path();
     let d = |f: &str| dir.join(f).to_str().unwrap().to_string();
-    let sh = format!(
-        "set -e; cd {}; \
-         openssl req -x509 -newkey rsa:2048 -nodes -keyout ca.key -out ca.pem -days 2 -subj /CN=paddock-test-ca; \
-         openssl req -newkey rsa:2048 -nodes -keyout server.key -out server.csr -subj /CN=coordinator; \
-         printf 'subjectAltName=IP:127.0.0.1\\n' > san.ext; \
-         openssl x509 -req -in server.csr -CA ca.pem -CAkey ca.key -CAcreateserial -out server.pem -days 2 -extfile san.ext",
-        dir.display()
-    );
-    if !Command::new("sh")
-        .args(["-c", &sh])
-        .output()
-        .is_ok_and(|o| o.status.success())
-    {
+    if !testkit::certificates(dir) {
         testkit::missing::<()>("openssl cannot make the test's certificates (apt install openssl)");
         return;
     }
