@@ -51,7 +51,7 @@ pub fn tournament(a: TournamentArgs) -> Result<()> {
 
 /// The tournament spread over workers (`league::coordinator`).
 fn on_workers(c: &TournamentConfig, text: &str, run: RunOptions) -> Result<tournament::Summary> {
-    league::coordinator::check(c)?;
+    // (league::coordinator::run checks the config first.)
     // The coordinator's session only: its local races meet on loopback.
     let config_file = wire::session::config_file();
     std::env::remove_var(wire::session::CONFIG_ENV);

@@ -236,32 +236,33 @@ pub fn run_race(
     let externals = start_commands(c, s, &rc, &endpoint, &dir)?;
     let limit = Duration::from_secs_f64(c.time_limit * 4.0 + c.start_timeout_s + 120.0);
     let start = Instant::now();
-    let status = loop {
-        if let Some(st) = race.try_wait()? {
-            break st;
-        }
-        if start.elapsed() > limit {
-            let _ = race.kill();
-            bail!("the race did not end within {limit:?}");
-        }
-        if o.abort
+    let aborted = || {
+        o.abort
             .as_ref()
             .is_some_and(|a| a.load(std::sync::atomic::Ordering::Relaxed))
-        {
-            let _ = race.kill();
-            let _ = race.wait();
-            for mut ch in externals {
-                let _ = ch.kill();
-                let _ = ch.wait();
-            }
-            bail!("aborted");
+    };
+    let ended = loop {
+        if let Some(st) = race.try_wait()? {
+            break Ok(st);
+        }
+        if start.elapsed() > limit {
+            break Err(format!("the race did not end within {limit:?}"));
+        }
+        if aborted() {
+            break Err("aborted".to_string());
         }
         std::thread::sleep(Duration::from_millis(50));
     };
+    if ended.is_err() {
+        let _ = race.kill();
+        let _ = race.wait();
+    }
+    // The command entrants end with their race, whichever way it ended.
     for mut ch in externals {
         let _ = ch.kill();
         let _ = ch.wait();
     }
+    let status = ended.map_err(anyhow::Error::msg)?;
     if !status.success() {
         let log = std::fs::read_to_string(dir.join("race.log")).unwrap_or_default();
         let last = log
