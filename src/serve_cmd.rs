@@ -64,8 +64,10 @@ pub fn serve(a: ServeArgs) -> Result<()> {
             before_race: None,
             zenoh_config: None,
             abort: None,
+            key_suffix: None,
         },
         link_lease_ms: None,
+        worker_races: Vec::new(),
     };
     let text = std::fs::read_to_string(&a.league)?;
     let summary = league::serve::serve(&c, &text, &o)?;

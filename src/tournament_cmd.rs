@@ -37,6 +37,7 @@ pub fn tournament(a: TournamentArgs) -> Result<()> {
         before_race: None,
         zenoh_config: None,
         abort: None,
+        key_suffix: None,
     };
     let text = std::fs::read_to_string(&a.config)?;
     let summary = if a.workers || c.workers.is_some() {

@@ -170,6 +170,42 @@ fn walk_bytes(dir: &Path) -> u64 {
         .unwrap_or(0)
 }
 
+/// `paddock tournament DIR/CFG --out DIR/OUT --quiet` on host C, logging
+/// to `DIR/LOG.out` and `.err`; its index.
+fn spawn_coordinator(hosts: &mut Hosts, dir: &Path, cfg: &str, out: &str, log: &str) -> usize {
+    let d = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    hosts.spawn(
+        2,
+        &["tournament", &d(cfg), "--out", &d(out), "--quiet"],
+        &dir.join(format!("{log}.log")),
+    )
+}
+
+/// Waits for the coordinator `k` (logging to `DIR/LOG.err`), and asserts
+/// that it ended, and ended well; `also`: another log to show if not.
+fn coordinator_succeeds(
+    hosts: &mut Hosts,
+    k: usize,
+    dir: &Path,
+    log: &str,
+    limit: Duration,
+    also: &str,
+) {
+    let err = || {
+        format!(
+            "{}\n{also}: {}",
+            tail(&dir.join(format!("{log}.err"))),
+            tail(&dir.join(format!("{also}.err")))
+        )
+    };
+    assert!(
+        hosts.wait(k, limit),
+        "the tournament did not end: {}",
+        err()
+    );
+    assert!(hosts.children[k].wait().unwrap().success(), "{}", err());
+}
+
 /// Waits until `log` holds `needle`.
 fn wait_for(log: &Path, needle: &str, limit: Duration) -> bool {
     let start = Instant::now();
@@ -212,28 +248,16 @@ fn twelve_races_over_two_worker_hosts_give_the_rows_of_a_local_run() {
     let a = spawn_worker(&mut hosts, 0, dir, "wa", "wa");
     let b = spawn_worker(&mut hosts, 1, dir, "wb", "wb");
     let started = Instant::now();
-    let coord = hosts.spawn(
-        2,
-        &[
-            "tournament",
-            &d("spread.toml"),
-            "--out",
-            &d("spread"),
-            "--quiet",
-        ],
-        &dir.join("coord.log"),
-    );
-    assert!(
-        hosts.wait(coord, Duration::from_secs(600)),
-        "the tournament did not end: {}",
-        tail(&dir.join("coord.err"))
+    let coord = spawn_coordinator(&mut hosts, dir, "spread.toml", "spread", "coord");
+    coordinator_succeeds(
+        &mut hosts,
+        coord,
+        dir,
+        "coord",
+        Duration::from_secs(600),
+        "wa",
     );
     let spread_s = started.elapsed().as_secs_f64();
-    assert!(
-        hosts.children[coord].wait().unwrap().success(),
-        "{}",
-        tail(&dir.join("coord.err"))
-    );
     let started = Instant::now();
     let (ok, _, err) = testkit::run(&[
         "tournament",
@@ -299,6 +323,152 @@ fn twelve_races_over_two_worker_hosts_give_the_rows_of_a_local_run() {
 }
 
 #[test]
+fn a_remote_team_races_on_a_worker_host_through_the_coordinators_router_and_a_spy_gets_nothing() {
+    let _serial = testkit::serial();
+    let Some(mut hosts) = Hosts::new("R").or_else(|| {
+        testkit::missing("`ip netns add` is not permitted here (needs root and CAP_SYS_ADMIN)")
+    }) else {
+        return;
+    };
+    let Some(py) = testkit::python(&["zenoh"]) else {
+        return;
+    };
+    let tmp = testkit::tmpdir("wremote");
+    let dir = tmp.path();
+    let d = |f: &str| dir.join(f).to_str().unwrap().to_string();
+    // wa (worker, host A), wb (worker, host B: the spy) and red (a racer,
+    // host B), all over QUIC to the coordinator on C.
+    let Some(workers) = secure_workers(dir) else {
+        return;
+    };
+    let (ok, _, err) = testkit::run(&[
+        "teams",
+        "add",
+        "red",
+        "--server",
+        "quic/10.77.2.1:7448",
+        "--ca",
+        &d("ca.pem"),
+        "--dir",
+        &d("teams"),
+    ]);
+    assert!(ok, "{err}");
+    // Red's time trial, FTG's, and a field of both: red in two races of
+    // three, on a worker with two slots (so never in two at once).
+    std::fs::write(
+        dir.join("remote.toml"),
+        format!(
+            r#"name = "remote"
+tracks = ["paddock_ring"]
+time_limit = 120
+seed = 7
+start_timeout_s = 40
+[time_trial]
+laps = 1
+[head_to_head]
+laps = 1
+format = "field"
+rounds = 1
+[[entrants]]
+name = "red"
+agent = "remote"
+team = "red"
+[[entrants]]
+name = "FTG"
+agent = "ftg"
+{workers}min = 1
+local_slots = 0
+"#
+        ),
+    )
+    .unwrap();
+    let mut wa = worker_args(dir, "wa", "wa");
+    wa[4] = "2".into();
+    let wa: Vec<&str> = wa.iter().map(String::as_str).collect();
+    let a = hosts.spawn(0, &wa, &dir.join("wa.log"));
+    let red = hosts.spawn(
+        1,
+        &[
+            "agent",
+            "ftg",
+            "--team",
+            "red",
+            "--credentials",
+            &d("teams/red.json5"),
+            "--follow-league",
+        ],
+        &dir.join("red.log"),
+    );
+    let spy_py = testkit::root().join("tests/python/worker_spy.py");
+    let spy = hosts.spawn_program(
+        1,
+        py,
+        &[
+            spy_py.to_str().unwrap(),
+            "--credentials",
+            &d("teams/wb.json5"),
+            "--victim",
+            "wa",
+            "--seconds",
+            "45",
+            "--out",
+            &d("spy.json"),
+        ],
+        &dir.join("spy.log"),
+    );
+    let coord = spawn_coordinator(&mut hosts, dir, "remote.toml", "out", "coord");
+    coordinator_succeeds(
+        &mut hosts,
+        coord,
+        dir,
+        "coord",
+        Duration::from_secs(400),
+        "wa",
+    );
+    // The league's end reaches red's agent: it ends by itself.
+    assert!(
+        hosts.wait(red, Duration::from_secs(20)),
+        "red's agent did not end: {}",
+        tail(&dir.join("red.err"))
+    );
+    let summary = read_json(&dir.join("out/results.json"));
+    assert_eq!(summary["races"].as_array().map(Vec::len), Some(3));
+    assert_eq!(count_on(&summary, "wa"), 3, "{}", summary["provenance"]);
+    let rows = summary["rows"].as_array().unwrap();
+    let reds: Vec<&Value> = rows.iter().filter(|r| r["entrant"] == "red").collect();
+    assert_eq!(reds.len(), 2);
+    for r in reds
+        .iter()
+        .copied()
+        .chain(rows.iter().filter(|r| r["entrant"] == "FTG"))
+    {
+        // Each car lapped, the spy's drives notwithstanding.
+        assert_eq!(r["laps_completed"], 1, "{r}");
+        assert_eq!(r["collisions"], 0, "{r}");
+        assert!(r["dnf_reason"].is_null(), "{r}");
+    }
+    // Red drove races named for the worker that ran them.
+    let red_log = std::fs::read_to_string(dir.join("red.err")).unwrap_or_default();
+    assert_eq!(red_log.matches(".wa (").count(), 2, "{red_log}");
+    // The spy saw both races announced and got nothing of theirs.
+    assert!(
+        hosts.wait(spy, Duration::from_secs(60)),
+        "the spy did not end"
+    );
+    let spy = read_json(&dir.join("spy.json"));
+    assert!(
+        spy["races"].as_array().is_some_and(|r| r.len() == 2),
+        "{spy}"
+    );
+    assert!(spy["drives_sent"].as_u64().unwrap_or(0) > 100, "{spy}");
+    assert_eq!(spy["received"], 0, "{spy}");
+    assert_eq!(spy["stamped_drives_sent"], 0, "{spy}");
+    let pid = hosts.children[a].id().to_string();
+    Command::new("kill").args(["-INT", &pid]).status().unwrap();
+    assert!(hosts.wait(a, Duration::from_secs(2)), "wa did not end");
+}
+
+#[test]
 fn a_killed_worker_and_a_worker_cut_off_for_10_s_lose_their_races_to_the_other() {
     let _serial = testkit::serial();
     let Some(mut hosts) = Hosts::new("K").or_else(|| {
@@ -308,7 +478,6 @@ fn a_killed_worker_and_a_worker_cut_off_for_10_s_lose_their_races_to_the_other()
     };
     let tmp = testkit::tmpdir("killed");
     let dir = tmp.path();
-    let d = |f: &str| dir.join(f).to_str().unwrap().to_string();
     let Some(workers) = secure_workers(dir) else {
         return;
     };
@@ -324,17 +493,7 @@ fn a_killed_worker_and_a_worker_cut_off_for_10_s_lose_their_races_to_the_other()
     // kill -9 of worker A while it runs a race.
     let a = spawn_worker(&mut hosts, 0, dir, "wa", "wa");
     let b = spawn_worker(&mut hosts, 1, dir, "wb", "wb");
-    let coord = hosts.spawn(
-        2,
-        &[
-            "tournament",
-            &d("killed.toml"),
-            "--out",
-            &d("killed"),
-            "--quiet",
-        ],
-        &dir.join("coord.log"),
-    );
+    let coord = spawn_coordinator(&mut hosts, dir, "killed.toml", "killed", "coord");
     assert!(
         wait_for(
             &dir.join("wa.err"),
@@ -368,15 +527,13 @@ fn a_killed_worker_and_a_worker_cut_off_for_10_s_lose_their_races_to_the_other()
         "from wa's death to {lost} restarting on wb: {:.2} s (grace 1 s)",
         killed.elapsed().as_secs_f64()
     );
-    assert!(
-        hosts.wait(coord, Duration::from_secs(600)),
-        "{}",
-        tail(&dir.join("coord.err"))
-    );
-    assert!(
-        hosts.children[coord].wait().unwrap().success(),
-        "{}",
-        tail(&dir.join("coord.err"))
+    coordinator_succeeds(
+        &mut hosts,
+        coord,
+        dir,
+        "coord",
+        Duration::from_secs(600),
+        "wb",
     );
     let s = read_json(&dir.join("killed/results.json"));
     let on = ran_on(&s);
@@ -399,11 +556,7 @@ fn a_killed_worker_and_a_worker_cut_off_for_10_s_lose_their_races_to_the_other()
     assert!(hosts.wait(b, Duration::from_secs(2)), "wb did not end");
     let a = spawn_worker(&mut hosts, 0, dir, "wa", "wa2");
     let b = spawn_worker(&mut hosts, 1, dir, "wb", "wb2");
-    let coord = hosts.spawn(
-        2,
-        &["tournament", &d("cut.toml"), "--out", &d("cut"), "--quiet"],
-        &dir.join("cut.log"),
-    );
+    let coord = spawn_coordinator(&mut hosts, dir, "cut.toml", "cut", "cut");
     assert!(
         wait_for(
             &dir.join("wb2.err"),
@@ -435,15 +588,13 @@ fn a_killed_worker_and_a_worker_cut_off_for_10_s_lose_their_races_to_the_other()
     }
     std::thread::sleep(Duration::from_secs(10).saturating_sub(cut.elapsed()));
     hosts.link(1, true);
-    assert!(
-        hosts.wait(coord, Duration::from_secs(600)),
-        "{}",
-        tail(&dir.join("cut.err"))
-    );
-    assert!(
-        hosts.children[coord].wait().unwrap().success(),
-        "{}",
-        tail(&dir.join("cut.err"))
+    coordinator_succeeds(
+        &mut hosts,
+        coord,
+        dir,
+        "cut",
+        Duration::from_secs(600),
+        "wa2",
     );
     let s = read_json(&dir.join("cut/results.json"));
     assert_eq!(ran_on(&s).len(), 8, "{}", s["provenance"]);
@@ -591,6 +742,39 @@ fn bad_worker_settings_are_refused_with_one_line_and_exit_code_2() {
         assert_eq!(c, Some(2), "{table}: {err}");
         assert!(
             err.contains(field) && err.trim().lines().count() == 1,
+            "{table}: {err}"
+        );
+    }
+    // A remote team on workers: only through the coordinator's router, and
+    // only a team of its folder with the racer role.
+    let remote = "[[entrants]]\nname = \"red\"\nagent = \"remote\"\nteam = \"red\"\n";
+    let teams = tmp.path().join("teams");
+    let (ok, _, err) = testkit::run(&[
+        "teams",
+        "add",
+        "lab",
+        "--role",
+        "worker",
+        "--server",
+        "tcp/127.0.0.1:7448",
+        "--dir",
+        teams.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    for (table, needle) in [
+        (String::new(), "needs [workers] teams"),
+        (
+            format!("listen = [\"tcp/127.0.0.1:7448\"]\nteams = {:?}\n", teams),
+            "entrants[3].team = \"red\": no such team",
+        ),
+    ] {
+        let cfg = tmp.path().join("remote.toml");
+        let text = config("bad", &["paddock_ring"], 1, "");
+        std::fs::write(&cfg, format!("{text}{remote}[workers]\n{table}")).unwrap();
+        let (c, err) = code(&["tournament", cfg.to_str().unwrap()]);
+        assert_eq!(c, Some(2), "{table}: {err}");
+        assert!(
+            err.contains(needle) && err.trim().lines().count() == 1,
             "{table}: {err}"
         );
     }

@@ -11,7 +11,7 @@
 //! | spectator | queries for `paddock/*/map`, `paddock/league/**` | status, events, poses, every car's odometry, the league; arena and agent tokens |
 //! | recorder `T` | `put paddock/samples/T/**` (its stream's host is the team); queries for its acks | its acks, the trainer's status |
 //! | follower | queries for `paddock/models/**` | `paddock/models/**` (weights and their updates) |
-//! | worker `W` | token `paddock/workers/W/**`; queries `paddock/tournaments/*/claim/W` and `.../report/W`; queryable and replies on `paddock/workers/W/files/**` | the tournaments' tokens, the answers to its claims and reports, the coordinator's queries for its files |
+//! | worker `W` | token `paddock/workers/W/**`; queries `paddock/tournaments/*/claim/W` and `.../report/W`; queryable and replies on `paddock/workers/W/files/**`; everything on `paddock/<race>.W/**` | the tournaments' tokens, the answers to its claims and reports, the coordinator's queries for its files; everything on `paddock/<race>.W/**` |
 //! | the server's own processes | everything | everything |
 //!
 //! Every subject may *declare* subscriptions (and liveliness subscriptions)
@@ -24,8 +24,14 @@
 //! `paddock/trainer/status`.
 //!
 //! Zenoh cannot change these rules at run time, which is why a remote
-//! team's car is named after the team in every race: the rules never name a
-//! race.
+//! team's car is named after the team in every race: a team's rules never
+//! name a race. A worker's do: a tournament on workers with remote teams
+//! knows its races before its router starts, and a race with a remote team
+//! that runs on worker `W` has the key name `<race>.W`; `W`'s rules open
+//! exactly those keys (`<race>.W` for each such race, no wildcard), as the
+//! server's own processes have theirs, so a worker serves the races it is
+//! given and cannot read or drive another worker's. The coordinator checks
+//! that no two of these names (and no plain race's) are equal.
 
 use serde::{Deserialize, Serialize};
 use serde_json::{json, Value};
@@ -102,8 +108,15 @@ fn keys(list: &[&str]) -> Vec<String> {
     list.iter().map(|s| s.to_string()).collect()
 }
 
-/// The rules of one team (ids prefixed with the team).
-fn team_rules(team: &str, roles: &[Role]) -> Vec<Value> {
+/// The key name of race `race` (its plain key name) run on worker
+/// `worker` for a tournament with remote teams.
+pub fn worker_race_key(race: &str, worker: &str) -> String {
+    format!("{race}.{worker}")
+}
+
+/// The rules of one team (ids prefixed with the team); `worker_races`: the
+/// plain key names of the races a worker may run for remote teams.
+fn team_rules(team: &str, roles: &[Role], worker_races: &[String]) -> Vec<Value> {
     let t = team;
     let id = |what: &str| format!("{t}-{what}");
     const IN: &[&str] = &["ingress"];
@@ -257,6 +270,19 @@ fn team_rules(team: &str, roles: &[Role]) -> Vec<Value> {
                     &files,
                 ));
                 r.push(rule(id("files-asked"), "allow", OUT, &["query"], &files));
+                if !worker_races.is_empty() {
+                    let races: Vec<String> = worker_races
+                        .iter()
+                        .map(|k| format!("paddock/{}/**", worker_race_key(k, t)))
+                        .collect();
+                    r.push(rule(
+                        id("races"),
+                        "allow",
+                        &["ingress", "egress"],
+                        &ALL,
+                        &races,
+                    ));
+                }
             }
             Role::Follower => {
                 r.push(rule(
@@ -293,8 +319,9 @@ fn team_rules(team: &str, roles: &[Role]) -> Vec<Value> {
     r
 }
 
-/// Zenoh's `access_control` section for these teams (name → roles).
-pub fn access_control(teams: &BTreeMap<String, Vec<Role>>) -> Value {
+/// Zenoh's `access_control` section for these teams (name → roles), and
+/// the races workers may run for remote teams (their plain key names).
+pub fn access_control(teams: &BTreeMap<String, Vec<Role>>, worker_races: &[String]) -> Value {
     let mut rules = vec![rule(
         "server-all".into(),
         "allow",
@@ -306,7 +333,7 @@ pub fn access_control(teams: &BTreeMap<String, Vec<Role>>) -> Value {
     let mut policies =
         vec![json!({"id": "server", "rules": ["server-all"], "subjects": ["server"]})];
     for (team, roles) in teams {
-        let tr = team_rules(team, roles);
+        let tr = team_rules(team, roles, worker_races);
         let ids: Vec<Value> = tr.iter().map(|r| r["id"].clone()).collect();
         rules.extend(tr);
         subjects.push(json!({"id": format!("team-{team}"), "usernames": [team]}));
@@ -334,7 +361,7 @@ mod tests {
         let mut teams = BTreeMap::new();
         teams.insert("red".to_string(), vec![Role::Racer]);
         teams.insert("obs".to_string(), vec![Role::Spectator, Role::Follower]);
-        let acl = access_control(&teams);
+        let acl = access_control(&teams, &[]);
         let rules = acl["rules"].as_array().unwrap();
         let find = |id: &str| rules.iter().find(|r| r["id"] == id).cloned();
         let drive = find("red-drive").unwrap();
@@ -354,7 +381,7 @@ mod tests {
             .contains(&json!("paddock/models/**")));
         // A worker's rules name it; nobody else may touch the work keys.
         teams.insert("lab".to_string(), vec![Role::Worker]);
-        let acl = access_control(&teams);
+        let acl = access_control(&teams, &["t-tt1".to_string(), "t-h2h".to_string()]);
         let rules = acl["rules"].as_array().unwrap();
         let find = |id: &str| rules.iter().find(|r| r["id"] == id).cloned();
         assert_eq!(
@@ -368,6 +395,12 @@ mod tests {
             .as_array()
             .unwrap()
             .contains(&json!("paddock/workers/**"))));
+        // Its races for remote teams, by name, and nobody else's.
+        assert_eq!(
+            find("lab-races").unwrap()["key_exprs"],
+            json!(["paddock/t-tt1.lab/**", "paddock/t-h2h.lab/**"])
+        );
+        assert!(find("red-races").is_none() && find("obs-races").is_none());
         assert!(find("red-private").is_some_and(|p| p["key_exprs"]
             .as_array()
             .unwrap()

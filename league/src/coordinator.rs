@@ -14,6 +14,14 @@
 //! race is counted once. The rows come from each race's `results.json` as
 //! in a local run, so the same seed gives the same rows; the provenance
 //! says where each race ran.
+//!
+//! Remote teams (`agent = "remote"`) race on workers too, through the
+//! coordinator's router (`[workers] teams`): a race with a remote team run
+//! on worker `W` has the key name `<race>.W`, which `W`'s access control
+//! opens ([`crate::access`]); its processes join the router with `W`'s
+//! credentials, the coordinator announces it on `paddock/league/next` as
+//! `paddock serve` does, and no two races with the same team run at once
+//! (a team's agent drives one race after another).
 
 use crate::access::Role;
 use crate::teams;
@@ -69,6 +77,8 @@ struct Present {
 #[derive(Default)]
 struct State {
     pending: VecDeque<usize>,
+    /// Each race's remote teams (none: missing).
+    teams: Vec<Vec<String>>,
     leases: BTreeMap<usize, Lease>,
     next_lease: u64,
     rows: Vec<Option<Vec<Row>>>,
@@ -84,12 +94,22 @@ impl State {
         self.rows.iter().all(Option::is_some)
     }
 
-    /// The next race on a new lease for `worker`.
+    fn teams_of(&self, i: usize) -> &[String] {
+        self.teams.get(i).map(Vec::as_slice).unwrap_or_default()
+    }
+
+    /// The next race on a new lease for `worker`: the first in the queue
+    /// none of whose remote teams races now.
     fn lease(&mut self, worker: &str) -> Option<(usize, u64)> {
         if !self.started {
             return None;
         }
-        let i = self.pending.pop_front()?;
+        let busy: Vec<&String> = self.leases.keys().flat_map(|&i| self.teams_of(i)).collect();
+        let at = self
+            .pending
+            .iter()
+            .position(|&i| self.teams_of(i).iter().all(|t| !busy.contains(&t)))?;
+        let i = self.pending.remove(at)?;
         self.next_lease += 1;
         self.leases.insert(
             i,
@@ -133,6 +153,15 @@ struct Ctx<'a> {
     session: zenoh::Session,
     state: Mutex<State>,
     bar: indicatif::ProgressBar,
+    /// With remote teams: the races' announcements, each remote car's team
+    /// and the client config of this host's own race processes.
+    remote: Option<Remote>,
+}
+
+struct Remote {
+    announcer: crate::serve::Announcer,
+    teams_of: BTreeMap<String, String>,
+    local: PathBuf,
 }
 
 impl Ctx<'_> {
@@ -163,37 +192,95 @@ impl Ctx<'_> {
     }
 }
 
-/// The checks before a tournament goes to workers: what a worker cannot
-/// run; with `teams`, a worker among them and the TLS files there.
-pub fn check(c: &TournamentConfig) -> Result<(), bounds::Invalid> {
+/// The checks before a tournament goes to workers: with `teams`, a worker
+/// among them and the TLS files there; remote teams only with `teams`
+/// (their router), each a racer there, and every race's key name distinct
+/// from every other's, as each worker would run it.
+pub fn check(c: &TournamentConfig, w: &WorkersConfig) -> Result<(), bounds::Invalid> {
     use bounds::Invalid;
-    if let Some(e) = c.entrants.iter().find(|e| e.agent == EntrantAgent::Remote) {
+    let remote = c.entrants.iter().find(|e| e.agent == EntrantAgent::Remote);
+    let Some(dir) = &w.teams else {
+        if let Some(e) = remote {
+            return Err(Invalid::config(format!(
+                "entrant {:?}: agent = \"remote\" on workers needs [workers] teams \
+                 (the coordinator's router, which remote teams and workers reach)",
+                e.name
+            )));
+        }
+        return tls_files(w);
+    };
+    let roster =
+        teams::roster(dir).map_err(|e| Invalid::config(format!("workers.teams: {e:#}")))?;
+    let workers: Vec<&String> = roster
+        .iter()
+        .filter(|(_, r)| r.contains(&Role::Worker))
+        .map(|(n, _)| n)
+        .collect();
+    if workers.is_empty() {
         return Err(Invalid::config(format!(
-            "entrant {:?}: agent = \"remote\" races through paddock serve's router; \
-             a tournament on workers does not run remote teams yet",
-            e.name
+            "workers.teams: {}: no team with the worker role (paddock teams add NAME --role worker)",
+            dir.display()
         )));
     }
-    let Some(w) = &c.workers else { return Ok(()) };
-    if let Some(dir) = &w.teams {
-        let roster =
-            teams::roster(dir).map_err(|e| Invalid::config(format!("workers.teams: {e:#}")))?;
-        if !roster.values().any(|r| r.contains(&Role::Worker)) {
+    crate::serve::check_remote_teams(c, &roster, dir)?;
+    // A worker's rules name its races' keys: no two may be equal. (The
+    // schedule's race names hold no '.' after the tournament's name, so
+    // none is today; this guards the rule should they change.)
+    let mut seen: BTreeMap<String, String> = BTreeMap::new();
+    let (races, remote) = race_keys(c).map_err(|e| Invalid::config(format!("{e:#}")))?;
+    let mut names: Vec<(String, String)> = races
+        .iter()
+        .map(|k| (k.clone(), format!("race {k}")))
+        .collect();
+    for k in &remote {
+        for wk in &workers {
+            names.push((
+                crate::access::worker_race_key(k, wk),
+                format!("race {k} on worker {wk}"),
+            ));
+        }
+    }
+    for (key, what) in names {
+        if let Some(other) = seen.insert(key.clone(), what.clone()) {
             return Err(Invalid::config(format!(
-                "workers.teams: {}: no team with the worker role (paddock teams add NAME --role worker)",
-                dir.display()
+                "the key name {key:?} would be both {other}'s and {what}'s \
+                 (a worker's access control could not tell them apart): rename the worker or the tournament"
             )));
         }
     }
+    tls_files(w)
+}
+
+fn tls_files(w: &WorkersConfig) -> Result<(), bounds::Invalid> {
     for (k, p) in [("tls_cert", &w.tls_cert), ("tls_key", &w.tls_key)] {
         if let Some(p) = p.as_ref().filter(|p| !p.is_file()) {
-            return Err(Invalid::config(format!(
+            return Err(bounds::Invalid::config(format!(
                 "workers.{k}: {}: no such file",
                 p.display()
             )));
         }
     }
     Ok(())
+}
+
+/// Every race's plain key name, and those of the races with a remote team.
+fn race_keys(c: &TournamentConfig) -> Result<(Vec<String>, Vec<String>)> {
+    let (mut all, mut remote) = (Vec::new(), Vec::new());
+    for s in schedule(c) {
+        let key = tournament::runner::race_config(c, &s)?.name;
+        if has_remote(c, &s) {
+            remote.push(key.clone());
+        }
+        all.push(key);
+    }
+    Ok((all, remote))
+}
+
+/// Whether a remote team races in `s`.
+pub fn has_remote(c: &TournamentConfig, s: &Scheduled) -> bool {
+    s.grid
+        .iter()
+        .any(|&e| c.entrants[e].agent == EntrantAgent::Remote)
 }
 
 /// The coordinator's session: a router of its own with the workers'
@@ -219,6 +306,7 @@ fn open_session(
             },
             run: o.run.clone(),
             link_lease_ms: Some(work::LINK_LEASE_MS),
+            worker_races: race_keys(c)?.1,
         };
         let srv = crate::serve::open(&roster, &so, &o.run.out.join("server"))?;
         return Ok((srv.router.clone(), Some(srv)));
@@ -240,12 +328,20 @@ fn open_session(
 /// Runs the tournament over the workers (and the local slots) and writes
 /// its report to `o.run.out`.
 pub fn run(c: &TournamentConfig, config_text: &str, o: &CoordinatorOptions) -> Result<Summary> {
-    check(c)?;
+    check(c, &o.workers)?;
     std::fs::create_dir_all(&o.run.out)?;
     let started = Instant::now();
     let races = schedule(c);
     let w = &o.workers;
-    let (session, _router) = open_session(c, o)?;
+    let (session, router) = open_session(c, o)?;
+    let remote = match &router {
+        Some(srv) if races.iter().any(|s| has_remote(c, s)) => Some(Remote {
+            announcer: crate::serve::Announcer::start(&srv.router, None)?,
+            teams_of: crate::serve::teams_of(c),
+            local: srv.local.clone(),
+        }),
+        _ => None,
+    };
     let tid = format!(
         "{}-{:08x}",
         tournament::config::car_name(&c.name),
@@ -268,11 +364,22 @@ pub fn run(c: &TournamentConfig, config_text: &str, o: &CoordinatorOptions) -> R
         session: session.clone(),
         state: Mutex::new(State {
             pending: (0..races.len()).collect(),
+            teams: races
+                .iter()
+                // (Only a remote entrant has a team.)
+                .map(|s| {
+                    s.grid
+                        .iter()
+                        .filter_map(|&e| c.entrants[e].team.clone())
+                        .collect()
+                })
+                .collect(),
             rows: vec![None; races.len()],
             started: w.min <= 0,
             ..Default::default()
         }),
         bar: race::progress::bar(races.len() as u64, o.run.quiet, "races"),
+        remote,
     };
     let ctx = &ctx;
     let zerr = |e: zenoh::Error| anyhow::anyhow!("{e}");
@@ -332,6 +439,15 @@ pub fn run(c: &TournamentConfig, config_text: &str, o: &CoordinatorOptions) -> R
     });
     drop(token);
     ctx.bar.finish_and_clear();
+    if let (Some(r), false) = (&ctx.remote, stopped) {
+        // Every remote team's agent sees the end.
+        r.announcer.set(wire::json::LeagueAnnouncement {
+            league: c.name.clone(),
+            done: true,
+            ..Default::default()
+        });
+        std::thread::sleep(Duration::from_secs(3));
+    }
     let _ = std::fs::remove_dir_all(o.run.out.join(".incoming"));
     if stopped {
         anyhow::bail!("stopped before the tournament ended (no report written)");
@@ -374,7 +490,19 @@ fn local_slot(ctx: &Ctx) {
             std::thread::sleep(Duration::from_millis(100));
             continue;
         };
-        let res = run_race(ctx.c, i, &ctx.races[i], &ro);
+        let s = &ctx.races[i];
+        let res = match (&ctx.remote, has_remote(ctx.c, s)) {
+            // Its processes meet the remote teams at the router.
+            (Some(r), true) => {
+                let ro = RunOptions {
+                    zenoh_config: Some(r.local.clone()),
+                    ..ro.clone()
+                };
+                announce(ctx, i, None);
+                run_race(ctx.c, i, s, &ro)
+            }
+            _ => run_race(ctx.c, i, s, &ro),
+        };
         if let Err(e) = &res {
             ctx.say(format!("{}: {e:#}", ctx.races[i].name));
         }
@@ -385,6 +513,26 @@ fn local_slot(ctx: &Ctx) {
             s.ran_on.insert(i, LOCAL.to_string());
             s.leases.remove(&i);
         }
+    }
+}
+
+/// Announces race `i` about to start on `worker` (None: here) if a remote
+/// team races in it.
+fn announce(ctx: &Ctx, i: usize, worker: Option<&str>) {
+    let Some(r) = &ctx.remote else { return };
+    let s = &ctx.races[i];
+    if !has_remote(ctx.c, s) {
+        return;
+    }
+    match tournament::runner::race_config(ctx.c, s) {
+        Ok(mut rc) => {
+            if let Some(w) = worker {
+                rc.name = crate::access::worker_race_key(&rc.name, w);
+            }
+            r.announcer
+                .put(i, crate::serve::announcement(ctx.c, &r.teams_of, i, s, &rc));
+        }
+        Err(e) => tracing::warn!("{}: {e:#}", s.name),
     }
 }
 
@@ -426,6 +574,10 @@ fn worker_token(ctx: &Ctx, s: &zenoh::sample::Sample) {
 fn supervise(ctx: &Ctx) {
     let grace = Duration::from_secs_f64(ctx.o.workers.grace_s);
     let mut st = ctx.lock();
+    if let Some(r) = &ctx.remote {
+        // A race no longer out is no longer announced.
+        r.announcer.retain(|i| st.leases.contains_key(&i));
+    }
     let present = st
         .workers
         .values()
@@ -506,6 +658,7 @@ fn answer_claim(ctx: &Ctx, config: &TournamentConfig, q: zenoh::query::Query) {
     };
     drop(st);
     ctx.say(format!("{} -> {asker} (lease {lease})", ctx.races[i].name));
+    announce(ctx, i, Some(&asker));
     reply_json(
         &q,
         &ClaimReply::Race(Box::new(Job {
@@ -635,5 +788,28 @@ mod tests {
         assert!(!s.holds(0, lb2, "b"), "reported once");
         assert_eq!(s.reissued, 1);
         assert!(!s.done());
+    }
+
+    #[test]
+    fn a_remote_team_races_in_one_race_at_a_time() {
+        let t = |v: &[&str]| v.iter().map(|s| s.to_string()).collect::<Vec<_>>();
+        let mut s = State {
+            pending: (0..4).collect(),
+            teams: vec![t(&["red"]), t(&["red", "blue"]), t(&[]), t(&["blue"])],
+            rows: vec![None; 4],
+            started: true,
+            ..Default::default()
+        };
+        let (a, _) = s.lease("wa").unwrap();
+        assert_eq!(a, 0);
+        // Race 1 has red too: the next free one is 2, then 3 (blue).
+        assert_eq!(s.lease("wb").unwrap().0, 2);
+        assert_eq!(s.lease("wc").unwrap().0, 3);
+        assert_eq!(s.lease("wd"), None, "red and blue are both racing");
+        s.leases.remove(&0);
+        assert_eq!(s.lease("wd"), None, "blue still is");
+        s.leases.remove(&3);
+        assert_eq!(s.lease("wd").unwrap().0, 1);
+        assert!(s.pending.is_empty());
     }
 }

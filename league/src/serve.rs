@@ -60,6 +60,9 @@ pub struct ServeOptions {
     pub run: RunOptions,
     /// The router's link lease (ms; None: Zenoh's 10 s).
     pub link_lease_ms: Option<u64>,
+    /// The plain key names of the races that workers may run for remote
+    /// teams (`crate::access::worker_race_key`); empty for a league.
+    pub worker_races: Vec<String>,
 }
 
 /// What `paddock serve` checks before anything starts: every remote
@@ -70,27 +73,7 @@ pub fn check(
     o: &ServeOptions,
 ) -> Result<BTreeMap<String, Vec<Role>>, Invalid> {
     let roster = teams::roster(&o.teams).map_err(|e| Invalid::config(format!("{e:#}")))?;
-    let in_league = |m: String| Invalid::config(m).in_file(&o.league);
-    for (i, e) in c.entrants.iter().enumerate() {
-        if e.agent != EntrantAgent::Remote {
-            continue;
-        }
-        let team = e.team.as_deref().unwrap_or_default();
-        match roster.get(team) {
-            None => {
-                return Err(in_league(format!(
-                "entrants[{i}].team = {team:?}: no such team in {} (paddock teams add {team} ...)",
-                Credentials::path(&o.teams).display()
-            )))
-            }
-            Some(roles) if !roles.contains(&Role::Racer) => {
-                return Err(in_league(format!(
-                    "entrants[{i}].team = {team:?}: the team has no racer role"
-                )))
-            }
-            _ => {}
-        }
-    }
+    check_remote_teams(c, &roster, &o.teams).map_err(|e| e.in_file(&o.league))?;
     if let Some(t) = &o.tls {
         for (flag, p) in [("--tls-cert", Some(&t.cert)), ("--tls-key", Some(&t.key))]
             .into_iter()
@@ -122,9 +105,40 @@ pub fn check(
     Ok(roster)
 }
 
+/// Every remote entrant's team is in `roster` (the teams of `dir`) with the
+/// racer role.
+pub fn check_remote_teams(
+    c: &TournamentConfig,
+    roster: &BTreeMap<String, Vec<Role>>,
+    dir: &Path,
+) -> Result<(), Invalid> {
+    for (i, e) in c.entrants.iter().enumerate() {
+        if e.agent != EntrantAgent::Remote {
+            continue;
+        }
+        let team = e.team.as_deref().unwrap_or_default();
+        match roster.get(team) {
+            None => {
+                return Err(Invalid::config(format!(
+                "entrants[{i}].team = {team:?}: no such team in {} (paddock teams add {team} ...)",
+                Credentials::path(dir).display()
+            )))
+            }
+            Some(roles) if !roles.contains(&Role::Racer) => {
+                return Err(Invalid::config(format!(
+                    "entrants[{i}].team = {team:?}: the team has no racer role"
+                )))
+            }
+            _ => {}
+        }
+    }
+    Ok(())
+}
+
 /// The router's Zenoh config.
 pub fn router_config(
     roster: &BTreeMap<String, Vec<Role>>,
+    worker_races: &[String],
     listen: &[String],
     dictionary: &Path,
     tls: Option<&TlsFiles>,
@@ -149,7 +163,7 @@ pub fn router_config(
             "auth": {"usrpwd": {"dictionary_file": dictionary}},
             "link": link,
         },
-        "access_control": access_control(roster),
+        "access_control": access_control(roster, worker_races),
     })
 }
 
@@ -179,7 +193,13 @@ pub fn open(roster: &BTreeMap<String, Vec<Role>>, o: &ServeOptions, dir: &Path) 
         key: abs(&t.key),
         client_ca: t.client_ca.as_ref().map(abs),
     });
-    let mut cfg = router_config(roster, &listen, &Credentials::path(&dir), tls.as_ref());
+    let mut cfg = router_config(
+        roster,
+        &o.worker_races,
+        &listen,
+        &Credentials::path(&dir),
+        tls.as_ref(),
+    );
     if let Some(ms) = o.link_lease_ms {
         cfg["transport"]["link"]["tx"] = json!({ "lease": ms });
     }
@@ -201,32 +221,42 @@ fn unix_now() -> f64 {
         .unwrap_or(0.0)
 }
 
-/// Puts the current announcement on `paddock/league/next` every 500 ms
-/// until dropped.
-struct Announcer {
-    now: Arc<Mutex<LeagueAnnouncement>>,
+/// Puts the current announcements on `paddock/league/next` every 500 ms
+/// until dropped: a league's one race, or a tournament on workers' races
+/// with remote teams running at once (each follower takes those of its
+/// team).
+pub(crate) struct Announcer {
+    now: Arc<Mutex<BTreeMap<usize, LeagueAnnouncement>>>,
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
 impl Announcer {
-    fn start(session: &zenoh::Session, first: LeagueAnnouncement) -> Result<Self> {
+    pub(crate) fn start(
+        session: &zenoh::Session,
+        first: Option<LeagueAnnouncement>,
+    ) -> Result<Self> {
         let publisher = session
             .declare_publisher(wire::keys::LEAGUE_NEXT)
             .encoding(zenoh::bytes::Encoding::APPLICATION_JSON)
             .wait()
             .map_err(wire::session::zerr)?;
-        let now = Arc::new(Mutex::new(first));
+        let now: Arc<Mutex<BTreeMap<usize, LeagueAnnouncement>>> =
+            Arc::new(Mutex::new(first.into_iter().map(|a| (0, a)).collect()));
         let stop = Arc::new(AtomicBool::new(false));
         let (n, s) = (now.clone(), stop.clone());
         let thread = std::thread::spawn(move || {
             while !s.load(Ordering::Relaxed) {
-                let json = {
+                let all: Vec<Vec<u8>> = {
                     let a = n.lock().unwrap_or_else(|e| e.into_inner());
-                    serde_json::to_vec(&*a).unwrap_or_default()
+                    a.values()
+                        .map(|a| serde_json::to_vec(a).unwrap_or_default())
+                        .collect()
                 };
-                if let Err(e) = publisher.put(json).wait() {
-                    tracing::warn!("announcing: {e}");
+                for json in all {
+                    if let Err(e) = publisher.put(json).wait() {
+                        tracing::warn!("announcing: {e}");
+                    }
                 }
                 std::thread::sleep(Duration::from_millis(500));
             }
@@ -238,8 +268,25 @@ impl Announcer {
         })
     }
 
-    fn set(&self, a: LeagueAnnouncement) {
-        *self.now.lock().unwrap_or_else(|e| e.into_inner()) = a;
+    fn lock(&self) -> std::sync::MutexGuard<'_, BTreeMap<usize, LeagueAnnouncement>> {
+        self.now.lock().unwrap_or_else(|e| e.into_inner())
+    }
+
+    /// The one announcement from now on.
+    pub(crate) fn set(&self, a: LeagueAnnouncement) {
+        let mut m = self.lock();
+        m.clear();
+        m.insert(0, a);
+    }
+
+    /// Race `i`'s announcement, beside the others.
+    pub(crate) fn put(&self, i: usize, a: LeagueAnnouncement) {
+        self.lock().insert(i, a);
+    }
+
+    /// Keeps the announcements of the races `keep` says.
+    pub(crate) fn retain(&self, keep: impl Fn(usize) -> bool) {
+        self.lock().retain(|&i, _| keep(i));
     }
 }
 
@@ -252,45 +299,62 @@ impl Drop for Announcer {
     }
 }
 
+/// Each remote entrant's car and its team.
+pub(crate) fn teams_of(c: &TournamentConfig) -> BTreeMap<String, String> {
+    c.entrants
+        .iter()
+        .filter(|e| e.agent == EntrantAgent::Remote)
+        .filter_map(|e| Some((e.car(), e.team.clone()?)))
+        .collect()
+}
+
+/// The announcement of race `i` (0-based) about to start as `rc` (its key
+/// name, the grid with each remote car's team, the start deadline).
+pub(crate) fn announcement(
+    c: &TournamentConfig,
+    teams_of: &BTreeMap<String, String>,
+    i: usize,
+    s: &tournament::schedule::Scheduled,
+    rc: &race::config::RaceConfig,
+) -> LeagueAnnouncement {
+    LeagueAnnouncement {
+        league: c.name.clone(),
+        races: tournament::schedule::schedule(c).len(),
+        race: rc.name.clone(),
+        index: i + 1,
+        track: s.track.clone(),
+        laps: s.laps,
+        mode: rc.mode.to_string(),
+        cars: rc
+            .cars
+            .iter()
+            .map(|car| AnnouncedCar {
+                car: car.name.clone(),
+                team: teams_of.get(&car.name).cloned(),
+            })
+            .collect(),
+        start_timeout_s: c.start_timeout_s,
+        // The arena is up within a few seconds, then waits this long.
+        start_deadline_unix_s: unix_now() + 5.0 + c.start_timeout_s,
+        done: false,
+    }
+}
+
 /// Runs the league: the router, the announcements, the races, the report.
 pub fn serve(c: &TournamentConfig, config_text: &str, o: &ServeOptions) -> Result<Summary> {
     let roster = check(c, o)?;
     let server = open(&roster, o, &o.run.out.join("server"))?;
-    let teams_of: BTreeMap<String, String> = c
-        .entrants
-        .iter()
-        .filter(|e| e.agent == EntrantAgent::Remote)
-        .filter_map(|e| Some((e.car(), e.team.clone()?)))
-        .collect();
+    let teams_of = teams_of(c);
     let base = LeagueAnnouncement {
         league: c.name.clone(),
         races: tournament::schedule::schedule(c).len(),
         ..Default::default()
     };
-    let announcer = Arc::new(Announcer::start(&server.router, base.clone())?);
+    let announcer = Arc::new(Announcer::start(&server.router, Some(base))?);
     let a = announcer.clone();
-    let timeout = c.start_timeout_s;
-    let before: tournament::runner::BeforeRace = Arc::new(move |i, s, rc| {
-        a.set(LeagueAnnouncement {
-            race: rc.name.clone(),
-            index: i + 1,
-            track: s.track.clone(),
-            laps: s.laps,
-            mode: rc.mode.to_string(),
-            cars: rc
-                .cars
-                .iter()
-                .map(|car| AnnouncedCar {
-                    car: car.name.clone(),
-                    team: teams_of.get(&car.name).cloned(),
-                })
-                .collect(),
-            start_timeout_s: timeout,
-            // The arena is up within a few seconds, then waits this long.
-            start_deadline_unix_s: unix_now() + 5.0 + timeout,
-            ..base.clone()
-        })
-    });
+    let cc = c.clone();
+    let before: tournament::runner::BeforeRace =
+        Arc::new(move |i, s, rc| a.set(announcement(&cc, &teams_of, i, s, rc)));
     // Every process of the races joins through the router as the server.
     let run = RunOptions {
         jobs: 1,
@@ -425,8 +489,10 @@ pub fn bench_secure_loop(
             before_race: None,
             zenoh_config: None,
             abort: None,
+            key_suffix: None,
         },
         link_lease_ms: None,
+        worker_races: Vec::new(),
     };
     let roster = teams::roster(&teams_dir)?;
     let srv = open(&roster, &so, &dir.join("server"))?;

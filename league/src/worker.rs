@@ -6,7 +6,9 @@
 //! 2. Each slot, in a loop: asks a tournament present for a race (a claim),
 //!    runs the race it is given as a local race (`tournament::runner::
 //!    run_race`: the arena and its built-in agents as processes on this
-//!    host, in `DIR/<tournament>/<lease>/`), offers its folder's files
+//!    host, in `DIR/<tournament>/<lease>/`; a race with a remote team
+//!    joins the coordinator's router with this worker's credentials, as
+//!    `<race>.<name>`), offers its folder's files
 //!    ([`crate::transfer`]), reports, and deletes its copy once the
 //!    coordinator answered (accepted, or ignored: the lease was lost and the
 //!    race ran elsewhere). A coordinator gone before it answers leaves the
@@ -308,16 +310,28 @@ fn run_job(sh: &Shared, job: &Job) -> Ran {
             job.race.name, job.tournament, job.lease
         ),
     );
-    let ro = RunOptions {
+    let mut ro = RunOptions {
         exe: o.exe.clone(),
         out: out.clone(),
         jobs: 1,
         quiet: true,
-        before_race: None,
-        zenoh_config: None,
         abort: Some(o.abort.clone()),
+        ..Default::default()
     };
-    let res = run_race(&job.config, job.index, &job.race, &ro);
+    // A race with a remote team: its processes join the coordinator's
+    // router as this worker, under the key name its access control opens.
+    let remote = crate::coordinator::has_remote(&job.config, &job.race);
+    if remote {
+        ro.zenoh_config = o.endpoints.config_file.clone();
+        ro.key_suffix = Some(o.name.clone());
+    }
+    let res = if remote && ro.zenoh_config.is_none() {
+        Err(anyhow::anyhow!(
+            "a race with a remote team needs this worker's credentials (--credentials)"
+        ))
+    } else {
+        run_race(&job.config, job.index, &job.race, &ro)
+    };
     let race_dir = out.join("races").join(&job.race.name);
     let (outcome, files) = if o.abort.load(Ordering::Relaxed) {
         (Outcome::Released, Vec::new())

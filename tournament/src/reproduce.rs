@@ -331,6 +331,7 @@ fn race_all(
         before_race: None,
         zenoh_config: None,
         abort: None,
+        key_suffix: None,
     };
     let (mut races, mut rows) = run_races(&cfg, &run);
     // The paper's track raced as the paper's simulator races it: under
@@ -373,6 +374,7 @@ fn race_all(
             before_race: None,
             zenoh_config: None,
             abort: None,
+            key_suffix: None,
         };
         let (r, w) = run_races(&g, &gym_run);
         Some(crate::summary::summarise(&g, &r, &w))

@@ -20,7 +20,7 @@ use wire::json::{CarResult, RaceResults};
 pub type BeforeRace = std::sync::Arc<dyn Fn(usize, &Scheduled, &RaceConfig) + Send + Sync>;
 
 /// How the races run.
-#[derive(Clone)]
+#[derive(Clone, Default)]
 pub struct RunOptions {
     /// The `paddock` binary.
     pub exe: PathBuf,
@@ -36,6 +36,9 @@ pub struct RunOptions {
     pub zenoh_config: Option<PathBuf>,
     /// Set: the races running end at once (killed), as failed ("aborted").
     pub abort: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
+    /// Set: each race's key name is `<name>.<suffix>` (a worker's races
+    /// with remote teams: its name, which its access control grants).
+    pub key_suffix: Option<String>,
 }
 
 /// One entrant's row of one race.
@@ -211,7 +214,10 @@ pub fn run_race(
 ) -> Result<RaceResults> {
     let dir = o.out.join("races").join(&s.name);
     std::fs::create_dir_all(&dir)?;
-    let rc = race_config(c, s)?;
+    let mut rc = race_config(c, s)?;
+    if let Some(x) = &o.key_suffix {
+        rc.name = format!("{}.{x}", rc.name);
+    }
     if let Some(f) = &o.before_race {
         f(i, s, &rc);
     }
