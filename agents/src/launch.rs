@@ -175,7 +175,9 @@ pub fn follow_league(
             break;
         }
         let Some(car) = a.car_of(team) else { continue };
-        if !raced.insert(a.race.clone()) {
+        // A race handed out again (its worker gone, then back) has the
+        // same key name and a new start deadline: it is raced again.
+        if !raced.insert((a.race.clone(), a.start_deadline_unix_s.to_bits())) {
             continue;
         }
         eprintln!(

@@ -156,9 +156,11 @@ def follow_league(session, team):
         if a.get("done"):
             return
         car = next((c["car"] for c in a.get("cars", []) if c.get("team") == team), None)
-        if car is None or a["race"] in raced:
+        # A race handed out again has the same name and a new deadline.
+        start = (a["race"], a.get("start_deadline_unix_s"))
+        if car is None or start in raced:
             continue
-        raced.add(a["race"])
+        raced.add(start)
         print(f"league {a['league']}: race {a['race']} ({a['index']} of {a['races']}) as {car}", file=sys.stderr)
         ticks = drive_race(session, a["race"], car)
         print(json.dumps({"race": a["race"], "ticks": ticks}), flush=True)

@@ -278,9 +278,11 @@ fn race_keys(c: &TournamentConfig) -> Result<(Vec<String>, Vec<String>)> {
 
 /// Whether a remote team races in `s`.
 pub fn has_remote(c: &TournamentConfig, s: &Scheduled) -> bool {
-    s.grid
-        .iter()
-        .any(|&e| c.entrants[e].agent == EntrantAgent::Remote)
+    s.grid.iter().any(|&e| {
+        c.entrants
+            .get(e)
+            .is_some_and(|e| e.agent == EntrantAgent::Remote)
+    })
 }
 
 /// The coordinator's session: a router of its own with the workers'
