@@ -116,6 +116,19 @@ fn spawn_worker(hosts: &mut Hosts, host: usize, dir: &Path, name: &str, folder: 
     hosts.spawn(host, &args, &dir.join(format!("{folder}.log")))
 }
 
+/// `paddock teams add NAME --role ROLE --server SERVER [--ca CA] --dir
+/// TEAMS`, which must succeed.
+fn add_team(teams: &Path, name: &str, role: &str, server: &str, ca: Option<&Path>) {
+    let teams = teams.to_str().unwrap();
+    let mut args = vec!["teams", "add", name, "--role", role, "--server", server];
+    if let Some(ca) = ca {
+        args.extend(["--ca", ca.to_str().unwrap()]);
+    }
+    args.extend(["--dir", teams]);
+    let (ok, _, err) = testkit::run(&args);
+    assert!(ok, "{err}");
+}
+
 /// The hub's certificates and the workers wa (host A) and wb (host B) as
 /// teams with the worker role, reaching the coordinator over QUIC; the
 /// `[workers]` table's first lines (the coordinator listens beyond
@@ -129,20 +142,14 @@ fn secure_workers(dir: &Path) -> Option<String> {
     }
     let d = |f: &str| dir.join(f).to_str().unwrap().to_string();
     for (name, hub) in [("wa", "10.77.1.1"), ("wb", "10.77.2.1")] {
-        let (ok, _, err) = testkit::run(&[
-            "teams",
-            "add",
+        let server = format!("quic/{hub}:7448");
+        add_team(
+            &dir.join("teams"),
             name,
-            "--role",
             "worker",
-            "--server",
-            &format!("quic/{hub}:7448"),
-            "--ca",
-            &d("ca.pem"),
-            "--dir",
-            &d("teams"),
-        ]);
-        assert!(ok, "{err}");
+            &server,
+            Some(&dir.join("ca.pem")),
+        );
     }
     Some(format!(
         "[workers]\nlisten = [\"quic/0.0.0.0:7448\"]\nteams = {:?}\ntls_cert = {:?}\ntls_key = {:?}\n",
@@ -341,18 +348,8 @@ fn a_remote_team_races_on_a_worker_host_through_the_coordinators_router_and_a_sp
     let Some(workers) = secure_workers(dir) else {
         return;
     };
-    let (ok, _, err) = testkit::run(&[
-        "teams",
-        "add",
-        "red",
-        "--server",
-        "quic/10.77.2.1:7448",
-        "--ca",
-        &d("ca.pem"),
-        "--dir",
-        &d("teams"),
-    ]);
-    assert!(ok, "{err}");
+    let (teams, ca) = (dir.join("teams"), dir.join("ca.pem"));
+    add_team(&teams, "red", "racer", "quic/10.77.2.1:7448", Some(&ca));
     // Red's time trial, FTG's, and a field of both: red in two races of
     // three, on a worker with two slots (so never in two at once).
     std::fs::write(
@@ -660,18 +657,7 @@ fn a_waiting_worker_and_coordinator_stop_within_a_second_of_sigint_or_sigterm() 
     // A worker's client config (client mode: its open gives up and is
     // tried again every 0.5 s while no router answers).
     let teams = tmp.path().join("teams");
-    let (ok, _, err) = testkit::run(&[
-        "teams",
-        "add",
-        "lab",
-        "--role",
-        "worker",
-        "--server",
-        &nobody,
-        "--dir",
-        teams.to_str().unwrap(),
-    ]);
-    assert!(ok, "{err}");
+    add_team(&teams, "lab", "worker", &nobody, None);
     let creds = teams.join("lab.json5");
     for sig in ["-INT", "-TERM"] {
         let w = paddock()
@@ -749,18 +735,7 @@ fn bad_worker_settings_are_refused_with_one_line_and_exit_code_2() {
     // only a team of its folder with the racer role.
     let remote = "[[entrants]]\nname = \"red\"\nagent = \"remote\"\nteam = \"red\"\n";
     let teams = tmp.path().join("teams");
-    let (ok, _, err) = testkit::run(&[
-        "teams",
-        "add",
-        "lab",
-        "--role",
-        "worker",
-        "--server",
-        "tcp/127.0.0.1:7448",
-        "--dir",
-        teams.to_str().unwrap(),
-    ]);
-    assert!(ok, "{err}");
+    add_team(&teams, "lab", "worker", "tcp/127.0.0.1:7448", None);
     for (table, needle) in [
         (String::new(), "needs [workers] teams"),
         (
@@ -889,20 +864,13 @@ fn only_a_worker_with_its_credentials_gets_races_and_only_the_coordinator_gives_
     }
     let server = format!("quic/127.0.0.1:{}", testkit::free_port());
     for (team, role) in [("wa", "worker"), ("wb", "worker"), ("rogue", "racer")] {
-        let (ok, _, err) = testkit::run(&[
-            "teams",
-            "add",
+        add_team(
+            &dir.join("teams"),
             team,
-            "--role",
             role,
-            "--server",
             &server,
-            "--ca",
-            &d("ca.pem"),
-            "--dir",
-            &d("teams"),
-        ]);
-        assert!(ok, "{err}");
+            Some(&dir.join("ca.pem")),
+        );
     }
     let mut wrong = read_json(&dir.join("teams/wa.json5"));
     wrong["transport"]["auth"]["usrpwd"]["password"] = "0".repeat(32).into();
