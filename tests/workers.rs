@@ -213,6 +213,16 @@ fn coordinator_succeeds(
     assert!(hosts.children[k].wait().unwrap().success(), "{}", err());
 }
 
+/// A one-track tournament `name` on loopback (one field race beside the
+/// time trials), its coordinator listening on a free TCP port for `min`
+/// workers and no local slots, written to `cfg`; the endpoint.
+fn loopback_tournament(cfg: &Path, name: &str, min: u32) -> String {
+    let listen = format!("tcp/127.0.0.1:{}", testkit::free_port());
+    let table = format!("[workers]\nlisten = [{listen:?}]\nmin = {min}\nlocal_slots = 0\n");
+    std::fs::write(cfg, config(name, &["paddock_ring"], 1, &table)).unwrap();
+    listen
+}
+
 /// Waits until `log` holds `needle`.
 fn wait_for(log: &Path, needle: &str, limit: Duration) -> bool {
     let start = Instant::now();
@@ -643,17 +653,7 @@ fn a_waiting_worker_and_coordinator_stop_within_a_second_of_sigint_or_sigterm() 
     let tmp = testkit::tmpdir("wstop");
     let nobody = format!("tcp/127.0.0.1:{}", testkit::free_port());
     let cfg = tmp.path().join("t.toml");
-    let listen = format!("tcp/127.0.0.1:{}", testkit::free_port());
-    std::fs::write(
-        &cfg,
-        config(
-            "waits",
-            &["paddock_ring"],
-            1,
-            &format!("[workers]\nlisten = [{listen:?}]\nmin = 3\nlocal_slots = 0\n"),
-        ),
-    )
-    .unwrap();
+    loopback_tournament(&cfg, "waits", 3);
     // A worker's client config (client mode: its open gives up and is
     // tried again every 0.5 s while no router answers).
     let teams = tmp.path().join("teams");
@@ -778,18 +778,8 @@ fn a_worker_of_another_version_is_left_out_and_the_tournament_goes_on() {
     let _serial = testkit::serial();
     let tmp = testkit::tmpdir("wversion");
     let dir = tmp.path();
-    let listen = format!("tcp/127.0.0.1:{}", testkit::free_port());
     let cfg = dir.join("t.toml");
-    std::fs::write(
-        &cfg,
-        config(
-            "versions",
-            &["paddock_ring"],
-            1,
-            &format!("[workers]\nlisten = [{listen:?}]\nmin = 1\nlocal_slots = 0\n"),
-        ),
-    )
-    .unwrap();
+    let listen = loopback_tournament(&cfg, "versions", 1);
     let spawn = |name: &str, version: Option<&str>| {
         let mut c = paddock();
         c.args([
@@ -1062,18 +1052,8 @@ fn one_signal_finishes_the_race_held_and_a_second_gives_it_back() {
     let _serial = testkit::serial();
     let tmp = testkit::tmpdir("wsignals");
     let dir = tmp.path();
-    let listen = format!("tcp/127.0.0.1:{}", testkit::free_port());
     let cfg = dir.join("t.toml");
-    std::fs::write(
-        &cfg,
-        config(
-            "signals",
-            &["paddock_ring"],
-            1,
-            &format!("[workers]\nlisten = [{listen:?}]\nmin = 1\nlocal_slots = 0\n"),
-        ),
-    )
-    .unwrap();
+    let listen = loopback_tournament(&cfg, "signals", 1);
     let spawn = |name: &str| {
         paddock()
             .args([

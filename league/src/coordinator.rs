@@ -531,8 +531,10 @@ fn announce(ctx: &Ctx, i: usize, worker: Option<&str>) {
             if let Some(w) = worker {
                 rc.name = crate::access::worker_race_key(&rc.name, w);
             }
-            r.announcer
-                .put(i, crate::serve::announcement(ctx.c, &r.teams_of, i, s, &rc));
+            r.announcer.put(
+                i,
+                crate::serve::announcement(ctx.c, &r.teams_of, ctx.races.len(), i, s, &rc),
+            );
         }
         Err(e) => tracing::warn!("{}: {e:#}", s.name),
     }

@@ -313,13 +313,14 @@ pub(crate) fn teams_of(c: &TournamentConfig) -> BTreeMap<String, String> {
 pub(crate) fn announcement(
     c: &TournamentConfig,
     teams_of: &BTreeMap<String, String>,
+    races: usize,
     i: usize,
     s: &tournament::schedule::Scheduled,
     rc: &race::config::RaceConfig,
 ) -> LeagueAnnouncement {
     LeagueAnnouncement {
         league: c.name.clone(),
-        races: tournament::schedule::schedule(c).len(),
+        races,
         race: rc.name.clone(),
         index: i + 1,
         track: s.track.clone(),
@@ -345,16 +346,17 @@ pub fn serve(c: &TournamentConfig, config_text: &str, o: &ServeOptions) -> Resul
     let roster = check(c, o)?;
     let server = open(&roster, o, &o.run.out.join("server"))?;
     let teams_of = teams_of(c);
+    let races = tournament::schedule::schedule(c).len();
     let base = LeagueAnnouncement {
         league: c.name.clone(),
-        races: tournament::schedule::schedule(c).len(),
+        races,
         ..Default::default()
     };
     let announcer = Arc::new(Announcer::start(&server.router, Some(base))?);
     let a = announcer.clone();
     let cc = c.clone();
     let before: tournament::runner::BeforeRace =
-        Arc::new(move |i, s, rc| a.set(announcement(&cc, &teams_of, i, s, rc)));
+        Arc::new(move |i, s, rc| a.set(announcement(&cc, &teams_of, races, i, s, rc)));
     // Every process of the races joins through the router as the server.
     let run = RunOptions {
         jobs: 1,
