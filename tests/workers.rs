@@ -223,6 +223,26 @@ fn loopback_tournament(cfg: &Path, name: &str, min: u32) -> String {
     listen
 }
 
+/// `paddock worker --name NAME --slots 1 --connect LISTEN --dir DIR/NAME`,
+/// its output in `DIR/NAME.out` and `.err`.
+fn loopback_worker(dir: &Path, name: &str, listen: &str) -> Command {
+    let mut c = paddock();
+    c.args([
+        "worker",
+        "--name",
+        name,
+        "--slots",
+        "1",
+        "--connect",
+        listen,
+        "--dir",
+    ])
+    .arg(dir.join(name))
+    .stdout(std::fs::File::create(dir.join(format!("{name}.out"))).unwrap())
+    .stderr(std::fs::File::create(dir.join(format!("{name}.err"))).unwrap());
+    c
+}
+
 /// Waits until `log` holds `needle`.
 fn wait_for(log: &Path, needle: &str, limit: Duration) -> bool {
     let start = Instant::now();
@@ -781,20 +801,7 @@ fn a_worker_of_another_version_is_left_out_and_the_tournament_goes_on() {
     let cfg = dir.join("t.toml");
     let listen = loopback_tournament(&cfg, "versions", 1);
     let spawn = |name: &str, version: Option<&str>| {
-        let mut c = paddock();
-        c.args([
-            "worker",
-            "--name",
-            name,
-            "--slots",
-            "1",
-            "--connect",
-            &listen,
-            "--dir",
-        ])
-        .arg(dir.join(name))
-        .stdout(std::fs::File::create(dir.join(format!("{name}.out"))).unwrap())
-        .stderr(std::fs::File::create(dir.join(format!("{name}.err"))).unwrap());
+        let mut c = loopback_worker(dir, name, &listen);
         if let Some(v) = version {
             c.env("PADDOCK_WORKER_VERSION", v);
         }
@@ -1054,24 +1061,7 @@ fn one_signal_finishes_the_race_held_and_a_second_gives_it_back() {
     let dir = tmp.path();
     let cfg = dir.join("t.toml");
     let listen = loopback_tournament(&cfg, "signals", 1);
-    let spawn = |name: &str| {
-        paddock()
-            .args([
-                "worker",
-                "--name",
-                name,
-                "--slots",
-                "1",
-                "--connect",
-                &listen,
-                "--dir",
-            ])
-            .arg(dir.join(name))
-            .stdout(std::fs::File::create(dir.join(format!("{name}.out"))).unwrap())
-            .stderr(std::fs::File::create(dir.join(format!("{name}.err"))).unwrap())
-            .spawn()
-            .unwrap()
-    };
+    let spawn = |name: &str| loopback_worker(dir, name, &listen).spawn().unwrap();
     let held = |name: &str| {
         let log = dir.join(format!("{name}.err"));
         assert!(
