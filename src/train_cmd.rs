@@ -91,6 +91,11 @@ pub struct TrainArgs {
     pub odom_topic: String,
     #[arg(long, default_value = "/drive")]
     pub drive_topic: String,
+    /// Train through candle's autograd instead of the step written out by
+    /// hand (the same losses and gradients, about 3x slower; the reference
+    /// for a changed architecture).
+    #[arg(long)]
+    pub autograd: bool,
     #[arg(long)]
     pub quiet: bool,
 }
@@ -113,6 +118,7 @@ impl From<&TrainArgs> for TrainConfig {
                 odom: a.odom_topic.clone(),
                 drive: a.drive_topic.clone(),
             },
+            autograd: a.autograd,
             ..TrainConfig::new(a.model, a.data.clone(), a.out.clone())
         }
     }

@@ -3,6 +3,8 @@
 //! - [`dataset`]: samples from MCAP files (race logs, `paddock collect`
 //!   output, rosbag2 recordings, a trainer's shards);
 //! - [`train`]: the losses and Adam steps (ELBO, NLL);
+//! - [`np_gradient`], [`resmlp_gradient`]: the NPs' and the Res-MLP's step
+//!   written out by hand (what [`train`] runs), over [`dense`];
 //! - [`offline`]: `paddock train`, a whole training run and its files;
 //! - [`metrics`]: `metrics.csv`, written and read by column name;
 //! - [`plot`]: training curves as SVG;
@@ -11,11 +13,14 @@
 //! - [`online`]: its replay buffer and training thread.
 
 pub mod dataset;
+pub(crate) mod dense;
 pub mod ingest;
 pub mod metrics;
+pub mod np_gradient;
 pub mod offline;
 pub mod online;
 pub mod plot;
+pub mod resmlp_gradient;
 pub mod server;
 pub mod train;
 

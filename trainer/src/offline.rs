@@ -36,6 +36,10 @@ pub struct TrainConfig {
     /// Start from these weights instead of a fresh initialisation.
     pub init: Option<PathBuf>,
     pub topics: Topics,
+    /// Train through candle's autograd instead of the step written out by
+    /// hand (the reference; slower; what a changed architecture needs until
+    /// its hand-written step follows, see trainer/src/np_gradient.rs).
+    pub autograd: bool,
 }
 
 impl TrainConfig {
@@ -67,6 +71,7 @@ impl TrainConfig {
             prior_weights: None,
             init: None,
             topics: Topics::default(),
+            autograd: false,
         }
     }
 }
@@ -246,6 +251,9 @@ pub fn run(c: &TrainConfig, bar: &ProgressBar) -> Result<Summary> {
     }
     let (train_rows, val_rows) = split(&data, c.val_split);
     let mut t = Trainer::new(model, prior.as_ref(), c.lr, c.seed)?;
+    if c.autograd {
+        t.use_autograd()?;
+    }
     let cand = t.candidates(&data, &train_rows);
     let val = t.candidates(&data, &val_rows);
     anyhow::ensure!(!cand.is_empty(), "no training samples after the split");
@@ -253,7 +261,7 @@ pub fn run(c: &TrainConfig, bar: &ProgressBar) -> Result<Summary> {
     let curves = train_steps(c, &mut t, &data, (&cand, &val), bar)?;
     let seconds = started.elapsed().as_secs_f64();
     let weights = c.out.join("weights.safetensors");
-    t.model.save(&weights)?;
+    t.model()?.save(&weights)?;
     std::fs::write(c.out.join("curves.svg"), curves.svg(c.model.label())?)?;
     let last = curves.train.last().map(|x| x.1).unwrap_or_default();
     let last_val = curves.last_val();

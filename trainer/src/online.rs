@@ -282,7 +282,7 @@ impl Online<'_> {
             },
         };
         self.csv.flush()?;
-        let bytes = self.t.model.to_bytes()?;
+        let bytes = self.t.model()?.to_bytes()?;
         let (p, pj) = checkpoint_paths(&self.cfg.out);
         write_atomic(&p, &bytes)?;
         write_atomic(&pj, &serde_json::to_vec_pretty(&info)?)?;

@@ -450,7 +450,7 @@ fn gelu_erf(x: f32) -> f32 {
 
 /// erf from the Chebyshev fit of erfc in Numerical Recipes (fractional
 /// error < 1.2e-7), evaluated in f64.
-fn erf(x: f32) -> f32 {
+pub fn erf(x: f32) -> f32 {
     let x = x as f64;
     let z = x.abs();
     let t = 1.0 / (1.0 + 0.5 * z);
