@@ -70,6 +70,12 @@ pub struct RaceArgs {
     /// No progress bar.
     #[arg(long)]
     quiet: bool,
+    /// Built-in agents run as threads of the race process, on the arena's
+    /// own Zenoh session (no socket, no thread hand-off a tick), instead of
+    /// as agent processes: the same races, several times faster in lockstep.
+    /// Not with --record (its agents stay processes).
+    #[arg(long)]
+    agents_in_process: bool,
     /// Also serve the live page of this race (`paddock view`) at ADDR
     /// (default 127.0.0.1:8080) and print its URL.
     #[arg(long, num_args = 0..=1, default_missing_value = "127.0.0.1:8080")]
@@ -130,6 +136,12 @@ impl RaceArgs {
         if let Some(t) = self.time_limit {
             cfg.time_limit = t;
         }
+        if self.agents_in_process && self.record {
+            return Err(bounds::Invalid::config(
+                "--agents-in-process with --record: recording agents need sessions of their own; drop one of the two",
+            )
+            .into());
+        }
         cfg.validate()?;
         Ok(cfg)
     }
@@ -162,6 +174,7 @@ pub fn race(a: RaceArgs) -> Result<()> {
         record: a.record,
         host: a.host(),
         quiet: a.quiet,
+        in_process: a.agents_in_process,
         stop: stop_flag()?,
     };
     let results = run_local(&cfg, &o)?;

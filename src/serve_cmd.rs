@@ -65,6 +65,7 @@ pub fn serve(a: ServeArgs) -> Result<()> {
             zenoh_config: None,
             abort: None,
             key_suffix: None,
+            agents_in_process: false,
         },
         link_lease_ms: None,
         worker_races: Vec::new(),

@@ -24,6 +24,10 @@ pub struct TournamentArgs {
     /// one worker, --jobs local slots beside them). docs/workers.md.
     #[arg(long)]
     pub workers: bool,
+    /// Each race's built-in agents run as threads of its race process
+    /// (`paddock race --agents-in-process`): the same races, faster.
+    #[arg(long)]
+    pub agents_in_process: bool,
 }
 
 pub fn tournament(a: TournamentArgs) -> Result<()> {
@@ -38,6 +42,7 @@ pub fn tournament(a: TournamentArgs) -> Result<()> {
         zenoh_config: None,
         abort: None,
         key_suffix: None,
+        agents_in_process: a.agents_in_process,
     };
     let text = std::fs::read_to_string(&a.config)?;
     let summary = if a.workers || c.workers.is_some() {
@@ -109,6 +114,10 @@ pub struct ReproduceArgs {
     /// car is put back on the centerline at rest and drives on).
     #[arg(long, value_parser = crate::common::choice::<arena::CollisionPolicy>())]
     pub collision: Option<arena::CollisionPolicy>,
+    /// Race the built-in agents as processes over Zenoh loopback instead of
+    /// as threads of each race's process (the same races, slower).
+    #[arg(long)]
+    pub agent_processes: bool,
 }
 
 pub fn reproduce(a: ReproduceArgs) -> Result<()> {
@@ -128,6 +137,7 @@ pub fn reproduce(a: ReproduceArgs) -> Result<()> {
     if let Some(c) = a.collision {
         o.collision = c;
     }
+    o.agents_in_process = !a.agent_processes;
     let summary = tournament::reproduce::run(&o)?;
     tournament::report::print_standings(&summary);
     println!(

@@ -409,6 +409,10 @@ fn bad_input_gives_a_clear_error() {
             vec!["race", "--track", "icra2025", "--start", "0,0.6,0"],
             vec!["start = [0, 0.6, 0]", "inside a wall"],
         ),
+        (
+            vec!["race", "--agents-in-process", "--record"],
+            vec!["--agents-in-process with --record"],
+        ),
     ] {
         let out = tmp.path().join("out");
         let o = std::process::Command::new(testkit::paddock())

@@ -503,11 +503,62 @@ fn bench_realtime_counts_late_ticks_of_concurrent_races() {
 }
 
 #[test]
+fn agents_in_process_race_the_same_race_as_agent_processes() {
+    let _serial = testkit::serial();
+    let tmp = testkit::tmpdir("in-process");
+    let run = |extra: &[&str], dir: &str| {
+        let out = tmp.path().join(dir);
+        let mut args = vec![
+            "--agents",
+            "ftg,ftg",
+            "--laps",
+            "1",
+            "--track",
+            "paddock_esses",
+        ];
+        args.extend(extra);
+        let o = testkit::wait(race(&args, &out), Duration::from_secs(120));
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+        results(&out)
+    };
+    let (procs, threads) = (run(&[], "procs"), run(&["--agents-in-process"], "threads"));
+    let ticks = threads["timing"]["ticks"].as_u64().unwrap();
+    assert_eq!(procs["sim_time"], threads["sim_time"]);
+    for name in ["car1", "car2"] {
+        let (mut a, mut b) = (car(&procs, name).clone(), car(&threads, name).clone());
+        assert_eq!(b["finished"], true, "{b}");
+        // The agent's own report comes from its thread as from its process.
+        let st = &b["agent_stats"];
+        assert!(
+            st["ticks"].as_u64().unwrap() + 1 >= b["scans"].as_u64().unwrap(),
+            "{st}"
+        );
+        assert!(st["policy_us_p50"].as_f64().unwrap() > 0.0, "{st}");
+        assert!(b["scans"].as_u64().unwrap() <= ticks);
+        // Everything else is the same race, to the bit: timings apart.
+        for c in [&mut a, &mut b] {
+            let m = c.as_object_mut().unwrap();
+            m.remove("agent_stats");
+            m.remove("command_age_ms");
+        }
+        assert_eq!(a, b, "{name}");
+    }
+}
+
+#[test]
 fn ctrl_c_ends_the_race_cleanly_and_keeps_the_log() {
+    for extra in [None, Some("--agents-in-process")] {
+        ctrl_c_ends_the_race(extra);
+    }
+}
+
+fn ctrl_c_ends_the_race(extra: Option<&str>) {
     let _serial = testkit::serial();
     let tmp = testkit::tmpdir("ctrlc");
     let out = tmp.path().to_path_buf();
-    let child = race(&["--agents", "ftg", "--laps", "5"], &out);
+    let mut args = vec!["--agents", "ftg", "--laps", "5"];
+    args.extend(extra);
+    let child = race(&args, &out);
     // Wait until the race has started writing its log.
     let start = Instant::now();
     while out
@@ -530,7 +581,11 @@ fn ctrl_c_ends_the_race_cleanly_and_keeps_the_log() {
         .unwrap()
         .success());
     let o = testkit::wait(child, Duration::from_secs(30));
-    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(
+        o.status.success(),
+        "{extra:?}: {}",
+        String::from_utf8_lossy(&o.stderr)
+    );
     let r = results(&out);
     let c = car(&r, "car1");
     assert_eq!(c["finished"], false);

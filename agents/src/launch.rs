@@ -133,6 +133,31 @@ pub fn run_agent(o: &AgentOptions, stop: Arc<AtomicBool>) -> Result<AgentStats> 
     crate::runtime::run(&o.endpoints, &o.race, &o.car, policy, stop, o.idle_timeout)
 }
 
+/// A built-in agent as a thread of its arena's process, on the arena's own
+/// session: it takes only that session's scans, and its answer reaches the
+/// arena without a socket or a thread hand-off (`paddock race
+/// --agents-in-process`). No recording, no weight following.
+pub fn run_in_process(
+    session: &zenoh::Session,
+    kind: Kind,
+    params: &PolicyParams,
+    race: &str,
+    car: &str,
+    stop: Arc<AtomicBool>,
+) -> Result<AgentStats> {
+    params.validate(kind, false)?;
+    let policy = build(kind, params, None)?;
+    crate::runtime::run_on(
+        session,
+        race,
+        car,
+        policy,
+        stop,
+        Duration::from_secs(120),
+        zenoh::sample::Locality::SessionLocal,
+    )
+}
+
 /// `--follow-league`: joins every race of a league server that `team` is in,
 /// one after another, until the server announces the league's end (or
 /// `stop`). Each race is a [`run_agent`] with the announced race and the

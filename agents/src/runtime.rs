@@ -166,7 +166,37 @@ pub fn run(
         "--race and --car must be non-empty names of [A-Za-z0-9_.-]"
     );
     let session = open_unless(endpoints, &stop)?;
-    let publisher = drive_publisher(&session, race, car)?;
+    run_on(
+        &session,
+        race,
+        car,
+        policy,
+        stop,
+        idle_timeout,
+        Locality::Remote,
+    )
+}
+
+/// [`run`] on a session already open: `inputs` says whose scans it takes
+/// ([`Locality::Remote`]: other processes', as an agent process; a
+/// [`Locality::SessionLocal`] agent shares its arena's session and takes
+/// only that arena's, in its publishing thread: `paddock race
+/// --agents-in-process`).
+pub fn run_on(
+    session: &zenoh::Session,
+    race: &str,
+    car: &str,
+    policy: Box<dyn Policy>,
+    stop: Arc<AtomicBool>,
+    idle_timeout: Duration,
+    inputs: Locality,
+) -> Result<AgentStats> {
+    anyhow::ensure!(
+        keys::valid_name(race) && keys::valid_name(car),
+        "--race and --car must be non-empty names of [A-Za-z0-9_.-]"
+    );
+    let origin = inputs;
+    let publisher = drive_publisher(session, race, car)?;
     let state = Arc::new(Mutex::new(AgentState {
         policy,
         odom: None,
@@ -180,14 +210,17 @@ pub fn run(
     let frame = car.to_string();
     let inputs = session
         .declare_subscriber(format!("{}/{race}/{car}/*", keys::ROOT))
-        .allowed_origin(Locality::Remote)
+        .allowed_origin(origin)
         .callback(move |sample| {
-            if sample.kind() != SampleKind::Put {
+            let key = sample.key_expr().as_str();
+            // Odometry and scans only: on its arena's session the agent's
+            // own drive (published from inside this callback) comes here too.
+            let input = key.ends_with("/odom") || key.ends_with("/scan");
+            if sample.kind() != SampleKind::Put || !input {
                 return;
             }
             let mut s = st.lock().unwrap_or_else(|e| e.into_inner());
             s.last_input = Instant::now();
-            let key = sample.key_expr().as_str();
             let bytes = sample.payload().to_bytes();
             if key.ends_with("/odom") {
                 match Odometry::decode(&bytes) {
@@ -256,7 +289,7 @@ pub fn run(
         // 2 s without input, ask once a second whether the arena is there.
         if quiet > Duration::from_secs(2) && last_ask.elapsed() > Duration::from_secs(1) {
             last_ask = Instant::now();
-            if !arena_alive(&session, race) {
+            if !arena_alive(session, race) {
                 tracing::info!("the arena of race {race} is gone (asked): stopping");
                 break;
             }

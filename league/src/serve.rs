@@ -492,6 +492,7 @@ pub fn bench_secure_loop(
             zenoh_config: None,
             abort: None,
             key_suffix: None,
+            agents_in_process: false,
         },
         link_lease_ms: None,
         worker_races: Vec::new(),

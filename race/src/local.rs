@@ -7,6 +7,12 @@
 //! port of its own: it and its agents (which inherit the file) all join the
 //! network the file describes.
 //!
+//! With `in_process` (`--agents-in-process`), the built-in agents are
+//! threads of this process on the arena's own session
+//! ([`agents::launch::run_in_process`]): Zenoh delivers locally, in the
+//! publishing thread, so a tick costs no socket and wakes no thread; the
+//! same agent runtime, keys and messages, the same race.
+//!
 //! With `connect`, the race also joins a wider network through a gateway
 //! `paddock router` on loopback: the arena and the recorders connect to it,
 //! and only it holds the links that leave this host (a dead link's blocking
@@ -38,6 +44,10 @@ pub struct LocalOptions {
     /// This host's name in recorded stream keys.
     pub host: String,
     pub quiet: bool,
+    /// Built-in agents run as threads of this process on the arena's
+    /// session instead of as processes (`--agents-in-process`; not with
+    /// `record`): the same races, without a socket a tick.
+    pub in_process: bool,
     pub stop: Arc<AtomicBool>,
 }
 
@@ -234,6 +244,23 @@ pub fn run_local(cfg: &RaceConfig, o: &LocalOptions) -> Result<RaceResults> {
         gateways.push("gateway", child);
         vec![gw]
     };
+    let mut listen = if via_file {
+        Vec::new()
+    } else {
+        vec![endpoint.clone()]
+    };
+    listen.extend(o.listen.iter().cloned());
+    let endpoints = Endpoints::new(listen, wide.clone());
+    // Built-in agents as threads on the arena's own session (not with
+    // recording, whose agents need their own second session).
+    let session = if o.in_process && !o.record {
+        Some(wire::session::open(&endpoints)?)
+    } else {
+        None
+    };
+    let agent_stop = Arc::new(AtomicBool::new(false));
+    let failed: Arc<Mutex<Option<String>>> = Arc::default();
+    let mut threads = Vec::new();
     let mut children = Children::new();
     for car in &cfg.cars {
         let Some(kind) = car.agent.kind() else {
@@ -245,6 +272,27 @@ pub fn run_local(cfg: &RaceConfig, o: &LocalOptions) -> Result<RaceResults> {
             }
             continue;
         };
+        if let Some(session) = &session {
+            let params =
+                agents::build::PolicyParams::from_json(&serde_json::to_string(&car.params)?)
+                    .with_context(|| format!("{}: the agent's params", car.name))?;
+            let (session, stop, failed) = (session.clone(), agent_stop.clone(), failed.clone());
+            let (race, name) = (cfg.name.clone(), car.name.clone());
+            let h = std::thread::Builder::new()
+                .name(format!("agent-{name}"))
+                .spawn(move || {
+                    let r =
+                        agents::launch::run_in_process(&session, kind, &params, &race, &name, stop);
+                    if let Err(e) = &r {
+                        *failed.lock().unwrap_or_else(|e| e.into_inner()) =
+                            Some(format!("the agent of {name}: {e:#}"));
+                    }
+                    r.ok()
+                })
+                .context("starting an agent thread")?;
+            threads.push((car.name.clone(), h));
+            continue;
+        }
         let child = agent_command(cfg, car, kind, (!via_file).then_some(&*endpoint), o, &wide)?
             .stdout(Stdio::piped())
             .stderr(Stdio::piped())
@@ -252,24 +300,39 @@ pub fn run_local(cfg: &RaceConfig, o: &LocalOptions) -> Result<RaceResults> {
             .with_context(|| format!("starting the agent of {}", car.name))?;
         children.push(&car.name, child);
     }
-    let mut listen = if via_file { Vec::new() } else { vec![endpoint] };
-    listen.extend(o.listen.iter().cloned());
     // An agent that cannot start (its parameters, its weights) fails the
     // race at once, with its error, instead of the start timeout.
     let children = Arc::new(Mutex::new(children));
     let watched = children.clone();
+    let thread_failed = failed.clone();
     let opts = ArenaOptions {
-        endpoints: Endpoints::new(listen, wide),
+        endpoints,
         out: o.out.clone(),
         progress: !o.quiet,
         stop: o.stop.clone(),
         log: true,
         startup_check: Some(Arc::new(move || {
-            watched.lock().unwrap_or_else(|e| e.into_inner()).failure()
+            let t = thread_failed
+                .lock()
+                .unwrap_or_else(|e| e.into_inner())
+                .clone();
+            t.or_else(|| watched.lock().unwrap_or_else(|e| e.into_inner()).failure())
         })),
-        session: None,
+        session: session.clone(),
     };
-    let mut results = arena::run(&prepared, &opts)?;
+    let raced = arena::run(&prepared, &opts);
+    // The agent threads end with the race (or at once when it failed).
+    agent_stop.store(true, std::sync::atomic::Ordering::Relaxed);
+    let thread_stats: Vec<(String, Option<AgentStats>)> = threads
+        .into_iter()
+        .map(|(name, h)| (name, h.join().ok().flatten()))
+        .collect();
+    let mut results = raced?;
+    for (car, stats) in thread_stats {
+        if let Some(c) = results.car_mut(&car) {
+            c.agent_stats = stats;
+        }
+    }
     // Each agent's own report (compute per tick, CBF changes) joins its car.
     // Recording agents wait for the trainer's last acknowledgements.
     let limit = Duration::from_secs(if o.record { 45 } else { 5 });

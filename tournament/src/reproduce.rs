@@ -22,7 +22,8 @@
 //! the same pipeline with fewer steps and laps.
 
 use crate::config::{Entrant, EntrantAgent, Format, HeadToHead, TimeTrial, TournamentConfig};
-use crate::runner::{run_races, RunOptions};
+use crate::runner::{run_schedules, Queued, RunOptions};
+use crate::schedule::{schedule, Scheduled};
 use crate::summary::{ComputeRow, PaperTables, Provenance, RacingRow, Summary, TrainingRow};
 use agents::models::{ControlPrior, ModelKind};
 use anyhow::{Context, Result};
@@ -79,6 +80,10 @@ pub struct ReproduceOptions {
     /// Head-to-head tracks.
     pub h2h_tracks: Vec<String>,
     pub collision: arena::CollisionPolicy,
+    /// The built-in agents run as threads of each race's process (the
+    /// default; the same races as agent processes give, several times
+    /// faster: docs/tournament.md).
+    pub agents_in_process: bool,
 }
 
 impl ReproduceOptions {
@@ -93,6 +98,7 @@ impl ReproduceOptions {
             tracks: TEST_TRACKS.map(String::from).to_vec(),
             h2h_tracks: H2H_TRACKS.map(String::from).to_vec(),
             collision: COLLISION,
+            agents_in_process: true,
         }
     }
 }
@@ -332,8 +338,8 @@ fn race_all(
         zenoh_config: None,
         abort: None,
         key_suffix: None,
+        agents_in_process: o.agents_in_process,
     };
-    let (mut races, mut rows) = run_races(&cfg, &run);
     // The paper's track raced as the paper's simulator races it: under
     // f1tenth_gym's collision rule, with its LiDAR and noise, a table of its own.
     let gym = if o.collision != arena::CollisionPolicy::Gym
@@ -375,9 +381,9 @@ fn race_all(
             zenoh_config: None,
             abort: None,
             key_suffix: None,
+            agents_in_process: o.agents_in_process,
         };
-        let (r, w) = run_races(&g, &gym_run);
-        Some(crate::summary::summarise(&g, &r, &w))
+        Some((g, gym_run))
     } else {
         None
     };
@@ -410,10 +416,50 @@ fn race_all(
     ));
     if !o.h2h_tracks.is_empty() {
         h2h.validate()?;
-        let (r2, rows2) = run_races(&h2h, &run);
-        races.extend(r2);
-        rows.extend(rows2);
     }
+    // Every race from one queue, the longest first, so that no slot idles
+    // between one table's races and the next while a long race runs alone.
+    let tt_races = schedule(&cfg);
+    let h2h_races = if o.h2h_tracks.is_empty() {
+        Vec::new()
+    } else {
+        schedule(&h2h)
+    };
+    let gym_races = gym.as_ref().map(|(g, _)| schedule(g)).unwrap_or_default();
+    let mut queued = vec![
+        Queued {
+            config: &cfg,
+            races: &tt_races,
+            run: &run,
+        },
+        Queued {
+            config: &h2h,
+            races: &h2h_races,
+            run: &run,
+        },
+    ];
+    if let Some((g, gym_run)) = &gym {
+        queued.push(Queued {
+            config: g,
+            races: &gym_races,
+            run: gym_run,
+        });
+    }
+    let order = longest_first(&queued);
+    let mut rows = run_schedules(&queued, &order, o.jobs);
+    let gym_rows = if gym.is_some() {
+        rows.pop().unwrap_or_default()
+    } else {
+        Vec::new()
+    };
+    let gym = gym
+        .as_ref()
+        .map(|(g, _)| crate::summary::summarise(g, &gym_races, &gym_rows));
+    let h2h_rows = rows.pop().unwrap_or_default();
+    let mut rows = rows.pop().unwrap_or_default();
+    rows.extend(h2h_rows);
+    let mut races = tt_races;
+    races.extend(h2h_races);
     let mut tracks = cfg.tracks.clone();
     tracks.extend(
         h2h.tracks
@@ -430,6 +476,28 @@ fn race_all(
         ..cfg
     };
     Ok((crate::summary::summarise(&full, &races, &rows), gym))
+}
+
+/// The queue's order: every race by its work, the longest first (sim
+/// metres, lap length times laps, times its processes: cars and arena).
+fn longest_first(queued: &[Queued]) -> Vec<(usize, usize)> {
+    let mut lengths = std::collections::BTreeMap::new();
+    let mut work = |s: &Scheduled| {
+        let len = *lengths.entry(s.track.clone()).or_insert_with(|| {
+            arena::resolve_track(&s.track)
+                .map(|t| t.centerline.length())
+                .unwrap_or(100.0)
+        });
+        len * s.laps as f64 * (s.grid.len() + 1) as f64
+    };
+    let mut order: Vec<(f64, usize, usize)> = queued
+        .iter()
+        .enumerate()
+        .flat_map(|(t, q)| q.races.iter().enumerate().map(move |(i, s)| (t, i, s)))
+        .map(|(t, i, s)| (work(s), t, i))
+        .collect();
+    order.sort_by(|a, b| b.0.total_cmp(&a.0));
+    order.into_iter().map(|(_, t, i)| (t, i)).collect()
 }
 
 pub fn run(o: &ReproduceOptions) -> Result<Summary> {

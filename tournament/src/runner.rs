@@ -39,6 +39,9 @@ pub struct RunOptions {
     /// Set: each race's key name is `<name>.<suffix>` (a worker's races
     /// with remote teams: its name, which its access control grants).
     pub key_suffix: Option<String>,
+    /// Each race's built-in agents run as threads of its race process
+    /// (`paddock race --agents-in-process`) instead of as processes.
+    pub agents_in_process: bool,
 }
 
 /// One entrant's row of one race.
@@ -235,6 +238,7 @@ pub fn run_race(
         .arg(&cfg_path)
         .args(["--quiet", "--port", &port.to_string(), "--out"])
         .arg(&dir)
+        .args(o.agents_in_process.then_some("--agents-in-process"))
         .stdout(Stdio::null())
         .stderr(log)
         .spawn()
@@ -314,36 +318,63 @@ pub fn rows_of(c: &TournamentConfig, s: &Scheduled, res: &Result<RaceResults>) -
         .collect()
 }
 
-/// Runs every race of `races` on `jobs` workers; the rows in schedule order.
+/// Runs every race of `races` on `o.jobs` workers; the rows in schedule order.
 pub fn run_schedule(c: &TournamentConfig, races: &[Scheduled], o: &RunOptions) -> Vec<Row> {
-    let bar = race::progress::bar(races.len() as u64, o.quiet, "races");
+    let order: Vec<(usize, usize)> = (0..races.len()).map(|i| (0, i)).collect();
+    let q = Queued {
+        config: c,
+        races,
+        run: o,
+    };
+    run_schedules(&[q], &order, o.jobs)
+        .pop()
+        .unwrap_or_default()
+}
+
+/// One tournament's races in a queue shared with others ([`run_schedules`]).
+pub struct Queued<'a> {
+    pub config: &'a TournamentConfig,
+    pub races: &'a [Scheduled],
+    pub run: &'a RunOptions,
+}
+
+/// Runs the races of several tournaments from one queue on `jobs` workers,
+/// taking them in `order` (pairs of (tournament, race) indices: every race
+/// once), so that no worker idles between one tournament and the next; the
+/// rows of each tournament in its schedule's order.
+pub fn run_schedules(queued: &[Queued], order: &[(usize, usize)], jobs: usize) -> Vec<Vec<Row>> {
+    let quiet = queued.iter().all(|q| q.run.quiet);
+    let bar = race::progress::bar(order.len() as u64, quiet, "races");
     let next = Mutex::new(0usize);
     let running: Mutex<BTreeMap<usize, String>> = Mutex::default();
-    let results: Mutex<Vec<Option<Vec<Row>>>> = Mutex::new(vec![None; races.len()]);
+    let results: Mutex<Vec<Vec<Option<Vec<Row>>>>> =
+        Mutex::new(queued.iter().map(|q| vec![None; q.races.len()]).collect());
     let lock = |m: &'_ Mutex<BTreeMap<usize, String>>| {
         let r = m.lock().unwrap_or_else(|e| e.into_inner());
         r.values().cloned().collect::<Vec<_>>().join(" ")
     };
     std::thread::scope(|sc| {
-        for _ in 0..o.jobs.max(1) {
+        for _ in 0..jobs.max(1) {
             sc.spawn(|| loop {
-                let i = {
+                let k = {
                     let mut n = next.lock().unwrap_or_else(|e| e.into_inner());
                     *n += 1;
                     *n - 1
                 };
-                let Some(s) = races.get(i) else { break };
+                let Some(&(t, i)) = order.get(k) else { break };
+                let (q, s) = (&queued[t], &queued[t].races[i]);
                 running
                     .lock()
                     .unwrap_or_else(|e| e.into_inner())
-                    .insert(i, s.name.clone());
+                    .insert(k, s.name.clone());
                 bar.set_message(lock(&running));
-                let res = run_race(c, i, s, o);
+                let res = run_race(q.config, i, s, q.run);
                 if let Err(e) = &res {
                     bar.println(format!("{}: {e:#}", s.name));
                 }
-                results.lock().unwrap_or_else(|e| e.into_inner())[i] = Some(rows_of(c, s, &res));
-                running.lock().unwrap_or_else(|e| e.into_inner()).remove(&i);
+                results.lock().unwrap_or_else(|e| e.into_inner())[t][i] =
+                    Some(rows_of(q.config, s, &res));
+                running.lock().unwrap_or_else(|e| e.into_inner()).remove(&k);
                 bar.set_message(lock(&running));
                 bar.inc(1);
             });
@@ -354,8 +385,7 @@ pub fn run_schedule(c: &TournamentConfig, races: &[Scheduled], o: &RunOptions) -
         .into_inner()
         .unwrap_or_else(|e| e.into_inner())
         .into_iter()
-        .flatten()
-        .flatten()
+        .map(|rs| rs.into_iter().flatten().flatten().collect())
         .collect()
 }
 
