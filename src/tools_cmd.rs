@@ -526,6 +526,7 @@ pub fn bench_loop(a: LoopBenchArgs) -> Result<()> {
         log: a.log,
         beside: None,
         network: None,
+        in_process: false,
     };
     use race::bench::lockstep::{run_beside, Beside};
     if a.secure {

@@ -34,6 +34,9 @@ pub struct LoopOptions {
     /// Through a league router instead of the arena's own port: the arena's
     /// Zenoh config file and each agent's (`--credentials`).
     pub network: Option<Network>,
+    /// The agents as threads on the arena's own session
+    /// (`--agents-in-process`) instead of as processes.
+    pub in_process: bool,
 }
 
 /// The Zenoh config files of a loop through a router.
@@ -261,8 +264,38 @@ pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
         Some(b) => Some(b.start(&o.exe, &endpoint, &cfg.name)?),
         None => None,
     };
+    let endpoints = match &o.network {
+        Some(n) => Endpoints::default().with_config_file(n.arena.clone()),
+        None => Endpoints::new(vec![endpoint.clone()], vec![]),
+    };
+    let mut session = o.network.as_ref().and_then(|n| n.router.clone());
+    let agent_stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let mut threads = Vec::new();
+    if o.in_process {
+        anyhow::ensure!(
+            o.network.is_none() && record.is_none(),
+            "in-process agents race on loopback alone"
+        );
+        let s = wire::session::open(&endpoints)?;
+        for c in &cfg.cars {
+            let (s, stop, race, car) = (
+                s.clone(),
+                agent_stop.clone(),
+                cfg.name.clone(),
+                c.name.clone(),
+            );
+            threads.push(std::thread::spawn(move || {
+                let params = agents::build::PolicyParams::default();
+                agents::launch::run_in_process(&s, agents::Kind::Ftg, &params, &race, &car, stop)
+            }));
+        }
+        session = Some(s);
+    }
     let mut children = Children::new();
     for (i, c) in cfg.cars.iter().enumerate() {
+        if o.in_process {
+            break;
+        }
         let mut cmd = Command::new(&o.exe);
         crate::local::die_with_parent(&mut cmd);
         cmd.args(["agent", "ftg", "--race", &cfg.name, "--car", &c.name]);
@@ -279,10 +312,6 @@ pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
         );
     }
     let out = super::scratch("loop");
-    let endpoints = match &o.network {
-        Some(n) => Endpoints::default().with_config_file(n.arena.clone()),
-        None => Endpoints::new(vec![endpoint], vec![]),
-    };
     let opts = ArenaOptions {
         endpoints,
         out: out.clone(),
@@ -290,14 +319,21 @@ pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
         stop: Default::default(),
         log: o.log,
         startup_check: None,
-        session: o.network.as_ref().and_then(|n| n.router.clone()),
+        session,
     };
     let results = arena::run(&prepared, &opts);
+    agent_stop.store(true, std::sync::atomic::Ordering::Relaxed);
     // Agents stop at the race's end event and print their stats.
     let mut policy: Vec<f64> = children
         .collect_stats(Duration::from_secs(25))
         .into_iter()
         .filter_map(|(_, s)| s.map(|s| s.policy_us_p50))
+        .chain(
+            threads
+                .into_iter()
+                .filter_map(|h| h.join().ok().and_then(|r| r.ok()))
+                .map(|s| s.policy_us_p50),
+        )
         .collect();
     let results = results?;
     let _ = std::fs::remove_dir_all(&out);
@@ -327,13 +363,27 @@ pub struct FloorLoopBench {
     pub round_trip_over_floor_p50: f64,
     /// The loop's round trip p99 over the ping-pong's p99.
     pub round_trip_over_ping_pong_p99: f64,
+    /// The same loop with the agents as threads on the arena's session
+    /// (`--agents-in-process`), just after: no socket, no thread woken.
+    pub in_process: LoopBench,
+    /// The process loop's round trip p50 over the in-process one's.
+    pub round_trip_over_in_process_p50: f64,
 }
 
 /// The ping-pong (as many rounds as the loop's ticks), then the loop.
 pub fn run_with_floor(o: &LoopOptions) -> Result<FloorLoopBench> {
     let ping_pong = super::pingpong::run(&o.exe, o.ticks as usize)?;
+    let in_process = run(
+        &LoopOptions {
+            in_process: true,
+            ..o.clone()
+        },
+        None,
+    )?;
     let run = run(o, None)?;
     Ok(FloorLoopBench {
+        round_trip_over_in_process_p50: run.round_trip_us_p50 / in_process.round_trip_us_p50,
+        in_process,
         round_trip_over_floor_p50: run.round_trip_us_p50
             / (ping_pong.round_trip_us_p50 + run.policy_us_p50),
         round_trip_over_ping_pong_p99: run.round_trip_us_p99 / ping_pong.round_trip_us_p99,
