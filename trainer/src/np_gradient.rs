@@ -42,6 +42,7 @@ use crate::dense::{
     relu_back, sigmoid, sized, softplus, weight_grad, Adam, Layer, Params, Source, Spec,
     HALF_LOG_2PI,
 };
+use crate::train::Metrics;
 use agents::models::{Model, Net};
 use anyhow::Result;
 
@@ -126,14 +127,6 @@ struct Acts {
     g_rep: Vec<f32>,
     g_ch: Vec<f32>,
     g_vh: Vec<f32>,
-}
-
-/// What one step's forward pass gives: the loss and the metrics at target k.
-#[derive(Debug, Clone, Copy)]
-pub struct Forward {
-    pub loss: f64,
-    pub mae: f64,
-    pub nll: f64,
 }
 
 impl NpStep {
@@ -221,7 +214,7 @@ impl NpStep {
         y: &[f32],
         prior: Option<&[f32]>,
         eps: &[f32],
-    ) -> Result<Forward> {
+    ) -> Result<Metrics> {
         let (r, bins) = (self.r, self.bins);
         let w = bins + 2;
         let n = y.len();
@@ -379,7 +372,7 @@ impl NpStep {
             }
         }
         let bf = b as f64;
-        Ok(Forward {
+        Ok(Metrics {
             loss: -lp_sum / (2.0 * bf) + kl / bf,
             mae: mae / bf,
             nll: nll / bf,

@@ -23,6 +23,7 @@ use crate::dense::{
     dense_spec, forward, input_grad, norm_backward, norm_forward, norm_spec, relu, relu_back,
     sigmoid, sized, softplus, weight_grad, Adam, Layer, Params, HALF_LOG_2PI,
 };
+use crate::train::Metrics;
 use agents::models::fast::erf;
 use agents::models::{Model, Net};
 use anyhow::Result;
@@ -85,14 +86,6 @@ pub struct ResMlpStep {
     a: Acts,
 }
 
-/// What one step's forward pass gives.
-#[derive(Debug, Clone, Copy)]
-pub struct Forward {
-    pub loss: f64,
-    pub mae: f64,
-    pub nll: f64,
-}
-
 impl ResMlpStep {
     /// The step for a Res-MLP (None for the other kinds).
     pub fn new(model: &Model, adam: Adam) -> Result<Option<Self>> {
@@ -140,7 +133,7 @@ impl ResMlpStep {
     }
 
     /// The forward pass on rows `x` (`[bins, v, omega]`) with labels `y`.
-    pub fn forward(&mut self, x: &[f32], y: &[f32]) -> Result<Forward> {
+    pub fn forward(&mut self, x: &[f32], y: &[f32]) -> Result<Metrics> {
         let (bins, hh) = (self.bins, self.hidden);
         let w = bins + 2;
         let n = y.len();
@@ -249,7 +242,7 @@ impl ResMlpStep {
             mae += (y[k] - mu).abs() as f64;
         }
         let nf = n as f64;
-        Ok(Forward {
+        Ok(Metrics {
             loss: -lp_sum / nf,
             mae: mae / nf,
             nll: -lp_sum / nf,

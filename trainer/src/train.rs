@@ -390,21 +390,21 @@ impl Trainer {
         let eps: Vec<f32> = (0..b * r)
             .map(|_| rand_distr::Distribution::sample(&rand_distr::StandardNormal, &mut self.rng))
             .collect();
-        let Some(Hand::Np(np)) = &mut self.hand else {
-            bail!("no hand-written NP step");
+        let m = match &mut self.hand {
+            Some(Hand::Np(np)) => np.forward(&x, &y, pinp.then_some(&pc[..]), &eps)?,
+            _ => bail!("no hand-written NP step"),
         };
-        let f = np.forward(&x, &y, pinp.then_some(&pc[..]), &eps)?;
-        let m = Metrics {
-            loss: f.loss,
-            mae: f.mae,
-            nll: f.nll,
-        };
-        anyhow::ensure!(
-            m.loss.is_finite(),
-            "the loss is not finite at step {}",
-            self.steps + 1
-        );
-        np.backward();
+        self.hand_backward(m)
+    }
+
+    /// The hand-written step's backward pass after a finite loss.
+    fn hand_backward(&mut self, m: Metrics) -> Result<Metrics> {
+        self.ensure_finite(&m)?;
+        match &mut self.hand {
+            Some(Hand::Np(s)) => s.backward(),
+            Some(Hand::ResMlp(s)) => s.backward(),
+            None => bail!("no hand-written step"),
+        }
         Ok(m)
     }
 
@@ -416,22 +416,11 @@ impl Trainer {
             x.extend_from_slice(data.row(i));
             y.push(data.steer[i]);
         }
-        let Some(Hand::ResMlp(h)) = &mut self.hand else {
-            bail!("no hand-written Res-MLP step");
+        let m = match &mut self.hand {
+            Some(Hand::ResMlp(h)) => h.forward(&x, &y)?,
+            _ => bail!("no hand-written Res-MLP step"),
         };
-        let f = h.forward(&x, &y)?;
-        let m = Metrics {
-            loss: f.loss,
-            mae: f.mae,
-            nll: f.nll,
-        };
-        anyhow::ensure!(
-            m.loss.is_finite(),
-            "the loss is not finite at step {}",
-            self.steps + 1
-        );
-        h.backward();
-        Ok(m)
+        self.hand_backward(m)
     }
 
     /// Metrics over (up to `max`) rows, in batches, without training.
