@@ -228,11 +228,23 @@ pub fn run_on(
                     Err(_) => s.stats.undecodable += 1,
                 }
             } else if key.ends_with("/scan") {
+                if s.error.is_some() {
+                    return;
+                }
                 let Ok(scan) = LaserScan::decode(&bytes) else {
                     s.stats.undecodable += 1;
                     return;
                 };
-                let msg = s.on_scan(&scan, &frame);
+                // A policy that panics ends this agent (its car retires), not
+                // the process the callback runs in: the arena's own, when the
+                // agent shares its session.
+                let acted = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
+                    s.on_scan(&scan, &frame)
+                }));
+                let Ok(msg) = acted else {
+                    s.error = Some("the policy panicked".into());
+                    return;
+                };
                 if let Err(e) = publisher.put(msg.encode()).wait() {
                     s.error = Some(format!("publishing the drive: {e}"));
                 }
@@ -345,6 +357,63 @@ const STALE_S: f64 = 0.05;
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    /// Panics on its second scan.
+    struct Fragile(u32);
+
+    impl Policy for Fragile {
+        fn act(&mut self, _: &Observation) -> Drive {
+            self.0 += 1;
+            assert!(self.0 < 2, "the second scan");
+            Drive::default()
+        }
+    }
+
+    #[test]
+    fn a_policy_that_panics_on_a_shared_session_ends_its_agent_not_the_publisher() {
+        let session = wire::session::open(&Endpoints::new(vec![], vec![])).unwrap();
+        let stop = Arc::new(AtomicBool::new(false));
+        let (s2, st) = (session.clone(), stop.clone());
+        let agent = std::thread::spawn(move || {
+            let p = Box::new(Fragile(0));
+            run_on(
+                &s2,
+                "r",
+                "c",
+                p,
+                st,
+                Duration::from_secs(20),
+                Locality::SessionLocal,
+            )
+        });
+        let drives = session
+            .declare_subscriber("paddock/r/c/drive")
+            .wait()
+            .unwrap();
+        let scans = session
+            .declare_publisher("paddock/r/c/scan")
+            .wait()
+            .unwrap();
+        let scan = LaserScan {
+            ranges: vec![1.0; 8],
+            ..Default::default()
+        };
+        // The agent's subscriber comes up in its own thread: publish until
+        // the first drive comes back.
+        let start = Instant::now();
+        while drives.try_recv().unwrap().is_none() {
+            assert!(start.elapsed() < Duration::from_secs(10), "no drive");
+            scans.put(scan.encode()).wait().unwrap();
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        // The second scan panics inside this put, and the put returns.
+        scans.put(scan.encode()).wait().unwrap();
+        scans.put(scan.encode()).wait().unwrap();
+        let r = agent.join().unwrap();
+        let e = r.err().map(|e| e.to_string()).unwrap_or_default();
+        assert!(e.contains("the policy panicked"), "{e}");
+        stop.store(true, Ordering::Relaxed);
+    }
 
     #[test]
     fn the_race_ends_for_a_car_on_end_or_its_own_finish() {
