@@ -42,9 +42,7 @@ fn log_tail(p: &Path) -> String {
 #[test]
 fn three_hosts_collect_train_and_follow_through_a_link_outage() {
     let _serial = testkit::serial();
-    let Some(mut hosts) = testkit::netns::Hosts::new("").or_else(|| {
-        testkit::missing("`ip netns add` is not permitted here (needs root and CAP_SYS_ADMIN)")
-    }) else {
+    let Some(mut hosts) = testkit::netns::Hosts::or_skip("") else {
         return;
     };
     let tmp = testkit::tmpdir("netns");

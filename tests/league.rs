@@ -31,9 +31,7 @@ fn a_league_of_two_remote_teams_runs_over_quic_and_every_attack_fails() {
     let Some(py) = testkit::python(&["zenoh", "numpy"]) else {
         return;
     };
-    let Some(mut hosts) = Hosts::new("L").or_else(|| {
-        testkit::missing("`ip netns add` is not permitted here (needs root and CAP_SYS_ADMIN)")
-    }) else {
+    let Some(mut hosts) = Hosts::or_skip("L") else {
         return;
     };
     let tmp = testkit::tmpdir("league");
@@ -529,9 +527,7 @@ team = "blue"
 /// Hosts, certificates and the two teams, for the latency cases.
 fn latency_setup(tag: &str) -> Option<(Hosts, testkit::TempDir)> {
     testkit::python(&["zenoh"])?;
-    let hosts = Hosts::new(tag).or_else(|| {
-        testkit::missing("`ip netns add` is not permitted here (needs root and CAP_SYS_ADMIN)")
-    })?;
+    let hosts = Hosts::or_skip(tag)?;
     let tmp = testkit::tmpdir("latency");
     if !testkit::certificates(tmp.path()) {
         return testkit::missing(

@@ -258,9 +258,7 @@ fn wait_for(log: &Path, needle: &str, limit: Duration) -> bool {
 #[test]
 fn twelve_races_over_two_worker_hosts_give_the_rows_of_a_local_run() {
     let _serial = testkit::serial();
-    let Some(mut hosts) = Hosts::new("W").or_else(|| {
-        testkit::missing("`ip netns add` is not permitted here (needs root and CAP_SYS_ADMIN)")
-    }) else {
+    let Some(mut hosts) = Hosts::or_skip("W") else {
         return;
     };
     let tmp = testkit::tmpdir("workers");
@@ -362,9 +360,7 @@ fn twelve_races_over_two_worker_hosts_give_the_rows_of_a_local_run() {
 #[test]
 fn a_remote_team_races_on_a_worker_host_through_the_coordinators_router_and_a_spy_gets_nothing() {
     let _serial = testkit::serial();
-    let Some(mut hosts) = Hosts::new("R").or_else(|| {
-        testkit::missing("`ip netns add` is not permitted here (needs root and CAP_SYS_ADMIN)")
-    }) else {
+    let Some(mut hosts) = Hosts::or_skip("R") else {
         return;
     };
     let Some(py) = testkit::python(&["zenoh"]) else {
@@ -498,9 +494,7 @@ local_slots = 0
 #[test]
 fn a_killed_worker_and_a_worker_cut_off_for_10_s_lose_their_races_to_the_other() {
     let _serial = testkit::serial();
-    let Some(mut hosts) = Hosts::new("K").or_else(|| {
-        testkit::missing("`ip netns add` is not permitted here (needs root and CAP_SYS_ADMIN)")
-    }) else {
+    let Some(mut hosts) = Hosts::or_skip("K") else {
         return;
     };
     let tmp = testkit::tmpdir("killed");

@@ -158,6 +158,59 @@ pub fn run_in_process(
     )
 }
 
+/// The in-process agents of one race, each [`run_in_process`] on a thread
+/// (what agent processes are to `race::local::Children`).
+#[derive(Default)]
+pub struct InProcess {
+    threads: Vec<(String, std::thread::JoinHandle<Option<AgentStats>>)>,
+    failed: Arc<std::sync::Mutex<Option<String>>>,
+    stop: Arc<AtomicBool>,
+}
+
+impl InProcess {
+    /// Starts car `car`'s agent of race `race` on `session`.
+    pub fn spawn(
+        &mut self,
+        session: &zenoh::Session,
+        kind: Kind,
+        params: PolicyParams,
+        race: &str,
+        car: &str,
+    ) -> Result<()> {
+        let (session, stop, failed) = (session.clone(), self.stop.clone(), self.failed.clone());
+        let (race, name) = (race.to_string(), car.to_string());
+        let h = std::thread::Builder::new()
+            .name(format!("agent-{name}"))
+            .spawn(move || {
+                let r = run_in_process(&session, kind, &params, &race, &name, stop);
+                if let Err(e) = &r {
+                    *failed.lock().unwrap_or_else(|e| e.into_inner()) =
+                        Some(format!("the agent of {name}: {e:#}"));
+                }
+                r.ok()
+            })?;
+        self.threads.push((car.to_string(), h));
+        Ok(())
+    }
+
+    /// Asks which agent ended with an error, and why (for the arena's
+    /// wait for its agents, while the threads run).
+    pub fn failures(&self) -> impl Fn() -> Option<String> + Send + Sync + 'static {
+        let failed = self.failed.clone();
+        move || failed.lock().unwrap_or_else(|e| e.into_inner()).clone()
+    }
+
+    /// Stops the agents still running (they end with their race) and
+    /// gives each car's stats (None for an agent that failed).
+    pub fn finish(self) -> Vec<(String, Option<AgentStats>)> {
+        self.stop.store(true, std::sync::atomic::Ordering::Relaxed);
+        self.threads
+            .into_iter()
+            .map(|(name, h)| (name, h.join().ok().flatten()))
+            .collect()
+    }
+}
+
 /// `--follow-league`: joins every race of a league server that `team` is in,
 /// one after another, until the server announces the league's end (or
 /// `stop`). Each race is a [`run_agent`] with the announced race and the

@@ -258,9 +258,7 @@ pub fn run_local(cfg: &RaceConfig, o: &LocalOptions) -> Result<RaceResults> {
     } else {
         None
     };
-    let agent_stop = Arc::new(AtomicBool::new(false));
-    let failed: Arc<Mutex<Option<String>>> = Arc::default();
-    let mut threads = Vec::new();
+    let mut threads = agents::launch::InProcess::default();
     let mut children = Children::new();
     for car in &cfg.cars {
         let Some(kind) = car.agent.kind() else {
@@ -276,21 +274,9 @@ pub fn run_local(cfg: &RaceConfig, o: &LocalOptions) -> Result<RaceResults> {
             let params =
                 agents::build::PolicyParams::from_json(&serde_json::to_string(&car.params)?)
                     .with_context(|| format!("{}: the agent's params", car.name))?;
-            let (session, stop, failed) = (session.clone(), agent_stop.clone(), failed.clone());
-            let (race, name) = (cfg.name.clone(), car.name.clone());
-            let h = std::thread::Builder::new()
-                .name(format!("agent-{name}"))
-                .spawn(move || {
-                    let r =
-                        agents::launch::run_in_process(&session, kind, &params, &race, &name, stop);
-                    if let Err(e) = &r {
-                        *failed.lock().unwrap_or_else(|e| e.into_inner()) =
-                            Some(format!("the agent of {name}: {e:#}"));
-                    }
-                    r.ok()
-                })
+            threads
+                .spawn(session, kind, params, &cfg.name, &car.name)
                 .context("starting an agent thread")?;
-            threads.push((car.name.clone(), h));
             continue;
         }
         let child = agent_command(cfg, car, kind, (!via_file).then_some(&*endpoint), o, &wide)?
@@ -304,7 +290,7 @@ pub fn run_local(cfg: &RaceConfig, o: &LocalOptions) -> Result<RaceResults> {
     // race at once, with its error, instead of the start timeout.
     let children = Arc::new(Mutex::new(children));
     let watched = children.clone();
-    let thread_failed = failed.clone();
+    let thread_failure = threads.failures();
     let opts = ArenaOptions {
         endpoints,
         out: o.out.clone(),
@@ -312,21 +298,13 @@ pub fn run_local(cfg: &RaceConfig, o: &LocalOptions) -> Result<RaceResults> {
         stop: o.stop.clone(),
         log: true,
         startup_check: Some(Arc::new(move || {
-            let t = thread_failed
-                .lock()
-                .unwrap_or_else(|e| e.into_inner())
-                .clone();
-            t.or_else(|| watched.lock().unwrap_or_else(|e| e.into_inner()).failure())
+            thread_failure().or_else(|| watched.lock().unwrap_or_else(|e| e.into_inner()).failure())
         })),
         session: session.clone(),
     };
     let raced = arena::run(&prepared, &opts);
     // The agent threads end with the race (or at once when it failed).
-    agent_stop.store(true, std::sync::atomic::Ordering::Relaxed);
-    let thread_stats: Vec<(String, Option<AgentStats>)> = threads
-        .into_iter()
-        .map(|(name, h)| (name, h.join().ok().flatten()))
-        .collect();
+    let thread_stats = threads.finish();
     let mut results = raced?;
     for (car, stats) in thread_stats {
         if let Some(c) = results.car_mut(&car) {

@@ -269,8 +269,7 @@ pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
         None => Endpoints::new(vec![endpoint.clone()], vec![]),
     };
     let mut session = o.network.as_ref().and_then(|n| n.router.clone());
-    let agent_stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
-    let mut threads = Vec::new();
+    let mut threads = agents::launch::InProcess::default();
     if o.in_process {
         anyhow::ensure!(
             o.network.is_none() && record.is_none(),
@@ -278,24 +277,19 @@ pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
         );
         let s = wire::session::open(&endpoints)?;
         for c in &cfg.cars {
-            let (s, stop, race, car) = (
-                s.clone(),
-                agent_stop.clone(),
-                cfg.name.clone(),
-                c.name.clone(),
-            );
-            threads.push(std::thread::spawn(move || {
-                let params = agents::build::PolicyParams::default();
-                agents::launch::run_in_process(&s, agents::Kind::Ftg, &params, &race, &car, stop)
-            }));
+            threads.spawn(
+                &s,
+                agents::Kind::Ftg,
+                Default::default(),
+                &cfg.name,
+                &c.name,
+            )?;
         }
         session = Some(s);
     }
     let mut children = Children::new();
-    for (i, c) in cfg.cars.iter().enumerate() {
-        if o.in_process {
-            break;
-        }
+    let processes = if o.in_process { &[][..] } else { &cfg.cars[..] };
+    for (i, c) in processes.iter().enumerate() {
         let mut cmd = Command::new(&o.exe);
         crate::local::die_with_parent(&mut cmd);
         cmd.args(["agent", "ftg", "--race", &cfg.name, "--car", &c.name]);
@@ -322,7 +316,6 @@ pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
         session,
     };
     let results = arena::run(&prepared, &opts);
-    agent_stop.store(true, std::sync::atomic::Ordering::Relaxed);
     // Agents stop at the race's end event and print their stats.
     let mut policy: Vec<f64> = children
         .collect_stats(Duration::from_secs(25))
@@ -330,9 +323,9 @@ pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
         .filter_map(|(_, s)| s.map(|s| s.policy_us_p50))
         .chain(
             threads
+                .finish()
                 .into_iter()
-                .filter_map(|h| h.join().ok().and_then(|r| r.ok()))
-                .map(|s| s.policy_us_p50),
+                .filter_map(|(_, s)| s.map(|s| s.policy_us_p50)),
         )
         .collect();
     let results = results?;

@@ -39,6 +39,14 @@ pub struct Hosts {
 impl Hosts {
     /// Three hosts named after `tag` (a letter or two, distinct for hosts
     /// that exist at once); None where `ip netns add` is not permitted.
+    /// [`Hosts::new`], or the test's skip message (a failure under CI)
+    /// where `ip netns add` is not permitted.
+    pub fn or_skip(tag: &str) -> Option<Self> {
+        Self::new(tag).or_else(|| {
+            crate::missing("`ip netns add` is not permitted here (needs root and CAP_SYS_ADMIN)")
+        })
+    }
+
     pub fn new(tag: &str) -> Option<Self> {
         let id = std::process::id() % 100_000;
         let names = [
