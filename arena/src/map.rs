@@ -19,15 +19,27 @@
 //! across the first (the y one on a tie, as the traversal takes it) is then
 //! read too, so that no ray slips between two cells touching at a corner
 //! (a wall one pixel thick along a diagonal). The field is one byte a cell,
-//! stored in 8x8 tiles (a tile is one 64-byte cache line: neighbouring beams
-//! and successive ticks touch the same lines), with a one-cell wall border so
-//! that no ray ever leaves it. Where the CPU has AVX2 and FMA (checked at
-//! run time), rays are cast eight neighbouring beams to a 256-bit vector,
-//! one gather a step, three batches in flight (`cast_fan_avx2`: 8.3 reads a
+//! row-major (its row stride kept off multiples of 16 cells, so that a
+//! column's cells do not all fall in a few cache sets; on Spielberg a
+//! 2048-cell stride measured the same), with a one-cell wall border so that
+//! no ray ever leaves it. Where the CPU has AVX2 and FMA (checked at run
+//! time), rays are cast eight neighbouring beams to a 256-bit vector, one
+//! gather a step, three batches in flight (`cast_fan_avx2`: 8.3 reads a
 //! beam on the shared tracks, 9.8 with a batch's lanes waiting for its
-//! slowest; its time goes to the gather's latency); elsewhere four to an
-//! SSE2 vector (`cast_fan_sse2`). A portable scalar twin (`cast_fan_cells`)
-//! and a plain f64 traversal (`cast_reference`) are what the tests compare.
+//! slowest). Its time goes to the step's instructions (about 35, and the
+//! gather) more than to the gather's latency: two, three or four batches
+//! in flight take the same time, and each instruction taken out of the
+//! step shows. Elsewhere four rays go to an SSE2 vector (`cast_fan_sse2`).
+//! A portable scalar twin (`cast_fan_cells`) and a plain f64 traversal
+//! (`cast_reference`) are what the tests compare.
+//!
+//! Tried and measured against this, not kept (one session, the same
+//! 864 poses on Spielberg): 8x8 tiles of 64 bytes (the layout before: 4 %
+//! slower than rows); scalar loads instead of the gather (30 % slower); free
+//! runs along each axis in a 32-bit cell, so that a ray grazing a wall
+//! crosses a row in one step (5.7 reads a beam instead of 8.3, but 25 %
+//! slower: the cell four times larger, twenty more instructions a step,
+//! and the batch still waits for its slowest lane).
 //!
 //! f1tenth_gym instead marches over a distance field to the nearest wall cell
 //! *centre* and stops inside the wall, so its ranges run about half a cell
@@ -37,7 +49,8 @@
 use crate::error::LoadError;
 use std::path::Path;
 
-const TILE: usize = 8;
+/// The padded grid's width and height are multiples of this.
+const PAD: usize = 8;
 
 /// Geometry of a map: how world coordinates map onto its cells.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -63,29 +76,30 @@ pub struct OccupancyMap {
     /// centerline extraction keeps to the start's own shade.
     shade: Vec<u8>,
     /// Distance field over the padded grid (one wall cell all around).
-    field: TiledField,
+    field: Field,
     cos_o: f64,
     sin_o: f64,
 }
 
 #[derive(Debug, Clone)]
-struct TiledField {
-    /// Padded width and height in cells (multiples of TILE).
+struct Field {
+    /// Padded width and height in cells (multiples of PAD).
     width: usize,
     height: usize,
-    /// Tiles a row: a power of two, so that a tile's index is shifts alone.
-    tiles_x: usize,
-    /// log2(tiles_x) + 6: the shift of a tile row's first byte.
-    row_shift: u32,
+    /// Cells a row in `data` (the padded width, or 8 more where that would
+    /// be a multiple of 16: a row stride of a large power of two maps a
+    /// column's cells to the same few cache sets). A cell's index is
+    /// `cy * stride + cx`.
+    stride: usize,
     /// The cells, then three zero bytes: a 4-byte gather at the last cell
     /// stays inside.
     data: Vec<u8>,
 }
 
-impl TiledField {
+impl Field {
     #[inline(always)]
     fn index(&self, cx: usize, cy: usize) -> usize {
-        (((cy / TILE) * self.tiles_x + cx / TILE) * TILE * TILE) + (cy % TILE) * TILE + (cx % TILE)
+        cy * self.stride + cx
     }
     /// The value of cell (cx, cy); 0 (wall) off the grid.
     #[inline(always)]
@@ -375,9 +389,12 @@ impl OccupancyMap {
         let (s, c) = (yaw - self.info.origin[2]).sin_cos();
         let max_t = (max_range / self.info.resolution) as f32;
         #[cfg(target_arch = "x86_64")]
-        if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma")
+        if std::arch::is_x86_feature_detected!("avx2")
+            && std::arch::is_x86_feature_detected!("fma")
+            && self.field.data.len() < 1 << 24
         {
-            // SAFETY: the CPU has AVX2 and FMA (checked just above).
+            // SAFETY: the CPU has AVX2 and FMA (checked just above), and
+            // the field's cell indices are exact in f32.
             unsafe { cast_fan_avx2(&self.field, px as f32, py as f32, c, s, dirs, max_t, out) };
         } else {
             cast_fan_sse2(&self.field, px as f32, py as f32, c, s, dirs, max_t, out);
@@ -475,7 +492,7 @@ const JUMPS: [f32; 256] = {
 #[allow(clippy::too_many_arguments)]
 #[cfg_attr(all(target_arch = "x86_64", not(test)), allow(dead_code))]
 fn cast_fan_cells(
-    field: &TiledField,
+    field: &Field,
     ox: f32,
     oy: f32,
     c: f64,
@@ -531,15 +548,15 @@ fn cast_fan_cells(
         active += start!(l) as usize;
     }
     // The field's geometry in locals, so the loop does not reload it.
-    let (data, width, height, tiles_x) = (
+    let (data, width, height, stride) = (
         &field.data[..],
         field.width as u32,
         field.height as u32,
-        field.tiles_x as u32,
+        field.stride as u32,
     );
     let read = |cx: u32, cy: u32| -> u8 {
         if cx < width && cy < height {
-            let i = ((cy >> 3) * tiles_x + (cx >> 3)) << 6 | (cy & 7) << 3 | (cx & 7);
+            let i = cy * stride + cx;
             data.get(i as usize).copied().unwrap_or(0)
         } else {
             0
@@ -613,7 +630,7 @@ fn cast_fan_cells(
 #[cfg(target_arch = "x86_64")]
 #[allow(clippy::too_many_arguments)]
 fn cast_fan_sse2(
-    field: &TiledField,
+    field: &Field,
     ox: f32,
     oy: f32,
     c: f64,
@@ -656,7 +673,7 @@ fn cast_fan_sse2(
             lanes.park(l);
         }
     }
-    let data = &field.data[..];
+    let (data, stride) = (&field.data[..], field.stride as u32);
     // SAFETY: SSE2 is part of the x86-64 baseline; the loads and stores are
     // of 16-byte-aligned arrays of four f32 (Lanes is align(16)) or unaligned
     // 16-byte buffers on the stack.
@@ -665,8 +682,6 @@ fn cast_fan_sse2(
         let voy = _mm_set1_ps(oy);
         let vmax = _mm_set1_ps(max_t);
         let vnudge = _mm_set1_ps(NUDGE);
-        let vtiles = _mm_set1_ps(field.tiles_x as f32);
-        let seven = _mm_set1_epi32(7);
         let sign = _mm_set1_epi32(i32::MIN);
         let vwidth = _mm_set1_epi32((field.width as u32 ^ 0x8000_0000) as i32);
         let vheight = _mm_set1_epi32((field.height as u32 ^ 0x8000_0000) as i32);
@@ -679,16 +694,6 @@ fn cast_fan_sse2(
                 // Truncation (coordinates inside the grid are >= 0).
                 let cx = _mm_cvttps_epi32(px);
                 let cy = _mm_cvttps_epi32(py);
-                // Tiled index: ((cy/8) * tiles_x + cx/8) * 64 + (cy%8) * 8 + cx%8;
-                // the product in f32 is exact (< 2^24).
-                let row =
-                    _mm_cvttps_epi32(_mm_mul_ps(_mm_cvtepi32_ps(_mm_srli_epi32(cy, 3)), vtiles));
-                let tile = _mm_slli_epi32(_mm_add_epi32(row, _mm_srli_epi32(cx, 3)), 6);
-                let within = _mm_or_si128(
-                    _mm_slli_epi32(_mm_and_si128(cy, seven), 3),
-                    _mm_and_si128(cx, seven),
-                );
-                let idx = _mm_or_si128(tile, within);
                 // Off-grid coordinates (negative, or past the padded size)
                 // read cell 0, a border wall (unsigned compares by flipping
                 // the sign bit).
@@ -696,8 +701,10 @@ fn cast_fan_sse2(
                     _mm_cmplt_epi32(_mm_xor_si128(cx, sign), vwidth),
                     _mm_cmplt_epi32(_mm_xor_si128(cy, sign), vheight),
                 );
-                let mut ia = [0u32; 4];
-                _mm_storeu_si128(ia.as_mut_ptr() as *mut __m128i, _mm_and_si128(idx, inside));
+                let (mut ix, mut iy) = ([0u32; 4], [0u32; 4]);
+                _mm_storeu_si128(ix.as_mut_ptr() as *mut __m128i, _mm_and_si128(cx, inside));
+                _mm_storeu_si128(iy.as_mut_ptr() as *mut __m128i, _mm_and_si128(cy, inside));
+                let ia: [u32; 4] = std::array::from_fn(|k| iy[k] * stride + ix[k]);
                 let q = ia.map(|i| data.get(i as usize).copied().unwrap_or(0));
                 let hit = (q[0] == 0) as u32
                     | ((q[1] == 0) as u32) << 1
@@ -800,21 +807,31 @@ const BATCHES: usize = 3;
 
 /// [`cast_fan_cells`]' steps with eight neighbouring rays a 256-bit vector
 /// (AVX2 and FMA, where the CPU has them): the field is read with one gather
-/// (4 bytes at each cell's byte offset, the low byte kept), the tile index
-/// is shifts alone (`tiles_x` is a power of two), and the jump is
-/// `q / 4 - 1/4 - margin` computed, not looked up. A batch of eight beams
-/// stays together until all eight are done: a lane that has stopped keeps
-/// stepping, its answer already kept (`res`), so no lane is refilled one by
-/// one (that costs a mispredicted branch and a stalled store-to-load
-/// forward a beam); neighbouring beams end after about as many steps. Three
-/// batches are in flight, each an independent dependency chain, to cover
-/// the gather's latency; a batch that is done is replaced by the next eight
-/// beams.
+/// (4 bytes at each cell's byte offset, the low byte kept), the index is
+/// `cy * stride + cx` in f32 from the floored coordinates (exact: the
+/// field has fewer than 2^24 cells, or the SSE2 caster runs), and the jump
+/// is `q / 4 - 1/4 - margin`
+/// computed, not looked up. A batch of eight beams stays together until
+/// all eight are done: a lane that has stopped stays where it is (its `t`
+/// and its answer, `entry`, kept), so no lane is refilled one by one (that
+/// costs a mispredicted branch and a stalled store-to-load forward a beam);
+/// neighbouring beams end after about as many steps. A lane stops at a wall
+/// cell or once its last boundary (`entry`) is past the range (the answer
+/// is then clamped to the range). Three batches are in flight, each an
+/// independent dependency chain; a batch that is done is replaced by the
+/// next eight beams.
+///
+/// The index needs no bounds test: a live lane is always in a free cell
+/// (it stops at the first wall cell it reads), a jump stays inside its
+/// cell's free disk, and a cell step lands in a neighbour of a free cell,
+/// which the one-cell wall border keeps inside the padded grid. The index
+/// is still clamped to the field (one instruction), so that a broken
+/// invariant reads a wrong cell, never outside the field.
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2,fma")]
 #[allow(clippy::too_many_arguments)]
 unsafe fn cast_fan_avx2(
-    field: &TiledField,
+    field: &Field,
     ox: f32,
     oy: f32,
     c: f64,
@@ -830,7 +847,8 @@ unsafe fn cast_fan_avx2(
         return;
     };
     let data = field.data.as_ptr() as *const i32;
-    debug_assert!(field.data.len() >= field.tiles_x * TILE * field.height + 3);
+    debug_assert!(field.data.len() >= field.height * field.stride + 3);
+    debug_assert!(field.data.len() < 1 << 24);
     let vox = _mm256_set1_ps(ox);
     let voy = _mm256_set1_ps(oy);
     let vmax = _mm256_set1_ps(max_t);
@@ -840,30 +858,13 @@ unsafe fn cast_fan_avx2(
     let one = _mm256_set1_ps(1.0);
     let tiny = _mm256_set1_ps(1e-9);
     let abs_mask = _mm256_castsi256_ps(_mm256_set1_epi32(i32::MAX));
-    let seven = _mm256_set1_epi32(7);
     let low_byte = _mm256_set1_epi32(0xff);
-    let sign = _mm256_set1_epi32(i32::MIN);
-    let vwidth = _mm256_set1_epi32((field.width as u32 ^ 0x8000_0000) as i32);
-    let vheight = _mm256_set1_epi32((field.height as u32 ^ 0x8000_0000) as i32);
-    let row_shift = _mm_cvtsi32_si128(field.row_shift as i32);
+    let vstride = _mm256_set1_ps(field.stride as f32);
     let lane_ids = _mm256_setr_epi32(0, 1, 2, 3, 4, 5, 6, 7);
-    // Tiled index: (cy/8) << row_shift | (cx/8) << 6 | (cy%8) << 3 | cx%8;
-    // off-grid coordinates (negative, NaN, or past the padded size) read
-    // cell 0, a border wall (unsigned compares by flipping the sign bit).
-    let tiled_index = |cx: __m256i, cy: __m256i| {
-        let tile = _mm256_or_si256(
-            _mm256_sll_epi32(_mm256_srli_epi32(cy, 3), row_shift),
-            _mm256_slli_epi32(_mm256_srli_epi32(cx, 3), 6),
-        );
-        let within = _mm256_or_si256(
-            _mm256_slli_epi32(_mm256_and_si256(cy, seven), 3),
-            _mm256_and_si256(cx, seven),
-        );
-        let inside = _mm256_and_si256(
-            _mm256_cmpgt_epi32(vwidth, _mm256_xor_si256(cx, sign)),
-            _mm256_cmpgt_epi32(vheight, _mm256_xor_si256(cy, sign)),
-        );
-        _mm256_and_si256(_mm256_or_si256(tile, within), inside)
+    let vlast = _mm256_set1_epi32((field.data.len() - 4) as i32);
+    // The cell's index, clamped to the field (see above).
+    let index = |fx: __m256, fy: __m256| {
+        _mm256_min_epu32(_mm256_cvttps_epi32(_mm256_fmadd_ps(fy, vstride, fx)), vlast)
     };
     let (vc, vs) = (_mm256_set1_pd(c), _mm256_set1_pd(s));
 
@@ -872,7 +873,6 @@ unsafe fn cast_fan_avx2(
         base: usize,
         t: __m256,
         entry: __m256,
-        res: __m256,
         done: __m256,
         dx: __m256,
         dy: __m256,
@@ -911,7 +911,6 @@ unsafe fn cast_fan_avx2(
             base,
             t: vt0,
             entry: vt0,
-            res: _mm256_setzero_ps(),
             done: _mm256_castsi256_ps(_mm256_cmpgt_epi32(
                 lane_ids,
                 _mm256_set1_epi32(m as i32 - 1),
@@ -938,25 +937,19 @@ unsafe fn cast_fan_avx2(
             let Some(b) = slot.as_mut() else { continue };
             let px = _mm256_fmadd_ps(b.t, b.dx, vox);
             let py = _mm256_fmadd_ps(b.t, b.dy, voy);
-            let cx = _mm256_cvttps_epi32(px);
-            let cy = _mm256_cvttps_epi32(py);
-            let q = _mm256_and_si256(
-                _mm256_i32gather_epi32::<1>(data, tiled_index(cx, cy)),
-                low_byte,
-            );
+            let fx = _mm256_floor_ps(px);
+            let fy = _mm256_floor_ps(py);
+            let q = _mm256_and_si256(_mm256_i32gather_epi32::<1>(data, index(fx, fy)), low_byte);
+            // A lane is done once its cell is a wall (its answer is the
+            // entry time of that cell) or its last boundary lies past the
+            // range; a done lane stays where it is, its entry kept.
             let hit = _mm256_castsi256_ps(_mm256_cmpeq_epi32(q, _mm256_setzero_si256()));
-            let stop = _mm256_or_ps(hit, _mm256_cmp_ps(b.t, vmax, _CMP_GE_OQ));
-            let newly = _mm256_andnot_ps(b.done, stop);
-            b.res = _mm256_blendv_ps(b.res, _mm256_blendv_ps(vmax, b.entry, hit), newly);
-            b.done = _mm256_or_ps(b.done, stop);
-            let exit_x = _mm256_mul_ps(
-                _mm256_sub_ps(_mm256_add_ps(_mm256_cvtepi32_ps(cx), b.bx), px),
-                b.rdx,
+            b.done = _mm256_or_ps(
+                b.done,
+                _mm256_or_ps(hit, _mm256_cmp_ps(b.entry, vmax, _CMP_GE_OQ)),
             );
-            let exit_y = _mm256_mul_ps(
-                _mm256_sub_ps(_mm256_add_ps(_mm256_cvtepi32_ps(cy), b.by), py),
-                b.rdy,
-            );
+            let exit_x = _mm256_mul_ps(_mm256_sub_ps(_mm256_add_ps(fx, b.bx), px), b.rdx);
+            let exit_y = _mm256_mul_ps(_mm256_sub_ps(_mm256_add_ps(fy, b.by), py), b.rdy);
             let exit = _mm256_min_ps(exit_x, exit_y);
             let jump = _mm256_fmadd_ps(_mm256_cvtepi32_ps(q), vquarter, vjump0);
             let cell_step = _mm256_add_ps(exit, vnudge);
@@ -964,40 +957,36 @@ unsafe fn cast_fan_avx2(
             // A cell step past a corner crosses both boundaries: the cell
             // across the first one (y on a tie, as the traversal) is read
             // too; rare, so behind a branch.
-            let corner = _mm256_andnot_ps(
-                b.done,
-                _mm256_and_ps(
-                    _mm256_cmp_ps(jump, cell_step, _CMP_LT_OQ),
-                    _mm256_cmp_ps(
-                        _mm256_and_ps(_mm256_sub_ps(exit_x, exit_y), abs_mask),
-                        vnudge,
-                        _CMP_LE_OQ,
-                    ),
-                ),
+            let near_corner = _mm256_cmp_ps(
+                _mm256_and_ps(_mm256_sub_ps(exit_x, exit_y), abs_mask),
+                vnudge,
+                _CMP_LE_OQ,
             );
-            if _mm256_movemask_ps(corner) != 0 {
-                let x_first = _mm256_castps_si256(_mm256_cmp_ps(exit_x, exit_y, _CMP_LT_OQ));
-                // +1 or -1 a cell along each axis, the way the ray goes.
-                let sign_x = _mm256_cvtps_epi32(_mm256_sub_ps(_mm256_add_ps(b.bx, b.bx), one));
-                let sign_y = _mm256_cvtps_epi32(_mm256_sub_ps(_mm256_add_ps(b.by, b.by), one));
-                let sx = _mm256_add_epi32(cx, _mm256_and_si256(x_first, sign_x));
-                let sy = _mm256_add_epi32(cy, _mm256_andnot_si256(x_first, sign_y));
-                let sq = _mm256_and_si256(
-                    _mm256_i32gather_epi32::<1>(data, tiled_index(sx, sy)),
-                    low_byte,
+            if _mm256_movemask_ps(near_corner) != 0 {
+                let corner = _mm256_andnot_ps(
+                    b.done,
+                    _mm256_and_ps(_mm256_cmp_ps(jump, cell_step, _CMP_LT_OQ), near_corner),
                 );
+                let x_first = _mm256_cmp_ps(exit_x, exit_y, _CMP_LT_OQ);
+                // +1 or -1 a cell along each axis, the way the ray goes.
+                let sign_x = _mm256_sub_ps(_mm256_add_ps(b.bx, b.bx), one);
+                let sign_y = _mm256_sub_ps(_mm256_add_ps(b.by, b.by), one);
+                let sx = _mm256_add_ps(fx, _mm256_and_ps(x_first, sign_x));
+                let sy = _mm256_add_ps(fy, _mm256_andnot_ps(x_first, sign_y));
+                let sq =
+                    _mm256_and_si256(_mm256_i32gather_epi32::<1>(data, index(sx, sy)), low_byte);
                 let wall = _mm256_and_ps(
                     corner,
                     _mm256_castsi256_ps(_mm256_cmpeq_epi32(sq, _mm256_setzero_si256())),
                 );
-                b.res = _mm256_blendv_ps(b.res, _mm256_add_ps(b.t, exit), wall);
+                b.entry = _mm256_blendv_ps(b.entry, _mm256_add_ps(b.t, exit), wall);
                 b.done = _mm256_or_ps(b.done, wall);
             }
-            b.entry = _mm256_add_ps(b.t, exit);
-            b.t = _mm256_add_ps(b.t, step);
+            b.entry = _mm256_blendv_ps(_mm256_add_ps(b.t, exit), b.entry, b.done);
+            b.t = _mm256_blendv_ps(_mm256_add_ps(b.t, step), b.t, b.done);
             if _mm256_movemask_ps(b.done) == 0xff {
                 let mut r = [0.0f32; 8];
-                _mm256_storeu_ps(r.as_mut_ptr(), b.res);
+                _mm256_storeu_ps(r.as_mut_ptr(), b.entry);
                 let m = (n - b.base).min(8);
                 out[b.base..b.base + m].copy_from_slice(&r[..m]);
                 if next < n {
@@ -1059,7 +1048,7 @@ const NO_BEAM: usize = usize::MAX;
 
 /// The jump every beam starts with, out of the origin's free disk (cells);
 /// None when the origin is in a wall or off the grid (every range 0).
-fn first_jump(field: &TiledField, ox: f32, oy: f32) -> Option<f32> {
+fn first_jump(field: &Field, ox: f32, oy: f32) -> Option<f32> {
     let q = if ox >= 0.0 && oy >= 0.0 {
         field.get(ox as i64, oy as i64)
     } else {
@@ -1068,13 +1057,13 @@ fn first_jump(field: &TiledField, ox: f32, oy: f32) -> Option<f32> {
     (q != 0).then(|| (q.saturating_sub(1) as f32 * 0.25 - JUMP_MARGIN).max(0.0))
 }
 
-/// Builds the padded, tiled clearance field with the exact
+/// Builds the padded clearance field with the exact
 /// Felzenszwalb-Huttenlocher squared Euclidean distance transform: 0 for a
 /// wall cell, else 1 + the distance (in quarter cells, floored, capped at
 /// 254) from any point of the cell to any point of a wall cell.
-fn build_field(info: &MapInfo, walls: &[bool]) -> TiledField {
-    let pw = (info.width + 2).div_ceil(TILE) * TILE;
-    let ph = (info.height + 2).div_ceil(TILE) * TILE;
+fn build_field(info: &MapInfo, walls: &[bool]) -> Field {
+    let pw = (info.width + 2).div_ceil(PAD) * PAD;
+    let ph = (info.height + 2).div_ceil(PAD) * PAD;
     const INF: f32 = 1e12;
     // Padded wall grid: the map shifted by one cell, everything else wall.
     let mut wall = vec![true; pw * ph];
@@ -1098,13 +1087,12 @@ fn build_field(info: &MapInfo, walls: &[bool]) -> TiledField {
         }
     }
     distance_transform(&mut f, pw, ph);
-    let tiles_x = (pw / TILE).next_power_of_two();
-    let mut field = TiledField {
+    let stride = if pw.is_multiple_of(16) { pw + PAD } else { pw };
+    let mut field = Field {
         width: pw,
         height: ph,
-        tiles_x,
-        row_shift: tiles_x.trailing_zeros() + 6,
-        data: vec![0; tiles_x * TILE * ph + 3],
+        stride,
+        data: vec![0; ph * stride + 3],
     };
     for y in 0..ph {
         for x in 0..pw {

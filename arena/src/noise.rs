@@ -14,8 +14,10 @@
 //! below 1.15e-9 everywhere, far under f32's resolution; since `u` is never
 //! 0 or 1, `|z| < 6.3`. One u32 a beam and no rejection loop: about five
 //! times cheaper than a ziggurat on f64 draws (rand_distr's `Normal`, which
-//! Paddock used before), so a 1080-beam scan's noise costs about a
-//! microsecond. The stream is the car's own seeded xoshiro256++ (the
+//! Paddock used before). A 1080-beam scan's noise measured 3.5 us (4.0
+//! before its add-and-clamp loop vectorised; about 1 us of it the 5 % of
+//! draws in a tail, each an f64 logarithm), next to 15 us for the walls'
+//! cast. The stream is the car's own seeded xoshiro256++ (the
 //! `rand_xoshiro` crate): the same seed gives the same noise.
 
 use rand::RngCore;
@@ -104,8 +106,10 @@ impl RangeNoise {
     /// draws as [`Self::fill`] makes for `ranges.len()` beams.
     pub fn add_to<R: RngCore + ?Sized>(&self, rng: &mut R, ranges: &mut [f32], max_range: f32) {
         self.chunks(rng, ranges.len(), |at, e| {
+            // max then min, not clamp: the same for every finite range,
+            // and the loop vectorises (clamp's NaN rule keeps it scalar).
             for (r, e) in ranges[at..at + e.len()].iter_mut().zip(e) {
-                *r = (*r + e).clamp(0.0, max_range);
+                *r = (*r + e).max(0.0).min(max_range);
             }
         });
     }
@@ -121,12 +125,16 @@ impl RangeNoise {
         let mut at = 0;
         while at < n {
             let m = (n - at).min(CHUNK);
-            rand::Rng::fill(rng, &mut k[..m]);
+            fill_u32(rng, &mut k[..m]);
             central_dispatch(&a, &b, self.std, &k, &mut e);
-            for (e, &k) in e[..m].iter_mut().zip(&k[..m]) {
-                if k.wrapping_add(K_LOW) < 2 * K_LOW {
-                    *e = (self.std as f64 * normal_quantile(uniform(k))) as f32;
-                }
+            let mut tails = 0u64;
+            for (i, &k) in k[..m].iter().enumerate() {
+                tails |= ((k.wrapping_add(K_LOW) < 2 * K_LOW) as u64) << i;
+            }
+            while tails != 0 {
+                let i = tails.trailing_zeros() as usize;
+                e[i] = (self.std as f64 * normal_quantile(uniform(k[i]))) as f32;
+                tails &= tails - 1;
             }
             f(at, &e[..m]);
             at += m;
@@ -167,6 +175,21 @@ fn central(a: &[f32; 6], b: &[f32; 5], std: f32, k: &[u32; CHUNK], e: &mut [f32;
         let num = ((((a[0] * r + a[1]) * r + a[2]) * r + a[3]) * r + a[4]) * r + a[5];
         let den = ((((b[0] * r + b[1]) * r + b[2]) * r + b[3]) * r + b[4]) * r + 1.0;
         *e = std * q * num / den;
+    }
+}
+
+/// `k.len()` integers from `rng`, as `rand::Rng::fill` draws them (its
+/// bytes, little-endian: each `next_u64` gives two, low half first; a last
+/// odd one is `next_u32`), without going through bytes.
+fn fill_u32<R: RngCore + ?Sized>(rng: &mut R, k: &mut [u32]) {
+    let mut pairs = k.chunks_exact_mut(2);
+    for p in &mut pairs {
+        let v = rng.next_u64();
+        p[0] = v as u32;
+        p[1] = (v >> 32) as u32;
+    }
+    if let [last] = pairs.into_remainder() {
+        *last = rng.next_u32();
     }
 }
 
