@@ -1301,4 +1301,49 @@ mod tests {
         }
         assert!(worst < 1e-3, "worst difference {worst}");
     }
+
+    #[test]
+    fn fan_cast_equals_plain_traversal_on_scattered_walls_and_short_ranges() {
+        // Single wall pixels scattered at random (rays pass between them
+        // and graze their corners), a box around, poses anywhere free
+        // (next to the border too), and short ranges: the vector caster's
+        // stop at the range and its lanes that stay where they stopped.
+        use rand::{Rng, SeedableRng};
+        let mut rng = rand_chacha::ChaCha8Rng::seed_from_u64(11);
+        let (w, h) = (173, 141);
+        let mut walls = boxed(w, h).walls;
+        for _ in 0..700 {
+            let (x, y) = (rng.random_range(1..w - 1), rng.random_range(1..h - 1));
+            walls[y * w + x] = true;
+        }
+        let m = OccupancyMap::from_walls(boxed(w, h).info, walls);
+        let dirs: Vec<(f64, f64)> = (0..1080)
+            .map(|i| {
+                let a = -2.35 + i as f64 * 4.7 / 1079.0;
+                (a.cos(), a.sin())
+            })
+            .collect();
+        let (mut out, mut worst, mut poses) = (Vec::new(), 0.0f64, 0);
+        while poses < 60 {
+            let (x, y) = (rng.random_range(0.1..17.2), rng.random_range(0.1..14.0));
+            if m.clearance(x, y) <= 0.0 {
+                continue;
+            }
+            poses += 1;
+            let yaw = rng.random_range(-3.2..3.2);
+            let max_range = [0.7, 3.0, 30.0][poses % 3];
+            m.cast_fan(x, y, yaw, &dirs, max_range, &mut out);
+            let (s, c) = yaw.sin_cos();
+            for (i, &(bc, bs)) in dirs.iter().enumerate() {
+                let slow = m.cast_reference(x, y, c * bc - s * bs, s * bc + c * bs, max_range);
+                assert!(
+                    out[i] as f64 <= max_range,
+                    "beam {i}: {} past {max_range}",
+                    out[i]
+                );
+                worst = worst.max((out[i] as f64 - slow).abs());
+            }
+        }
+        assert!(worst < 1e-3, "worst difference {worst}");
+    }
 }
