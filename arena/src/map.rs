@@ -810,8 +810,9 @@ const BATCHES: usize = 3;
 /// (4 bytes at each cell's byte offset, the low byte kept), the index is
 /// `cy * stride + cx` in f32 from the floored coordinates (exact: the
 /// field has fewer than 2^24 cells, or the SSE2 caster runs), and the jump
-/// is `q / 4 - 1/4 - margin`
-/// computed, not looked up. A batch of eight beams stays together until
+/// is `q / 4 - 1/4 - margin` computed, not looked up. The floored
+/// coordinates also give the boundary times, with no conversion to and
+/// from integers. A batch of eight beams stays together until
 /// all eight are done: a lane that has stopped stays where it is (its `t`
 /// and its answer, `entry`, kept), so no lane is refilled one by one (that
 /// costs a mispredicted branch and a stalled store-to-load forward a beam);
@@ -1214,6 +1215,16 @@ mod tests {
         )
     }
 
+    /// The default LiDAR's 1080 beam directions, (cos, sin).
+    fn fan() -> Vec<(f64, f64)> {
+        (0..1080)
+            .map(|i| {
+                let a = -2.35 + i as f64 * 4.7 / 1079.0;
+                (a.cos(), a.sin())
+            })
+            .collect()
+    }
+
     #[test]
     fn distance_field_is_exact_in_a_box() {
         let m = boxed(40, 30);
@@ -1243,12 +1254,7 @@ mod tests {
             }
         }
         let m = OccupancyMap::from_walls(boxed(w, h).info, walls);
-        let dirs: Vec<(f64, f64)> = (0..1080)
-            .map(|i| {
-                let a = -2.35 + i as f64 * 4.7 / 1079.0;
-                (a.cos(), a.sin())
-            })
-            .collect();
+        let dirs = fan();
         let mut out = Vec::new();
         let mut worst: f64 = 0.0;
         for k in 0..40 {
@@ -1317,12 +1323,7 @@ mod tests {
             walls[y * w + x] = true;
         }
         let m = OccupancyMap::from_walls(boxed(w, h).info, walls);
-        let dirs: Vec<(f64, f64)> = (0..1080)
-            .map(|i| {
-                let a = -2.35 + i as f64 * 4.7 / 1079.0;
-                (a.cos(), a.sin())
-            })
-            .collect();
+        let dirs = fan();
         let (mut out, mut worst, mut poses) = (Vec::new(), 0.0f64, 0);
         while poses < 60 {
             let (x, y) = (rng.random_range(0.1..17.2), rng.random_range(0.1..14.0));
