@@ -125,16 +125,12 @@ impl RangeNoise {
         let mut at = 0;
         while at < n {
             let m = (n - at).min(CHUNK);
-            fill_u32(rng, &mut k[..m]);
+            rand::Rng::fill(rng, &mut k[..m]);
             central_dispatch(&a, &b, self.std, &k, &mut e);
-            let mut tails = 0u64;
-            for (i, &k) in k[..m].iter().enumerate() {
-                tails |= ((k.wrapping_add(K_LOW) < 2 * K_LOW) as u64) << i;
-            }
-            while tails != 0 {
-                let i = tails.trailing_zeros() as usize;
-                e[i] = (self.std as f64 * normal_quantile(uniform(k[i]))) as f32;
-                tails &= tails - 1;
+            for (e, &k) in e[..m].iter_mut().zip(&k[..m]) {
+                if k.wrapping_add(K_LOW) < 2 * K_LOW {
+                    *e = (self.std as f64 * normal_quantile(uniform(k))) as f32;
+                }
             }
             f(at, &e[..m]);
             at += m;
@@ -175,21 +171,6 @@ fn central(a: &[f32; 6], b: &[f32; 5], std: f32, k: &[u32; CHUNK], e: &mut [f32;
         let num = ((((a[0] * r + a[1]) * r + a[2]) * r + a[3]) * r + a[4]) * r + a[5];
         let den = ((((b[0] * r + b[1]) * r + b[2]) * r + b[3]) * r + b[4]) * r + 1.0;
         *e = std * q * num / den;
-    }
-}
-
-/// `k.len()` integers from `rng`, as `rand::Rng::fill` draws them (its
-/// bytes, little-endian: each `next_u64` gives two, low half first; a last
-/// odd one is `next_u32`), without going through bytes.
-fn fill_u32<R: RngCore + ?Sized>(rng: &mut R, k: &mut [u32]) {
-    let mut pairs = k.chunks_exact_mut(2);
-    for p in &mut pairs {
-        let v = rng.next_u64();
-        p[0] = v as u32;
-        p[1] = (v >> 32) as u32;
-    }
-    if let [last] = pairs.into_remainder() {
-        *last = rng.next_u32();
     }
 }
 
