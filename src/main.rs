@@ -141,6 +141,8 @@ enum TrackCommand {
 }
 
 fn main() {
+    // Before any thread: the environment is the process's alone here.
+    wire::session::default_runtime();
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()

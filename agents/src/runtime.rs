@@ -197,6 +197,10 @@ pub fn run_on(
     );
     let origin = inputs;
     let publisher = drive_publisher(session, race, car)?;
+    let _input_keys = wire::session::declare_receiving_keys(
+        session,
+        [keys::scan(race, car), keys::odom(race, car)],
+    )?;
     let state = Arc::new(Mutex::new(AgentState {
         policy,
         odom: None,

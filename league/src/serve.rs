@@ -355,8 +355,11 @@ pub fn serve(c: &TournamentConfig, config_text: &str, o: &ServeOptions) -> Resul
     let announcer = Arc::new(Announcer::start(&server.router, Some(base))?);
     let a = announcer.clone();
     let cc = c.clone();
-    let before: tournament::runner::BeforeRace =
-        Arc::new(move |i, s, rc| a.set(announcement(&cc, &teams_of, races, i, s, rc)));
+    let routes = RaceRoutes::new(&server.router);
+    let before: tournament::runner::BeforeRace = Arc::new(move |i, s, rc| {
+        routes.race(&rc.name, rc.cars.iter().map(|c| c.name.as_str()));
+        a.set(announcement(&cc, &teams_of, races, i, s, rc))
+    });
     // Every process of the races joins through the router as the server.
     let run = RunOptions {
         jobs: 1,
@@ -375,6 +378,39 @@ pub fn serve(c: &TournamentConfig, config_text: &str, o: &ServeOptions) -> Resul
     drop(announcer);
     drop(server);
     summary
+}
+
+/// The car keys of the race running, declared on the router's own session,
+/// so that the router takes every scan, odometry and drive it forwards on a
+/// cached route, its access control's decision cached with it
+/// ([`wire::session::declare_receiving_keys`]). Without, each one is
+/// matched against the router's tables again (`bench loop --secure`).
+pub(crate) struct RaceRoutes {
+    router: zenoh::Session,
+    held: Mutex<Vec<zenoh::key_expr::KeyExpr<'static>>>,
+}
+
+impl RaceRoutes {
+    pub(crate) fn new(router: &zenoh::Session) -> Self {
+        Self {
+            router: router.clone(),
+            held: Mutex::new(Vec::new()),
+        }
+    }
+
+    /// Race `race`'s cars' keys from now on (the last race's undeclared).
+    pub(crate) fn race<'a>(&self, race: &str, cars: impl Iterator<Item = &'a str>) {
+        let keys = cars.flat_map(|c| wire::keys::car_streams(race, c));
+        let mut held = self.held.lock().unwrap_or_else(|e| e.into_inner());
+        for k in held.drain(..) {
+            let _ = self.router.undeclare(k).wait();
+        }
+        // Only a speed-up: a key that cannot be declared is routed as before.
+        match wire::session::declare_receiving_keys(&self.router, keys) {
+            Ok(k) => *held = k,
+            Err(e) => tracing::warn!("{e}"),
+        }
+    }
 }
 
 /// `paddock bench loop --secure`: the lockstep loop as a league runs it
@@ -499,6 +535,10 @@ pub fn bench_secure_loop(
     };
     let roster = teams::roster(&teams_dir)?;
     let srv = open(&roster, &so, &dir.join("server"))?;
+    // As `serve` does before each race.
+    let routes = RaceRoutes::new(&srv.router);
+    let cars: Vec<String> = (1..=o.agents).map(|i| format!("car{i}")).collect();
+    routes.race(race::bench::lockstep::RACE, cars.iter().map(String::as_str));
     let secure_o = race::bench::lockstep::LoopOptions {
         network: Some(race::bench::lockstep::Network {
             arena: srv.local.clone(),

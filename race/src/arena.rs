@@ -108,6 +108,8 @@ pub struct Io {
     events: Publisher<'static>,
     drives: Subscribed,
     tokens: Subscribed,
+    /// Each car's drive key, declared for its cached route.
+    _drive_keys: Vec<zenoh::key_expr::KeyExpr<'static>>,
     names: Vec<String>,
 }
 
@@ -165,6 +167,10 @@ impl Io {
                 .history(true)
                 .wait()
                 .map_err(zerr)?,
+            _drive_keys: wire::session::declare_receiving_keys(
+                session,
+                names.iter().map(|n| keys::drive(race, n)),
+            )?,
             names: names.to_vec(),
         })
     }

@@ -29,6 +29,10 @@ pub fn odom(race: &str, car: &str) -> String {
 pub fn drive(race: &str, car: &str) -> String {
     format!("{ROOT}/{race}/{car}/drive")
 }
+/// A car's three per-tick keys: scan, odometry, drive.
+pub fn car_streams(race: &str, car: &str) -> [String; 3] {
+    [scan(race, car), odom(race, car), drive(race, car)]
+}
 /// Every car's drive key of a race.
 pub fn drives(race: &str) -> String {
     format!("{ROOT}/{race}/*/drive")

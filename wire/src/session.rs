@@ -19,6 +19,25 @@ pub const DEFAULT_TRAINER: &str = "tcp/127.0.0.1:7447";
 /// the process starts from (Zenoh's own name for it).
 pub const CONFIG_ENV: &str = "ZENOH_CONFIG";
 
+/// Zenoh's runtime threads as Paddock runs them (Zenoh's own
+/// `ZENOH_RUNTIME`): the `acc` and `net` runtimes handed over to `rx`. With
+/// Zenoh's default a link's socket is registered with the runtime that
+/// opened it (`acc` for an accepted link, `net` for a connected one) while
+/// its reader runs on `rx`, so every message that arrives wakes two
+/// threads; handed over, the socket is where its reader runs
+/// (docs/protocol.md has the figures).
+pub const RUNTIME: &str = "(acc: (handover: rx), net: (handover: rx))";
+
+/// Sets `ZENOH_RUNTIME` to [`RUNTIME`] unless it is set (a user's own
+/// stays). Zenoh reads it once, at its first use, and the processes
+/// Paddock starts inherit it: call it first thing in `main`, before any
+/// thread starts.
+pub fn default_runtime() {
+    if std::env::var_os("ZENOH_RUNTIME").is_none() {
+        std::env::set_var("ZENOH_RUNTIME", RUNTIME);
+    }
+}
+
 /// The Zenoh config file in effect (`ZENOH_CONFIG`), if any.
 pub fn config_file() -> Option<std::path::PathBuf> {
     std::env::var_os(CONFIG_ENV)
@@ -228,6 +247,31 @@ pub fn open_unless(e: &Endpoints, stop: &std::sync::atomic::AtomicBool) -> Resul
             }
         }
     }
+}
+
+/// Declares each key (an exact key, no wildcard) as a resource of
+/// `session`'s routing tables, for as long as the returned values live.
+///
+/// Zenoh caches a sample's route on the resource its key names, and a
+/// remote peer's put names its key as a string, which finds a resource only
+/// if this side declared one for it: a subscriber on a wildcard
+/// (`paddock/<race>/*/drive`) is a resource of its own, not of the keys it
+/// matches. Without one, every arriving sample recomputes its route (a walk
+/// of the tables, `Resource::get_matches`): in `bench loop --agents 4`,
+/// about 7 % of the arena's CPU. A process declares here the exact keys it
+/// receives on (the arena each car's drive, an agent its scan and odometry).
+pub fn declare_receiving_keys(
+    session: &zenoh::Session,
+    keys: impl IntoIterator<Item = String>,
+) -> Result<Vec<zenoh::key_expr::KeyExpr<'static>>> {
+    keys.into_iter()
+        .map(|k| {
+            session
+                .declare_keyexpr(k.clone())
+                .wait()
+                .map_err(|e| anyhow::anyhow!("declaring the key {k}: {e}"))
+        })
+        .collect()
 }
 
 /// Zenoh's errors as anyhow errors.

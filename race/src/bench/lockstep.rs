@@ -243,6 +243,9 @@ pub struct RecordLoopBench {
     pub trainer_steps: u64,
 }
 
+/// The loop's race name (its keys' `<race>`).
+pub const RACE: &str = "benchloop";
+
 /// One lockstep run; with `record`, the agents record to that endpoint.
 pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
     let f = bounds::Fields::new("");
@@ -250,7 +253,7 @@ pub fn run(o: &LoopOptions, record: Option<&str>) -> Result<LoopBench> {
     f.int("ticks", o.ticks, 1, 100_000_000)?;
     let endpoint = loopback_endpoint()?;
     let cfg = RaceConfig {
-        name: "benchloop".into(),
+        name: RACE.into(),
         track: o.track.clone(),
         laps: 1000,
         time_limit: o.ticks as f64 / 100.0,

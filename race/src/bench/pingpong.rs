@@ -95,6 +95,8 @@ pub fn run(exe: &Path, rounds: usize) -> Result<PingPong> {
         .declare_subscriber(keys::drives(RACE))
         .wait()
         .map_err(zerr)?;
+    // As the arena and the agent do (the same session settings).
+    let _keys = wire::session::declare_receiving_keys(&session, [keys::drive(RACE, CAR)])?;
     let mut pong = Command::new(exe);
     crate::local::die_with_parent(&mut pong);
     let mut children = crate::local::Children::new();
@@ -154,6 +156,10 @@ pub fn pong(connect: Vec<String>, stop: &std::sync::atomic::AtomicBool) -> Resul
     // Asked to stop while still connecting: `wire::session::Stopped`.
     let session = wire::session::open_unless(&Endpoints::connecting(connect), stop)?;
     let publisher = agents::runtime::drive_publisher(&session, RACE, CAR)?;
+    let _keys = wire::session::declare_receiving_keys(
+        &session,
+        [keys::scan(RACE, CAR), keys::odom(RACE, CAR)],
+    )?;
     let drive = drive_bytes();
     let _sub = session
         .declare_subscriber(format!("{}/{RACE}/{CAR}/*", keys::ROOT))
