@@ -387,14 +387,14 @@ pub fn serve(c: &TournamentConfig, config_text: &str, o: &ServeOptions) -> Resul
 /// matched against the router's tables again (`bench loop --secure`).
 pub(crate) struct RaceRoutes {
     router: zenoh::Session,
-    held: Mutex<Vec<zenoh::key_expr::KeyExpr<'static>>>,
+    held: Mutex<Option<wire::session::ReceivingKeys>>,
 }
 
 impl RaceRoutes {
     pub(crate) fn new(router: &zenoh::Session) -> Self {
         Self {
             router: router.clone(),
-            held: Mutex::new(Vec::new()),
+            held: Mutex::new(None),
         }
     }
 
@@ -402,12 +402,10 @@ impl RaceRoutes {
     pub(crate) fn race<'a>(&self, race: &str, cars: impl Iterator<Item = &'a str>) {
         let keys = cars.flat_map(|c| wire::keys::car_streams(race, c));
         let mut held = self.held.lock().unwrap_or_else(|e| e.into_inner());
-        for k in held.drain(..) {
-            let _ = self.router.undeclare(k).wait();
-        }
+        *held = None;
         // Only a speed-up: a key that cannot be declared is routed as before.
         match wire::session::declare_receiving_keys(&self.router, keys) {
-            Ok(k) => *held = k,
+            Ok(k) => *held = Some(k),
             Err(e) => tracing::warn!("{e}"),
         }
     }

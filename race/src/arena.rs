@@ -109,7 +109,7 @@ pub struct Io {
     drives: Subscribed,
     tokens: Subscribed,
     /// Each car's drive key, declared for its cached route.
-    _drive_keys: Vec<zenoh::key_expr::KeyExpr<'static>>,
+    _drive_keys: wire::session::ReceivingKeys,
     names: Vec<String>,
 }
 

@@ -249,8 +249,24 @@ pub fn open_unless(e: &Endpoints, stop: &std::sync::atomic::AtomicBool) -> Resul
     }
 }
 
+/// Exact keys declared as resources of a session's routing tables
+/// ([`declare_receiving_keys`]); undeclared when dropped.
+pub struct ReceivingKeys {
+    session: zenoh::Session,
+    keys: Vec<zenoh::key_expr::KeyExpr<'static>>,
+}
+
+impl Drop for ReceivingKeys {
+    fn drop(&mut self) {
+        for k in self.keys.drain(..) {
+            // A closed session has undeclared them already.
+            let _ = self.session.undeclare(k).wait();
+        }
+    }
+}
+
 /// Declares each key (an exact key, no wildcard) as a resource of
-/// `session`'s routing tables, for as long as the returned values live.
+/// `session`'s routing tables, for as long as the returned value lives.
 ///
 /// Zenoh caches a sample's route on the resource its key names, and a
 /// remote peer's put names its key as a string, which finds a resource only
@@ -260,18 +276,24 @@ pub fn open_unless(e: &Endpoints, stop: &std::sync::atomic::AtomicBool) -> Resul
 /// of the tables, `Resource::get_matches`): in `bench loop --agents 4`,
 /// about 7 % of the arena's CPU. A process declares here the exact keys it
 /// receives on (the arena each car's drive, an agent its scan and odometry).
+/// Zenoh counts declarations, so two holders of one key on one session
+/// (an in-process agent's and its arena's) keep it until both are dropped.
 pub fn declare_receiving_keys(
     session: &zenoh::Session,
     keys: impl IntoIterator<Item = String>,
-) -> Result<Vec<zenoh::key_expr::KeyExpr<'static>>> {
-    keys.into_iter()
-        .map(|k| {
-            session
-                .declare_keyexpr(k.clone())
-                .wait()
-                .map_err(|e| anyhow::anyhow!("declaring the key {k}: {e}"))
-        })
-        .collect()
+) -> Result<ReceivingKeys> {
+    let mut held = ReceivingKeys {
+        session: session.clone(),
+        keys: Vec::new(),
+    };
+    for k in keys {
+        let ke = session
+            .declare_keyexpr(k.clone())
+            .wait()
+            .map_err(|e| anyhow::anyhow!("declaring the key {k}: {e}"))?;
+        held.keys.push(ke);
+    }
+    Ok(held)
 }
 
 /// Zenoh's errors as anyhow errors.
