@@ -142,7 +142,10 @@ enum TrackCommand {
 
 fn main() {
     // Before any thread: the environment is the process's alone here.
-    wire::session::default_runtime();
+    if let Err(e) = wire::session::default_runtime() {
+        eprintln!("error: {e:#}");
+        std::process::exit(2);
+    }
     tracing_subscriber::fmt()
         .with_env_filter(
             tracing_subscriber::EnvFilter::try_from_default_env()

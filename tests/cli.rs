@@ -783,3 +783,37 @@ fn serve_refuses_bad_leagues_teams_and_certificates_in_one_line_starting_nothing
         assert!(!dir.join("out").exists(), "{args:?} started something");
     }
 }
+
+#[test]
+fn a_zenoh_runtime_zenoh_cannot_read_is_refused_in_one_line_and_a_good_one_kept() {
+    // Zenoh itself panics (or hangs, with no rx worker) at its first use
+    // on these; paddock refuses them before anything starts.
+    for (v, want) in [
+        ("garbage(", "not Zenoh's runtime settings"),
+        (
+            "(rx: (worker_threads: 0))",
+            "rx: worker_threads must be at least 1",
+        ),
+    ] {
+        let o = std::process::Command::new(testkit::paddock())
+            .args(["track", "list"])
+            .env("ZENOH_RUNTIME", v)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{v}: {err}");
+        assert!(
+            err.trim().lines().count() == 1 && err.contains("ZENOH_RUNTIME") && err.contains(want),
+            "{v}: {err}"
+        );
+        assert!(o.stdout.is_empty(), "{v}: nothing runs");
+    }
+    // A user's own settings (here Zenoh's default) are taken as they are.
+    let o = std::process::Command::new(testkit::paddock())
+        .args(["track", "list"])
+        .env("ZENOH_RUNTIME", "()")
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    assert!(!o.stdout.is_empty());
+}

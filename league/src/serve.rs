@@ -488,12 +488,14 @@ pub fn bench_secure_loop(
         format!("tls/127.0.0.1:{port}"),
     );
     let teams_dir = dir.join("teams");
+    // Each car's team is named after it (the loop's cars are car1, car2, ...).
+    let cars: Vec<String> = (1..=o.agents).map(|i| format!("car{i}")).collect();
     let (mut agents, mut tls_agents) = (Vec::new(), Vec::new());
-    for i in 1..=o.agents {
+    for car in &cars {
         let file = teams::add(
             &teams_dir,
             &teams::NewTeam {
-                name: &format!("car{i}"),
+                name: car,
                 server: &server,
                 ca: Some(&ca),
                 roles: &[],
@@ -503,7 +505,7 @@ pub fn bench_secure_loop(
         // The same team reaching the router's tls/ listener.
         let mut v: serde_json::Value = serde_json::from_str(&std::fs::read_to_string(&file)?)?;
         v["connect"]["endpoints"] = serde_json::json!([tls_server]);
-        let tls_file = dir.join(format!("car{i}-tls.json5"));
+        let tls_file = dir.join(format!("{car}-tls.json5"));
         teams::write_private(&tls_file, v.to_string().as_bytes())?;
         agents.push(file);
         tls_agents.push(tls_file);
@@ -535,7 +537,6 @@ pub fn bench_secure_loop(
     let srv = open(&roster, &so, &dir.join("server"))?;
     // As `serve` does before each race.
     let routes = RaceRoutes::new(&srv.router);
-    let cars: Vec<String> = (1..=o.agents).map(|i| format!("car{i}")).collect();
     routes.race(race::bench::lockstep::RACE, cars.iter().map(String::as_str));
     let secure_o = race::bench::lockstep::LoopOptions {
         network: Some(race::bench::lockstep::Network {

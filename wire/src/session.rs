@@ -29,13 +29,64 @@ pub const CONFIG_ENV: &str = "ZENOH_CONFIG";
 pub const RUNTIME: &str = "(acc: (handover: rx), net: (handover: rx))";
 
 /// Sets `ZENOH_RUNTIME` to [`RUNTIME`] unless it is set (a user's own
-/// stays). Zenoh reads it once, at its first use, and the processes
-/// Paddock starts inherit it: call it first thing in `main`, before any
-/// thread starts.
-pub fn default_runtime() {
-    if std::env::var_os("ZENOH_RUNTIME").is_none() {
-        std::env::set_var("ZENOH_RUNTIME", RUNTIME);
+/// stays, once [`check_runtime`] takes it: Zenoh panics at its first use
+/// on one it cannot read). Zenoh reads it once, at its first use, and the
+/// processes Paddock starts inherit it: call it first thing in `main`,
+/// before any thread starts.
+pub fn default_runtime() -> Result<()> {
+    match std::env::var("ZENOH_RUNTIME") {
+        Ok(v) => check_runtime(&v).map_err(|e| anyhow::anyhow!("ZENOH_RUNTIME={v:?}: {e}")),
+        Err(std::env::VarError::NotPresent) => {
+            std::env::set_var("ZENOH_RUNTIME", RUNTIME);
+            Ok(())
+        }
+        Err(e) => anyhow::bail!("ZENOH_RUNTIME: {e}"),
     }
+}
+
+/// Zenoh's runtime settings, one per runtime, as `zenoh-runtime` reads
+/// `ZENOH_RUNTIME` (RON, its own options).
+#[derive(serde::Deserialize)]
+#[serde(deny_unknown_fields)]
+struct RuntimeSettings {
+    #[serde(default)]
+    app: Option<zenoh_runtime::RuntimeParam>,
+    #[serde(default)]
+    acc: Option<zenoh_runtime::RuntimeParam>,
+    #[serde(default)]
+    tx: Option<zenoh_runtime::RuntimeParam>,
+    #[serde(default)]
+    rx: Option<zenoh_runtime::RuntimeParam>,
+    #[serde(default)]
+    net: Option<zenoh_runtime::RuntimeParam>,
+}
+
+/// Whether Zenoh can run with `ZENOH_RUNTIME=v`: it parses, and every
+/// runtime it names has at least one worker and one blocking thread.
+pub fn check_runtime(v: &str) -> Result<()> {
+    let s: RuntimeSettings = ron::Options::default()
+        .with_default_extension(ron::extensions::Extensions::IMPLICIT_SOME)
+        .from_str(v)
+        .map_err(|e| anyhow::anyhow!("not Zenoh's runtime settings ({e})"))?;
+    for (name, p) in [
+        ("app", s.app),
+        ("acc", s.acc),
+        ("tx", s.tx),
+        ("rx", s.rx),
+        ("net", s.net),
+    ] {
+        if let Some(p) = p {
+            anyhow::ensure!(
+                p.worker_threads >= 1,
+                "{name}: worker_threads must be at least 1"
+            );
+            anyhow::ensure!(
+                p.max_blocking_threads >= 1,
+                "{name}: max_blocking_threads must be at least 1"
+            );
+        }
+    }
+    Ok(())
 }
 
 /// The Zenoh config file in effect (`ZENOH_CONFIG`), if any.
@@ -338,5 +389,41 @@ pub fn host_name() -> String {
         "host".into()
     } else {
         s
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn zenoh_runtime_settings_are_checked_as_zenoh_reads_them() {
+        for good in [
+            RUNTIME,
+            "()",
+            "(rx: (worker_threads: 1))",
+            "(app: (worker_threads: 2), tx: (max_blocking_threads: 1))",
+        ] {
+            check_runtime(good).unwrap_or_else(|e| panic!("{good}: {e}"));
+        }
+        for (bad, want) in [
+            ("garbage(", "not Zenoh's runtime settings"),
+            ("(rx: (handover: nowhere))", "not Zenoh's runtime settings"),
+            (
+                "(disk: (worker_threads: 1))",
+                "not Zenoh's runtime settings",
+            ),
+            (
+                "(rx: (worker_threads: 0))",
+                "rx: worker_threads must be at least 1",
+            ),
+            (
+                "(net: (max_blocking_threads: 0))",
+                "net: max_blocking_threads",
+            ),
+        ] {
+            let e = check_runtime(bad).unwrap_err().to_string();
+            assert!(e.contains(want), "{bad}: {e}");
+        }
     }
 }
