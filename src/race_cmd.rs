@@ -176,6 +176,7 @@ pub fn race(a: RaceArgs) -> Result<()> {
         quiet: a.quiet,
         in_process: a.agents_in_process,
         stop: stop_flag()?,
+        on_router: None,
     };
     let results = run_local(&cfg, &o)?;
     race::results::print_table(&results);

@@ -37,6 +37,10 @@ pub struct ServeArgs {
     out: Option<PathBuf>,
     #[arg(long)]
     quiet: bool,
+    /// Each race's arena in this process on the router's own session: one
+    /// hop from each team instead of two (use quic/ teams: docs/teams.md).
+    #[arg(long)]
+    arena_in_router: bool,
 }
 
 pub fn serve(a: ServeArgs) -> Result<()> {
@@ -66,9 +70,11 @@ pub fn serve(a: ServeArgs) -> Result<()> {
             abort: None,
             key_suffix: None,
             agents_in_process: false,
+            router: None,
         },
         link_lease_ms: None,
         worker_races: Vec::new(),
+        arena_in_router: a.arena_in_router,
     };
     let text = std::fs::read_to_string(&a.league)?;
     let summary = league::serve::serve(&c, &text, &o)?;

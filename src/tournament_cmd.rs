@@ -43,6 +43,7 @@ pub fn tournament(a: TournamentArgs) -> Result<()> {
         abort: None,
         key_suffix: None,
         agents_in_process: a.agents_in_process,
+        router: None,
     };
     let text = std::fs::read_to_string(&a.config)?;
     let summary = if a.workers || c.workers.is_some() {

@@ -396,3 +396,106 @@ out.textContent = JSON.stringify({
 });
 document.body.appendChild(out);
 "#;
+
+/// A league server's way of running races (`RunOptions::router`): each
+/// race's arena a thread of this process on a router's own session, its
+/// built-in agents processes that join the router through its client
+/// config. A race with an agent finishes, the arena's log in its race.log;
+/// a race aborted while it waits for a team that never comes stops, its
+/// results written, and the next race runs.
+#[test]
+fn races_on_a_router_in_this_process_finish_and_an_aborted_one_stops() {
+    use zenoh::Wait;
+    let _s = testkit::serial();
+    let tmp = testkit::tmpdir("on-router");
+    let dir = tmp.path();
+    let ep = wire::session::loopback_endpoint().unwrap();
+    let scouting = "scouting: {multicast: {enabled: false}, gossip: {enabled: false}}";
+    let router = zenoh::open(
+        zenoh::Config::from_json5(&format!(
+            r#"{{mode: "router", listen: {{endpoints: ["{ep}"]}}, {scouting}}}"#
+        ))
+        .unwrap(),
+    )
+    .wait()
+    .unwrap();
+    let client = dir.join("client.json5");
+    std::fs::write(
+        &client,
+        format!(r#"{{mode: "client", connect: {{endpoints: ["{ep}"]}}, {scouting}}}"#),
+    )
+    .unwrap();
+    let league = dir.join("t.toml");
+    std::fs::write(
+        &league,
+        r#"name = "onrouter"
+tracks = ["paddock_ring"]
+start_timeout_s = 60
+[time_trial]
+laps = 1
+[[entrants]]
+name = "FTG"
+agent = "ftg"
+[[entrants]]
+name = "Ghost"
+agent = "remote"
+team = "ghost"
+"#,
+    )
+    .unwrap();
+    let c = tournament::config::TournamentConfig::load(&league).unwrap();
+    let races = tournament::schedule::schedule(&c);
+    assert_eq!(races.len(), 2, "a time trial each");
+    let abort = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+    let o = tournament::runner::RunOptions {
+        exe: testkit::paddock(),
+        out: dir.join("out"),
+        jobs: 1,
+        quiet: true,
+        zenoh_config: Some(client),
+        router: Some(router.clone()),
+        abort: Some(abort.clone()),
+        ..Default::default()
+    };
+    // Entrant 1 is the ghost.
+    let ghost = races.iter().position(|s| s.grid == [1]).unwrap();
+    let ftg = 1 - ghost;
+    // The ghost's race waits for an agent that never joins: aborted 3 s in,
+    // once its arena is seen as a thread of this process ("arena").
+    let flag = abort.clone();
+    let aborter = std::thread::spawn(move || {
+        std::thread::sleep(std::time::Duration::from_secs(3));
+        let here = std::fs::read_dir("/proc/self/task")
+            .unwrap()
+            .filter_map(|t| std::fs::read_to_string(t.ok()?.path().join("comm")).ok())
+            .any(|comm| comm.trim() == "arena");
+        flag.store(true, std::sync::atomic::Ordering::Relaxed);
+        here
+    });
+    let res = tournament::runner::run_race(&c, ghost, &races[ghost], &o);
+    assert!(
+        aborter.join().unwrap(),
+        "the arena was not a thread of this process"
+    );
+    let e = format!("{:#}", res.expect_err("an aborted race fails"));
+    assert!(e.contains("aborted"), "{e}");
+    let gdir = dir.join("out/races").join(&races[ghost].name);
+    assert!(
+        gdir.join("results.json").is_file(),
+        "the stopped race wrote no results"
+    );
+    abort.store(false, std::sync::atomic::Ordering::Relaxed);
+    let r = tournament::runner::run_race(&c, ftg, &races[ftg], &o).unwrap();
+    assert_eq!(r.cars.len(), 1);
+    assert!(r.cars[0].finished, "{:?}", r.cars[0]);
+    assert_eq!(r.cars[0].laps_completed, 1);
+    let log = std::fs::read_to_string(
+        dir.join("out/races")
+            .join(&races[ftg].name)
+            .join("race.log"),
+    )
+    .unwrap();
+    assert!(!log.contains("ERROR"), "{log}");
+    // The arena raced on the router's session: the router is still open.
+    assert!(!router.is_closed());
+}

@@ -309,6 +309,7 @@ fn open_session(
             run: o.run.clone(),
             link_lease_ms: Some(work::LINK_LEASE_MS),
             worker_races: race_keys(c)?.1,
+            arena_in_router: false,
         };
         let srv = crate::serve::open(&roster, &so, &o.run.out.join("server"))?;
         return Ok((srv.router.clone(), Some(srv)));

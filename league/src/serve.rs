@@ -13,9 +13,11 @@
 //!    schedule, results, logs, report), every process of a race started
 //!    with `--zenoh-config local.json5`, so that arena and built-in agents
 //!    meet remote agents at the router. A remote entrant is an external car
-//!    named after its team. (An arena in this process, on the router's own
-//!    session, would be one hop from each team instead of two; see
-//!    [`bench_secure_loop`] for why it is not.)
+//!    named after its team. With `arena_in_router` (`paddock serve
+//!    --arena-in-router`), each race's arena runs in this process on the
+//!    router's own session instead, one hop from each team instead of two
+//!    ([`bench_secure_loop`] measures both; docs/teams.md says why it is
+//!    not the default).
 //! 4. Before each race, and while it runs, [`LeagueAnnouncement`] on
 //!    `paddock/league/next` twice a second: race, track, laps, the grid
 //!    and the start deadline. A team's agent that does not join within the
@@ -63,6 +65,8 @@ pub struct ServeOptions {
     /// The plain key names of the races that workers may run for remote
     /// teams (`crate::access::worker_race_key`); empty for a league.
     pub worker_races: Vec<String>,
+    /// Each race's arena in this process on the router's own session.
+    pub arena_in_router: bool,
 }
 
 /// What `paddock serve` checks before anything starts: every remote
@@ -365,6 +369,7 @@ pub fn serve(c: &TournamentConfig, config_text: &str, o: &ServeOptions) -> Resul
         jobs: 1,
         before_race: Some(before),
         zenoh_config: Some(server.local.clone()),
+        router: o.arena_in_router.then(|| server.router.clone()),
         ..o.run.clone()
     };
     let summary = tournament::run_tournament(c, config_text, &run);
@@ -416,8 +421,9 @@ impl RaceRoutes {
 /// and its access control, the arena a client of the router as the server,
 /// on loopback) beside the plain loop (agents straight to the arena's
 /// port), the same with the arena in the router's process on the router's
-/// own session (one hop each way instead of two), and the league's loop
-/// over `tls/` for the record, in interleaved rounds.
+/// own session (one hop each way instead of two: `paddock serve
+/// --arena-in-router`), and the league's loop over `tls/` for the record,
+/// in interleaved rounds.
 ///
 /// The league's transport is `quic/`: zenoh-link-tls shares one rustls
 /// connection between its reader and writer unsoundly
@@ -529,9 +535,11 @@ pub fn bench_secure_loop(
             abort: None,
             key_suffix: None,
             agents_in_process: false,
+            router: None,
         },
         link_lease_ms: None,
         worker_races: Vec::new(),
+        arena_in_router: false,
     };
     let roster = teams::roster(&teams_dir)?;
     let srv = open(&roster, &so, &dir.join("server"))?;

@@ -50,9 +50,9 @@ pub struct ArenaOptions {
     /// Asked while waiting for the agents: a reason to give up at once (an
     /// agent process that could not start).
     pub startup_check: Option<Arc<dyn Fn() -> Option<String> + Send + Sync>>,
-    /// A session to race on instead of opening one from `endpoints` (`bench
-    /// loop --secure` races on its router's own session: one hop from each
-    /// agent; the league does not, see `league::serve::bench_secure_loop`).
+    /// A session to race on instead of opening one from `endpoints` (`paddock
+    /// serve --arena-in-router`'s races, and `bench loop --secure`'s, on the
+    /// router's own session: one hop from each agent).
     pub session: Option<zenoh::Session>,
 }
 

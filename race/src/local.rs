@@ -13,6 +13,11 @@
 //! publishing thread, so a tick costs no socket and wakes no thread; the
 //! same agent runtime, keys and messages, the same race.
 //!
+//! With `on_router` (`paddock serve --arena-in-router`), the arena runs on the
+//! router's own session in the caller's process, so that a team's agent is
+//! one hop from it (its link to the router) instead of two, and the agent
+//! processes join the router through its client config.
+//!
 //! With `connect`, the race also joins a wider network through a gateway
 //! `paddock router` on loopback: the arena and the recorders connect to it,
 //! and only it holds the links that leave this host (a dead link's blocking
@@ -49,6 +54,19 @@ pub struct LocalOptions {
     /// `record`): the same races, without a socket a tick.
     pub in_process: bool,
     pub stop: Arc<AtomicBool>,
+    /// Race on a router's own session instead of a session of the race's
+    /// own (`paddock serve --arena-in-router`: its arena one hop from each
+    /// team).
+    pub on_router: Option<OnRouter>,
+}
+
+/// A Zenoh router in this process that a race runs on: the arena on its
+/// session, each agent process joining it through `config`.
+#[derive(Clone)]
+pub struct OnRouter {
+    pub session: zenoh::Session,
+    /// The client config (a Zenoh config file) that reaches the router.
+    pub config: PathBuf,
 }
 
 /// Makes `cmd`'s process end when this thread's process does: on Linux,
@@ -209,6 +227,9 @@ fn agent_command(
     if let Some(e) = endpoint {
         cmd.args(["--connect", e]);
     }
+    if let Some(r) = &o.on_router {
+        cmd.env(wire::session::CONFIG_ENV, &r.config);
+    }
     if !car.params.is_empty() {
         cmd.args(["--params", &serde_json::to_string(&car.params)?]);
     }
@@ -235,7 +256,7 @@ pub fn run_local(cfg: &RaceConfig, o: &LocalOptions) -> Result<RaceResults> {
         None => wire::session::free_port()?,
     };
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let via_file = wire::session::config_file().is_some();
+    let via_file = o.on_router.is_some() || wire::session::config_file().is_some();
     let mut gateways = Children::new();
     let wide: Vec<String> = if o.connect.is_empty() {
         Vec::new()
@@ -253,10 +274,11 @@ pub fn run_local(cfg: &RaceConfig, o: &LocalOptions) -> Result<RaceResults> {
     let endpoints = Endpoints::new(listen, wide.clone());
     // Built-in agents as threads on the arena's own session (not with
     // recording, whose agents need their own second session).
-    let session = if o.in_process && !o.record {
-        Some(wire::session::open(&endpoints)?)
-    } else {
-        None
+    let threaded = o.in_process && !o.record;
+    let session = match &o.on_router {
+        Some(r) => Some(r.session.clone()),
+        None if threaded => Some(wire::session::open(&endpoints)?),
+        None => None,
     };
     let mut threads = agents::launch::InProcess::default();
     let mut children = Children::new();
@@ -270,7 +292,7 @@ pub fn run_local(cfg: &RaceConfig, o: &LocalOptions) -> Result<RaceResults> {
             }
             continue;
         };
-        if let Some(session) = &session {
+        if let Some(session) = session.as_ref().filter(|_| threaded) {
             let params =
                 agents::build::PolicyParams::from_json(&serde_json::to_string(&car.params)?)
                     .with_context(|| format!("{}: the agent's params", car.name))?;

@@ -34,7 +34,9 @@ def free_port():
 
 class Page:
     def __init__(self, ws_url):
-        self.ws = websocket.create_connection(ws_url, timeout=30)
+        # No Origin header: Chromium refuses a DevTools client that sends one
+        # unless started with --remote-allow-origins (Debian's 148 does).
+        self.ws = websocket.create_connection(ws_url, timeout=30, suppress_origin=True)
         self.next_id = 0
         self.errors = []
 

@@ -339,6 +339,7 @@ fn race_all(
         abort: None,
         key_suffix: None,
         agents_in_process: o.agents_in_process,
+        router: None,
     };
     // The paper's track raced as the paper's simulator races it: under
     // f1tenth_gym's collision rule, with its LiDAR and noise, a table of its own.
@@ -382,6 +383,7 @@ fn race_all(
             abort: None,
             key_suffix: None,
             agents_in_process: o.agents_in_process,
+            router: None,
         };
         Some((g, gym_run))
     } else {

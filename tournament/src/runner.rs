@@ -1,8 +1,10 @@
 //! Runs a tournament's races: each a real `paddock race` process (arena and
-//! agent processes over Zenoh on loopback) plus any command entrants, up to
-//! `jobs` at once; each race's outcome as one [`Row`] per entrant. An
-//! entrant that crashes, never joins or whose race fails gets a DNF row with
-//! the reason, and the tournament goes on.
+//! agent processes over Zenoh on loopback; with a league server's router,
+//! `RunOptions::router`, the arena a thread of this process on the
+//! router's session instead) plus any command entrants, up to `jobs` at
+//! once; each race's outcome as one [`Row`] per entrant. An entrant that
+//! crashes, never joins or whose race fails gets a DNF row with the
+//! reason, and the tournament goes on.
 
 use crate::config::{EntrantAgent, TournamentConfig};
 use crate::schedule::{schedule, Event, Scheduled};
@@ -12,7 +14,8 @@ use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, Stdio};
-use std::sync::Mutex;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use wire::json::{CarResult, RaceResults};
 
@@ -42,6 +45,10 @@ pub struct RunOptions {
     /// Each race's built-in agents run as threads of its race process
     /// (`paddock race --agents-in-process`) instead of as processes.
     pub agents_in_process: bool,
+    /// A league server's router: each race's arena runs in this process on
+    /// the router's own session (one hop from each team instead of two),
+    /// its agent processes joining the router through `zenoh_config`.
+    pub router: Option<zenoh::Session>,
 }
 
 /// One entrant's row of one race.
@@ -228,21 +235,10 @@ pub fn run_race(
     std::fs::write(&cfg_path, toml::to_string(&rc)?)?;
     let port = wire::session::free_port()?;
     let endpoint = format!("tcp/127.0.0.1:{port}");
-    let log = std::fs::File::create(dir.join("race.log"))?;
-    let mut cmd = Command::new(&o.exe);
-    if let Some(f) = &o.zenoh_config {
-        cmd.arg("--zenoh-config").arg(f);
-    }
-    let mut race = race::local::die_with_parent(&mut cmd)
-        .arg("race")
-        .arg(&cfg_path)
-        .args(["--quiet", "--port", &port.to_string(), "--out"])
-        .arg(&dir)
-        .args(o.agents_in_process.then_some("--agents-in-process"))
-        .stdout(Stdio::null())
-        .stderr(log)
-        .spawn()
-        .context("starting paddock race")?;
+    let mut race = match &o.router {
+        Some(router) => Running::on_router(router, &cfg_path, &dir, o)?,
+        None => Running::process(&cfg_path, port, &dir, o)?,
+    };
     let externals = start_commands(c, s, &rc, &endpoint, &dir)?;
     let limit = Duration::from_secs_f64(c.time_limit * 4.0 + c.start_timeout_s + 120.0);
     let start = Instant::now();
@@ -252,8 +248,8 @@ pub fn run_race(
             .is_some_and(|a| a.load(std::sync::atomic::Ordering::Relaxed))
     };
     let ended = loop {
-        if let Some(st) = race.try_wait()? {
-            break Ok(st);
+        if race.ended()? {
+            break Ok(());
         }
         if start.elapsed() > limit {
             break Err(format!("the race did not end within {limit:?}"));
@@ -264,25 +260,165 @@ pub fn run_race(
         std::thread::sleep(Duration::from_millis(50));
     };
     if ended.is_err() {
-        let _ = race.kill();
-        let _ = race.wait();
+        race.kill();
     }
     // The command entrants end with their race, whichever way it ended.
     for mut ch in externals {
         let _ = ch.kill();
         let _ = ch.wait();
     }
-    let status = ended.map_err(anyhow::Error::msg)?;
-    if !status.success() {
-        let log = std::fs::read_to_string(dir.join("race.log")).unwrap_or_default();
-        let last = log
-            .lines()
-            .rev()
-            .find(|l| !l.trim().is_empty())
-            .unwrap_or("");
-        bail!("paddock race failed: {last}");
+    ended.map_err(anyhow::Error::msg)?;
+    race.results(&dir)
+}
+
+/// A race under way: a `paddock race` process, or (a league server's) an
+/// arena on the router's session in a thread of this process.
+enum Running {
+    Process(Child),
+    Thread {
+        stop: Arc<AtomicBool>,
+        handle: Option<std::thread::JoinHandle<Result<RaceResults>>>,
+    },
+}
+
+impl Running {
+    /// `paddock race race.toml` on a loopback port of its own, its output
+    /// in `dir/race.log`.
+    fn process(cfg_path: &Path, port: u16, dir: &Path, o: &RunOptions) -> Result<Self> {
+        let log = std::fs::File::create(dir.join("race.log"))?;
+        let mut cmd = Command::new(&o.exe);
+        if let Some(f) = &o.zenoh_config {
+            cmd.arg("--zenoh-config").arg(f);
+        }
+        let child = race::local::die_with_parent(&mut cmd)
+            .arg("race")
+            .arg(cfg_path)
+            .args(["--quiet", "--port", &port.to_string(), "--out"])
+            .arg(dir)
+            .args(o.agents_in_process.then_some("--agents-in-process"))
+            .stdout(Stdio::null())
+            .stderr(log)
+            .spawn()
+            .context("starting paddock race")?;
+        Ok(Self::Process(child))
     }
-    RaceResults::load(&dir.join("results.json"))
+
+    /// The race of `race.toml` (read back, so checked as `paddock race`
+    /// checks it) on `router`'s session in a thread of this process; what
+    /// that thread logs goes to `dir/race.log` (what Zenoh's own threads
+    /// log for it, to this process's log).
+    fn on_router(
+        router: &zenoh::Session,
+        cfg_path: &Path,
+        dir: &Path,
+        o: &RunOptions,
+    ) -> Result<Self> {
+        let cfg = RaceConfig::load(cfg_path)?;
+        let config = o
+            .zenoh_config
+            .clone()
+            .context("a race on a router needs the router's client config")?;
+        let log = std::fs::File::create(dir.join("race.log"))?;
+        let stop = Arc::new(AtomicBool::new(false));
+        let lo = race::local::LocalOptions {
+            exe: o.exe.clone(),
+            out: dir.to_path_buf(),
+            port: None,
+            listen: Vec::new(),
+            connect: Vec::new(),
+            record: false,
+            host: String::new(),
+            quiet: true,
+            in_process: o.agents_in_process,
+            stop: stop.clone(),
+            on_router: Some(race::local::OnRouter {
+                session: router.clone(),
+                config,
+            }),
+        };
+        let handle = std::thread::Builder::new()
+            .name("arena".into())
+            .spawn(move || {
+                let to_log = tracing_subscriber::fmt()
+                    .with_ansi(false)
+                    .with_writer(Mutex::new(log))
+                    .finish();
+                let _log = tracing::subscriber::set_default(to_log);
+                let raced = race::local::run_local(&cfg, &lo);
+                if let Err(e) = &raced {
+                    tracing::error!("{e:#}");
+                }
+                raced
+            })?;
+        Ok(Self::Thread {
+            stop,
+            handle: Some(handle),
+        })
+    }
+
+    fn ended(&mut self) -> Result<bool> {
+        Ok(match self {
+            Self::Process(child) => child.try_wait()?.is_some(),
+            Self::Thread { handle, .. } => handle.as_ref().is_none_or(|h| h.is_finished()),
+        })
+    }
+
+    /// Ends it at once: the process killed; the thread's race stopped (its
+    /// results and log written), waited for at most 10 s.
+    fn kill(&mut self) {
+        match self {
+            Self::Process(child) => {
+                let _ = child.kill();
+                let _ = child.wait();
+            }
+            Self::Thread { stop, handle } => {
+                stop.store(true, std::sync::atomic::Ordering::Relaxed);
+                let t = Instant::now();
+                while handle.as_ref().is_some_and(|h| !h.is_finished())
+                    && t.elapsed() < Duration::from_secs(10)
+                {
+                    std::thread::sleep(Duration::from_millis(20));
+                }
+                if handle.as_ref().is_some_and(|h| !h.is_finished()) {
+                    tracing::warn!("a race on the router did not stop within 10 s: left running");
+                    handle.take();
+                }
+            }
+        }
+    }
+
+    /// The results of a race that ended by itself.
+    fn results(self, dir: &Path) -> Result<RaceResults> {
+        match self {
+            Self::Process(mut child) => {
+                let status = child.wait()?;
+                if !status.success() {
+                    let log = std::fs::read_to_string(dir.join("race.log")).unwrap_or_default();
+                    let last = log
+                        .lines()
+                        .rev()
+                        .find(|l| !l.trim().is_empty())
+                        .unwrap_or("");
+                    bail!("paddock race failed: {last}");
+                }
+                RaceResults::load(&dir.join("results.json"))
+            }
+            Self::Thread { handle, .. } => {
+                let handle = handle.context("the race on the router was left running")?;
+                match handle.join() {
+                    Ok(raced) => raced.context("the race failed"),
+                    Err(panic) => {
+                        let why = panic
+                            .downcast_ref::<String>()
+                            .map(String::as_str)
+                            .or_else(|| panic.downcast_ref::<&str>().copied())
+                            .unwrap_or("");
+                        bail!("the race panicked: {why}")
+                    }
+                }
+            }
+        }
+    }
 }
 
 /// One row per entrant of a race's outcome.

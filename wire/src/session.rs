@@ -20,13 +20,15 @@ pub const DEFAULT_TRAINER: &str = "tcp/127.0.0.1:7447";
 pub const CONFIG_ENV: &str = "ZENOH_CONFIG";
 
 /// Zenoh's runtime threads as Paddock runs them (Zenoh's own
-/// `ZENOH_RUNTIME`): the `acc` and `net` runtimes handed over to `rx`. With
-/// Zenoh's default a link's socket is registered with the runtime that
-/// opened it (`acc` for an accepted link, `net` for a connected one) while
-/// its reader runs on `rx`, so every message that arrives wakes two
-/// threads; handed over, the socket is where its reader runs
+/// `ZENOH_RUNTIME`): the `acc`, `net` and `app` runtimes handed over to
+/// `rx`. With Zenoh's default a link's socket is registered with the runtime
+/// that opened it (`acc` for an accepted link, `net` for a connected one)
+/// while its reader runs on `rx`, so every message that arrives wakes two
+/// threads; and a QUIC link's own tasks (quinn's endpoint and connection
+/// drivers) run where the session was opened, on `app`, a third. Handed
+/// over, the socket and quinn's tasks are where the link's reader runs
 /// (docs/protocol.md has the figures).
-pub const RUNTIME: &str = "(acc: (handover: rx), net: (handover: rx))";
+pub const RUNTIME: &str = "(acc: (handover: rx), net: (handover: rx), app: (handover: rx))";
 
 /// Sets `ZENOH_RUNTIME` to [`RUNTIME`] unless it is set (a user's own
 /// stays, once [`check_runtime`] takes it: Zenoh panics at its first use
