@@ -37,10 +37,15 @@ pub struct ServeArgs {
     out: Option<PathBuf>,
     #[arg(long)]
     quiet: bool,
-    /// Each race's arena in this process on the router's own session: one
-    /// hop from each team instead of two (use quic/ teams: docs/teams.md).
-    #[arg(long)]
+    /// Each race's arena in this process on the router's own session, one
+    /// hop from each team: the default since 2026-12-19 (the flag is kept
+    /// for the command lines that name it).
+    #[arg(long, conflicts_with = "arena_process")]
     arena_in_router: bool,
+    /// Each race's arena a process of its own, a client of the router: two
+    /// hops from each team (the league's way until 2026-12-19).
+    #[arg(long)]
+    arena_process: bool,
 }
 
 pub fn serve(a: ServeArgs) -> Result<()> {
@@ -74,7 +79,7 @@ pub fn serve(a: ServeArgs) -> Result<()> {
         },
         link_lease_ms: None,
         worker_races: Vec::new(),
-        arena_in_router: a.arena_in_router,
+        arena_in_router: !a.arena_process,
     };
     let text = std::fs::read_to_string(&a.league)?;
     let summary = league::serve::serve(&c, &text, &o)?;

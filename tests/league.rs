@@ -631,15 +631,24 @@ fn across_delayed_links_lockstep_at_5_ms_and_realtime_at_25_ms_finish_and_a_floo
     // Every one of red's answers reached the arena and nothing else did on
     // its key: each scan's answer was taken or, when the jitter landed two
     // answers in one tick, superseded (counted as rejected). A few may be
-    // in flight at the end.
+    // in flight at the end. Three in four are taken in their own tick but
+    // in the ticks that started late: a tick the machine delays (this VM
+    // wakes a sleeping thread over 1 ms late in a few per cent of 10 ms
+    // periods when idle, and in a quarter to a third of them under this
+    // test's load, flood or not) gathers two answers. (Blue's flood fills
+    // only blue's own queue at the arena: race::inbox.)
     let (scans, taken, rejected) = (
         red["scans"].as_u64().unwrap(),
         red["commands"].as_u64().unwrap(),
         red["rejected_commands"].as_u64().unwrap(),
     );
+    let late = rt.timing["late_ticks"].as_u64().unwrap();
     assert!(
-        taken + rejected <= scans && taken + rejected + 10 >= scans && taken * 4 >= scans * 3,
-        "{red}"
+        taken + rejected <= scans
+            && taken + rejected + 10 >= scans
+            && taken * 4 >= scans.saturating_sub(late) * 3,
+        "{red}\n{}",
+        rt.timing
     );
 }
 
@@ -824,6 +833,9 @@ fn with_mutual_tls_only_a_team_with_its_certificate_gets_in() {
             "--out",
             out.to_str().unwrap(),
             "--quiet",
+            // The league's other layout, the arena a client of the router
+            // (the other tests run the default, the arena in the router).
+            "--arena-process",
         ],
         "serve",
     );

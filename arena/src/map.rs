@@ -388,21 +388,34 @@ impl OccupancyMap {
         let (px, py) = self.world_to_padded(x, y);
         let (s, c) = (yaw - self.info.origin[2]).sin_cos();
         let max_t = (max_range / self.info.resolution) as f32;
+        let metres = (self.info.resolution as f32, max_range as f32);
         #[cfg(target_arch = "x86_64")]
         if std::arch::is_x86_feature_detected!("avx2")
             && std::arch::is_x86_feature_detected!("fma")
             && self.field.data.len() < 1 << 24
         {
             // SAFETY: the CPU has AVX2 and FMA (checked just above), and
-            // the field's cell indices are exact in f32.
-            unsafe { cast_fan_avx2(&self.field, px as f32, py as f32, c, s, dirs, max_t, out) };
-        } else {
-            cast_fan_sse2(&self.field, px as f32, py as f32, c, s, dirs, max_t, out);
+            // the field's cell indices are exact in f32. It writes metres.
+            unsafe {
+                cast_fan_avx2(
+                    &self.field,
+                    px as f32,
+                    py as f32,
+                    c,
+                    s,
+                    dirs,
+                    max_t,
+                    metres,
+                    out,
+                )
+            };
+            return;
         }
+        #[cfg(target_arch = "x86_64")]
+        cast_fan_sse2(&self.field, px as f32, py as f32, c, s, dirs, max_t, out);
         #[cfg(not(target_arch = "x86_64"))]
         cast_fan_cells(&self.field, px as f32, py as f32, c, s, dirs, max_t, out);
-        let res = self.info.resolution as f32;
-        let max_r = max_range as f32;
+        let (res, max_r) = metres;
         for r in out.iter_mut() {
             *r = (*r * res).min(max_r);
         }
@@ -820,7 +833,8 @@ const BATCHES: usize = 3;
 /// cell or once its last boundary (`entry`) is past the range (the answer
 /// is then clamped to the range). Three batches are in flight, each an
 /// independent dependency chain; a batch that is done is replaced by the
-/// next eight beams.
+/// next eight beams. It writes metres (`entry * res`, clamped to the
+/// range), eight at a time, as the batch ends.
 ///
 /// The index needs no bounds test: a live lane is always in a free cell
 /// (it stops at the first wall cell it reads), a jump stays inside its
@@ -839,6 +853,7 @@ unsafe fn cast_fan_avx2(
     s: f64,
     dirs: &[(f64, f64)],
     max_t: f32,
+    (res, max_r): (f32, f32),
     out: &mut [f32],
 ) {
     use std::arch::x86_64::*;
@@ -868,6 +883,7 @@ unsafe fn cast_fan_avx2(
         _mm256_min_epu32(_mm256_cvttps_epi32(_mm256_fmadd_ps(fy, vstride, fx)), vlast)
     };
     let (vc, vs) = (_mm256_set1_pd(c), _mm256_set1_pd(s));
+    let (vres, vmax_r) = (_mm256_set1_ps(res), _mm256_set1_ps(max_r));
 
     #[derive(Clone, Copy)]
     struct Batch {
@@ -887,8 +903,14 @@ unsafe fn cast_fan_avx2(
     let load = |base: usize| -> Batch {
         let mut cs = [(1.0f64, 0.0f64); 8];
         let m = (n - base).min(8);
-        cs[..m].copy_from_slice(&dirs[base..base + m]);
-        let p = cs.as_ptr() as *const f64;
+        // A whole batch is read in place (a copy of a run of unknown
+        // length is a call to memmove); the fan's last, short one padded.
+        let p = if m == 8 {
+            dirs.as_ptr().add(base) as *const f64
+        } else {
+            cs[..m].copy_from_slice(&dirs[base..base + m]);
+            cs.as_ptr() as *const f64
+        };
         let half = |k: usize| {
             let a = _mm256_loadu_pd(p.add(8 * k));
             let b = _mm256_loadu_pd(p.add(8 * k + 4));
@@ -986,10 +1008,17 @@ unsafe fn cast_fan_avx2(
             b.entry = _mm256_blendv_ps(_mm256_add_ps(b.t, exit), b.entry, b.done);
             b.t = _mm256_blendv_ps(_mm256_add_ps(b.t, step), b.t, b.done);
             if _mm256_movemask_ps(b.done) == 0xff {
-                let mut r = [0.0f32; 8];
-                _mm256_storeu_ps(r.as_mut_ptr(), b.entry);
+                // Metres, clamped to the range: `(entry * res).min(max_r)`
+                // as the other casters' callers compute it, the same bits.
+                let r = _mm256_min_ps(_mm256_mul_ps(b.entry, vres), vmax_r);
                 let m = (n - b.base).min(8);
-                out[b.base..b.base + m].copy_from_slice(&r[..m]);
+                if m == 8 {
+                    _mm256_storeu_ps(out.as_mut_ptr().add(b.base), r);
+                } else {
+                    let mut tail = [0.0f32; 8];
+                    _mm256_storeu_ps(tail.as_mut_ptr(), r);
+                    out[b.base..b.base + m].copy_from_slice(&tail[..m]);
+                }
                 if next < n {
                     *b = load(next);
                     next += 8;

@@ -13,11 +13,11 @@
 //!    schedule, results, logs, report), every process of a race started
 //!    with `--zenoh-config local.json5`, so that arena and built-in agents
 //!    meet remote agents at the router. A remote entrant is an external car
-//!    named after its team. With `arena_in_router` (`paddock serve
-//!    --arena-in-router`), each race's arena runs in this process on the
-//!    router's own session instead, one hop from each team instead of two
-//!    ([`bench_secure_loop`] measures both; docs/teams.md says why it is
-//!    not the default).
+//!    named after its team. With `arena_in_router` (`paddock serve`'s
+//!    default since 2026-12-19), each race's arena runs in this process on
+//!    the router's own session, one hop from each team; without it
+//!    (`--arena-process`) a process, a client of the router, two hops
+//!    ([`bench_secure_loop`] measures both).
 //! 4. Before each race, and while it runs, [`LeagueAnnouncement`] on
 //!    `paddock/league/next` twice a second: race, track, laps, the grid
 //!    and the start deadline. A team's agent that does not join within the
@@ -65,7 +65,8 @@ pub struct ServeOptions {
     /// The plain key names of the races that workers may run for remote
     /// teams (`crate::access::worker_race_key`); empty for a league.
     pub worker_races: Vec<String>,
-    /// Each race's arena in this process on the router's own session.
+    /// Each race's arena in this process on the router's own session
+    /// (`paddock serve`'s default); false: a process, a client of the router.
     pub arena_in_router: bool,
 }
 
@@ -418,12 +419,13 @@ impl RaceRoutes {
 
 /// `paddock bench loop --secure`: the lockstep loop as a league runs it
 /// (each agent a team connecting over QUIC with its password to the router
-/// and its access control, the arena a client of the router as the server,
+/// and its access control, the arena in the router's process on the
+/// router's own session, as `paddock serve` runs it: one hop each way;
 /// on loopback) beside the plain loop (agents straight to the arena's
-/// port), the same with the arena in the router's process on the router's
-/// own session (one hop each way instead of two: `paddock serve
-/// --arena-in-router`), and the league's loop over `tls/` for the record,
-/// in interleaved rounds.
+/// port), the same with the arena a process of its own, a client of the
+/// router (`paddock serve --arena-process`: two hops each way, the
+/// league's way until 2026-12-19), and the league's loop with every team on
+/// `tls/` for the record, in interleaved rounds.
 ///
 /// The league's transport is `quic/`: zenoh-link-tls shares one rustls
 /// connection between its reader and writer unsoundly
@@ -435,8 +437,10 @@ pub struct SecureLoopBench {
     /// The league's transport the `secure` rounds ran on.
     pub transport: &'static str,
     pub plain: Vec<race::bench::lockstep::LoopBench>,
+    /// As the league runs: the arena in the router's process.
     pub secure: Vec<race::bench::lockstep::LoopBench>,
-    pub secure_arena_in_router: Vec<race::bench::lockstep::LoopBench>,
+    /// The arena a process, a client of the router.
+    pub secure_arena_process: Vec<race::bench::lockstep::LoopBench>,
     /// The league's loop with every team on `tls/` instead.
     pub secure_tls: Vec<race::bench::lockstep::LoopBench>,
     /// Medians over the rounds of secure / plain.
@@ -446,11 +450,11 @@ pub struct SecureLoopBench {
     /// Median round trip p99s (µs).
     pub secure_round_trip_us_p99: f64,
     pub plain_round_trip_us_p99: f64,
-    /// Medians over the rounds of secure_arena_in_router / plain.
-    pub in_router_round_trip_p50_ratio: f64,
-    pub in_router_round_trip_p99_ratio: f64,
-    pub in_router_ticks_per_second_ratio: f64,
-    pub in_router_round_trip_us_p99: f64,
+    /// Medians over the rounds of secure_arena_process / plain.
+    pub arena_process_round_trip_p50_ratio: f64,
+    pub arena_process_round_trip_p99_ratio: f64,
+    pub arena_process_ticks_per_second_ratio: f64,
+    pub arena_process_round_trip_us_p99: f64,
     /// Medians over the rounds of secure_tls / plain.
     pub tls_round_trip_p50_ratio: f64,
     pub tls_round_trip_p99_ratio: f64,
@@ -550,24 +554,24 @@ pub fn bench_secure_loop(
         network: Some(race::bench::lockstep::Network {
             arena: srv.local.clone(),
             agents,
-            router: None,
+            router: Some(srv.router.clone()),
         }),
         ..o.clone()
     };
-    let mut in_router_o = secure_o.clone();
-    if let Some(n) = &mut in_router_o.network {
-        n.router = Some(srv.router.clone());
+    let mut process_o = secure_o.clone();
+    if let Some(n) = &mut process_o.network {
+        n.router = None;
     }
     let mut tls_o = secure_o.clone();
     if let Some(n) = &mut tls_o.network {
         n.agents = tls_agents;
     }
-    let (mut plain, mut secure, mut in_router, mut tls) =
+    let (mut plain, mut secure, mut process, mut tls) =
         (Vec::new(), Vec::new(), Vec::new(), Vec::new());
     for _ in 0..rounds.max(1) {
         plain.push(race::bench::lockstep::run(o, None)?);
         secure.push(race::bench::lockstep::run(&secure_o, None)?);
-        in_router.push(race::bench::lockstep::run(&in_router_o, None)?);
+        process.push(race::bench::lockstep::run(&process_o, None)?);
         tls.push(race::bench::lockstep::run(&tls_o, None)?);
     }
     drop(srv);
@@ -592,13 +596,13 @@ pub fn bench_secure_loop(
         ticks_per_second_ratio: ratio(&secure, tps),
         secure_round_trip_us_p99: median(&|i| secure[i].round_trip_us_p99),
         plain_round_trip_us_p99: median(&|i| plain[i].round_trip_us_p99),
-        in_router_round_trip_p50_ratio: ratio(&in_router, p50),
-        in_router_round_trip_p99_ratio: ratio(&in_router, p99),
-        in_router_ticks_per_second_ratio: ratio(&in_router, tps),
-        in_router_round_trip_us_p99: median(&|i| in_router[i].round_trip_us_p99),
+        arena_process_round_trip_p50_ratio: ratio(&process, p50),
+        arena_process_round_trip_p99_ratio: ratio(&process, p99),
+        arena_process_ticks_per_second_ratio: ratio(&process, tps),
+        arena_process_round_trip_us_p99: median(&|i| process[i].round_trip_us_p99),
         plain,
         secure,
-        secure_arena_in_router: in_router,
+        secure_arena_process: process,
         secure_tls: tls,
     })
 }

@@ -7,10 +7,11 @@
 //! echoing that stamp, up to `deadline_ms` of wall time. A car that misses
 //! keeps its previous command and the miss is counted; after `max_missed`
 //! misses in a row it retires. Real-time: ticks on the wall clock at
-//! `rate_hz` with each car's latest command; while it waits for the next
-//! tick it takes each command off as it arrives (timed from the publish of
-//! the scan whose stamp it echoes), to take effect at that tick, and counts
-//! a tick that starts more than [`LATE`] after its due time as late. A car
+//! `rate_hz` with each car's latest command; while it sleeps to the next
+//! tick the commands wait in their car's queue ([`crate::inbox`]), each
+//! timed as it arrived (from the publish of the scan whose stamp it
+//! echoes), to take effect at that tick, and it counts a tick that starts
+//! more than [`LATE`] after its due time as late. A car
 //! whose agent's liveliness token goes away retires at once.
 //!
 //! [`run`] is these steps: [`Io::declare`], [`wait_for_agents`], then each
@@ -20,6 +21,7 @@
 
 use crate::config::{Mode, RaceConfig};
 use crate::duel::Duel;
+use crate::inbox::{Arrival, Inbox};
 use crate::log::RaceLog;
 use crate::progress::RaceProgress;
 use crate::sim::Sim;
@@ -51,8 +53,8 @@ pub struct ArenaOptions {
     /// agent process that could not start).
     pub startup_check: Option<Arc<dyn Fn() -> Option<String> + Send + Sync>>,
     /// A session to race on instead of opening one from `endpoints` (`paddock
-    /// serve --arena-in-router`'s races, and `bench loop --secure`'s, on the
-    /// router's own session: one hop from each agent).
+    /// serve`'s races, and `bench loop --secure`'s, on the router's own
+    /// session: one hop from each agent).
     pub session: Option<zenoh::Session>,
 }
 
@@ -106,7 +108,7 @@ pub struct Io {
     status: Publisher<'static>,
     poses: Publisher<'static>,
     events: Publisher<'static>,
-    drives: Subscribed,
+    drives: Inbox,
     tokens: Subscribed,
     /// Each car's drive key, declared for its cached route.
     _drive_keys: wire::session::ReceivingKeys,
@@ -157,10 +159,7 @@ impl Io {
             status: json_publisher(keys::status(race))?,
             poses: json_publisher(keys::poses(race))?,
             events: json_publisher(keys::events(race))?,
-            drives: session
-                .declare_subscriber(keys::drives(race))
-                .wait()
-                .map_err(zerr)?,
+            drives: Inbox::declare(session, race, names)?,
             tokens: session
                 .liveliness()
                 .declare_subscriber(keys::agent_tokens(race))
@@ -297,46 +296,53 @@ pub fn collect_commands(
     let stamp = sim.stamp();
     let mut answered = vec![false; n];
     let deadline = Instant::now() + Duration::from_secs_f64(cfg.deadline_ms / 1000.0);
-    loop {
-        // Real time: what arrived while the loop waited for this tick, with
-        // its arrival time; the round trip is from the publish of the scan
-        // whose stamp it echoes.
-        if let Some((at, sample)) = arrived.samples.pop_front() {
-            if let Some(i) = io.car_index(sample.key_expr().as_str()) {
-                let bytes = sample.payload().to_bytes();
-                let published = arrived.published.get(i).copied().flatten();
-                if let (Ok((_, answers)), Some((published, t))) =
-                    (check_drive(&bytes, cfg.mode, stamp), published)
-                {
-                    if answers == published {
-                        round_trips.push(at.duration_since(t).as_secs_f64() * 1e6);
-                    }
+    io.drives.take_dropped(|i, dropped| {
+        for _ in 0..dropped {
+            sim.race.count_rejected(i);
+        }
+        links[i].warn(
+            &io.names[i],
+            &format!(
+                "{dropped} of them, over {} waiting at once",
+                crate::inbox::CAPACITY
+            ),
+        );
+    });
+    // Real time: whatever arrived while the loop waited for this tick,
+    // each car's in order; the round trip is from the publish of the scan
+    // whose stamp it echoes to its arrival.
+    let mut came = std::mem::take(&mut arrived.came);
+    if cfg.mode == Mode::Realtime {
+        io.drives.drain(&mut came);
+        for (i, at, sample) in &came {
+            let bytes = sample.payload().to_bytes();
+            let published = arrived.published.get(*i).copied().flatten();
+            if let (Ok((_, answers)), Some((published, t))) =
+                (check_drive(&bytes, cfg.mode, stamp), published)
+            {
+                if answers == published {
+                    round_trips.push(at.duration_since(t).as_secs_f64() * 1e6);
                 }
             }
-            arrived.taken.push_back(sample);
-            continue;
         }
-        let sample = match cfg.mode {
+    }
+    let mut came_in_order = came.drain(..);
+    loop {
+        let (i, _, sample) = match cfg.mode {
             Mode::Lockstep => {
                 let waiting = (0..n).any(|i| sim.racing(i) && links[i].alive && !answered[i]);
                 if !waiting {
                     break;
                 }
-                match io.drives.recv_deadline(deadline).map_err(zerr)? {
-                    Some(s) => s,
+                match io.drives.pop(deadline) {
+                    Some(a) => a,
                     None => break,
                 }
             }
-            Mode::Realtime => match arrived.taken.pop_front() {
-                Some(s) => s,
-                None => match io.drives.try_recv().map_err(zerr)? {
-                    Some(s) => s,
-                    None => break,
-                },
+            Mode::Realtime => match came_in_order.next() {
+                Some(a) => a,
+                None => break,
             },
-        };
-        let Some(i) = io.car_index(sample.key_expr().as_str()) else {
-            continue;
         };
         let bytes = sample.payload().to_bytes();
         let checked = match check_drive(&bytes, cfg.mode, stamp) {
@@ -371,6 +377,8 @@ pub fn collect_commands(
             }
         }
     }
+    drop(came_in_order);
+    arrived.came = came;
     Ok(answered)
 }
 
@@ -393,14 +401,11 @@ pub fn apply_deadlines(sim: &mut Sim, links: &mut [CarLink], answered: &[bool], 
     }
 }
 
-/// Real time: the drive commands that arrived while the loop waited for
-/// its next tick, with their arrival times, and each car's last scan
-/// published (its stamp and when).
+/// Real time: each car's last scan published (its stamp and when), and
+/// room for the commands that arrived while the loop waited for its tick.
 #[derive(Default)]
 pub struct Arrived {
-    samples: std::collections::VecDeque<(Instant, zenoh::sample::Sample)>,
-    /// Timed, waiting to be taken as commands.
-    taken: std::collections::VecDeque<zenoh::sample::Sample>,
+    came: Vec<Arrival>,
     published: Vec<Option<(Time, Instant)>>,
 }
 
@@ -482,13 +487,11 @@ impl Loop {
             progress.status(&sim.race, &sim.names, wall);
         }
         if cfg.mode == Mode::Realtime {
-            // Until the next tick is due, each drive is taken off as it
-            // arrives (its arrival time is its round trip's end); they take
-            // effect at that tick, as if it had found them waiting.
+            // Until the next tick is due the drives wait in the inbox, timed
+            // as they arrive (the round trip's end); they take effect at
+            // that tick, as if it had found them waiting.
             let next = self.wall_start + period * (sim.race.ticks() as u32);
-            while let Some(s) = io.drives.recv_deadline(next).map_err(zerr)? {
-                self.arrived.samples.push_back((Instant::now(), s));
-            }
+            std::thread::sleep(next.saturating_duration_since(Instant::now()));
         }
         Ok(())
     }

@@ -7,6 +7,7 @@
 //! - [`messages`]: the simulator's state as the protocol's messages;
 //! - [`results`]: `results.json`, status samples, the results table;
 //! - [`duel`]: overtakes and car contacts;
+//! - [`inbox`]: the arena's drive commands as they arrive, per car;
 //! - [`log`]: `race.mcap`, written and read;
 //! - [`progress`]: the live display;
 //! - [`collect`]: FTG driving data in-process (`paddock collect`);
@@ -19,6 +20,7 @@ pub mod collect;
 pub mod config;
 pub mod demo;
 pub mod duel;
+pub mod inbox;
 pub mod local;
 pub mod log;
 pub mod messages;

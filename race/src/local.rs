@@ -13,7 +13,7 @@
 //! publishing thread, so a tick costs no socket and wakes no thread; the
 //! same agent runtime, keys and messages, the same race.
 //!
-//! With `on_router` (`paddock serve --arena-in-router`), the arena runs on the
+//! With `on_router` (`paddock serve`'s races), the arena runs on the
 //! router's own session in the caller's process, so that a team's agent is
 //! one hop from it (its link to the router) instead of two, and the agent
 //! processes join the router through its client config.
@@ -55,8 +55,7 @@ pub struct LocalOptions {
     pub in_process: bool,
     pub stop: Arc<AtomicBool>,
     /// Race on a router's own session instead of a session of the race's
-    /// own (`paddock serve --arena-in-router`: its arena one hop from each
-    /// team).
+    /// own (`paddock serve`'s races: the arena one hop from each team).
     pub on_router: Option<OnRouter>,
 }
 

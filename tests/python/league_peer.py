@@ -95,14 +95,22 @@ def attack(a):
     race = first_race(s, a.team, 60)
     victim = s.declare_publisher(f"paddock/{race}/{a.victim}/drive")
     sent = {"victim_drive": 0}
+    started = threading.Event()
 
     def on_own_scan(sample):
         sec, nanosec = stamp_of(bytes(sample.payload.to_bytes()))
         victim.put(drive(sec, nanosec, a.victim, 0.4189, 8.0))
         sent["victim_drive"] += 1
+        started.set()
     s.declare_subscriber(f"paddock/{race}/{a.team}/scan", on_own_scan)
     token = s.liveliness().declare_token(f"paddock/{race}/{a.victim}/agent")
     models = s.declare_queryable("paddock/models/ftg", lambda q: q.reply(q.key_expr, MARK))
+    # The window runs from blue's first scan (the race may start well after
+    # it is announced: the arena waits for both teams), as the flood's does.
+    end = time.time() + 60
+    while not started.is_set() and time.time() < end:
+        s.put(f"paddock/{race}/status", json.dumps({"time": 0, "cars": [], "mark": "ATTACK"}))
+        time.sleep(0.05)
     end = time.time() + a.seconds
     while time.time() < end:
         s.put(f"paddock/{race}/status", json.dumps({"time": 0, "cars": [], "mark": "ATTACK"}))

@@ -1,0 +1,235 @@
+//! The arena's inbox of drive commands: one bounded queue per car, filled
+//! by the drive subscriber's callback in the thread Zenoh delivers on, each
+//! command timed as it arrives there.
+//!
+//! ```text
+//! on a sample on paddock/<race>/<car>/drive (Zenoh's thread):
+//!     i = the car's index, or ignore it
+//!     lock; push (now, sample) on queue i
+//!     if queue i holds more than CAPACITY: drop its oldest, dropped[i] += 1
+//!     unlock; if the arena waits: wake it
+//! the arena's loop:
+//!     lockstep:  pop(deadline): the oldest of the first non-empty queue,
+//!                waiting (woken by the callback) until the deadline
+//!     real time: sleep until the tick is due, then drain(): every queue
+//! ```
+//!
+//! Why not Zenoh's FIFO channel (what the arena had before): a full one
+//! blocks the thread that delivers to it until there is room (Zenoh's own
+//! documentation of `FifoChannel`). With the arena on the router's session
+//! (`paddock serve`'s default) that thread is the router's: a team flooding
+//! its own drive key at 20 kHz filled the arena's channel and stalled the
+//! router's delivery to everyone, so the other team's answers arrived in
+//! bunches (a third of the real-time ticks late in one league test). The
+//! callback here never blocks: a car's queue that is full drops its own
+//! oldest command (counted as rejected), so a flood displaces only the
+//! flooding car's own commands. In real time the arena is no longer woken
+//! for each command: it sleeps to the tick and takes what came, with the
+//! times the callback gave them.
+
+use anyhow::Result;
+use std::collections::VecDeque;
+use std::sync::{Arc, Condvar, Mutex, MutexGuard};
+use std::time::Instant;
+use wire::keys;
+use wire::session::zerr;
+use zenoh::pubsub::Subscriber;
+use zenoh::sample::Sample;
+use zenoh::Wait;
+
+/// Commands a car's queue holds; an older one is dropped (counted as
+/// rejected). At 100 Hz a car's agent answers once a tick; a lockstep
+/// arena takes one a tick.
+pub const CAPACITY: usize = 64;
+
+/// A command as it arrived: the car's index, when, and the sample.
+pub type Arrival = (usize, Instant, Sample);
+
+/// The drive commands of a race's cars, as they arrive.
+pub struct Inbox {
+    shared: Arc<Shared>,
+    _subscriber: Subscriber<()>,
+}
+
+struct Shared {
+    state: Mutex<State>,
+    arrived: Condvar,
+}
+
+#[derive(Default)]
+struct State {
+    queues: Vec<VecDeque<(Instant, Sample)>>,
+    /// Commands dropped from a full queue, per car, since last taken.
+    dropped: Vec<u64>,
+    /// The arena waits in [`Inbox::pop`]: the callback wakes it.
+    waiting: bool,
+}
+
+impl Shared {
+    fn lock(&self) -> MutexGuard<'_, State> {
+        self.state.lock().unwrap_or_else(|e| e.into_inner())
+    }
+}
+
+impl Inbox {
+    /// Subscribes to the drive keys of race `race`'s cars `names`.
+    pub fn declare(session: &zenoh::Session, race: &str, names: &[String]) -> Result<Self> {
+        let shared = Arc::new(Shared {
+            state: Mutex::new(State {
+                queues: vec![VecDeque::new(); names.len()],
+                dropped: vec![0; names.len()],
+                waiting: false,
+            }),
+            arrived: Condvar::new(),
+        });
+        let (s, names) = (shared.clone(), names.to_vec());
+        let subscriber = session
+            .declare_subscriber(keys::drives(race))
+            .callback(move |sample: Sample| {
+                let at = Instant::now();
+                let Some(i) = keys::car_of(sample.key_expr().as_str())
+                    .and_then(|c| names.iter().position(|n| n == c))
+                else {
+                    return;
+                };
+                let mut st = s.lock();
+                let queue = &mut st.queues[i];
+                queue.push_back((at, sample));
+                if queue.len() > CAPACITY {
+                    queue.pop_front();
+                    st.dropped[i] += 1;
+                }
+                // Woken after the lock is let go, so that the arena does
+                // not wake to wait for it.
+                let wake = st.waiting;
+                drop(st);
+                if wake {
+                    s.arrived.notify_one();
+                }
+            })
+            .wait()
+            .map_err(zerr)?;
+        Ok(Self {
+            shared,
+            _subscriber: subscriber,
+        })
+    }
+
+    /// The oldest command of the first car that has one, waiting for one
+    /// until `deadline`; None once it has passed.
+    pub fn pop(&self, deadline: Instant) -> Option<Arrival> {
+        let mut st = self.shared.lock();
+        loop {
+            if let Some((i, (at, sample))) = st
+                .queues
+                .iter_mut()
+                .enumerate()
+                .find_map(|(i, q)| q.pop_front().map(|a| (i, a)))
+            {
+                return Some((i, at, sample));
+            }
+            let left = deadline.saturating_duration_since(Instant::now());
+            if left.is_zero() {
+                return None;
+            }
+            st.waiting = true;
+            st = self
+                .shared
+                .arrived
+                .wait_timeout(st, left)
+                .unwrap_or_else(|e| e.into_inner())
+                .0;
+            st.waiting = false;
+        }
+    }
+
+    /// Every command that has arrived, each car's in order, into `out`.
+    pub fn drain(&self, out: &mut Vec<Arrival>) {
+        let mut st = self.shared.lock();
+        for (i, q) in st.queues.iter_mut().enumerate() {
+            out.extend(q.drain(..).map(|(at, s)| (i, at, s)));
+        }
+    }
+
+    /// `f(car, n)` for each car whose full queue dropped `n` commands
+    /// since the last call.
+    pub fn take_dropped(&self, mut f: impl FnMut(usize, u64)) {
+        let mut st = self.shared.lock();
+        for (i, n) in st.dropped.iter_mut().enumerate() {
+            if *n > 0 {
+                f(i, std::mem::take(n));
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use std::time::Duration;
+    use wire::session::{open, Endpoints};
+
+    #[test]
+    fn a_flood_fills_only_its_own_cars_queue_and_never_blocks_the_sender() {
+        let port = wire::session::free_port().unwrap();
+        let session = open(&Endpoints::new(
+            vec![format!("tcp/127.0.0.1:{port}")],
+            vec![],
+        ))
+        .unwrap();
+        let names = ["red".to_string(), "blue".to_string()];
+        let inbox = Inbox::declare(&session, "r1", &names).unwrap();
+        let put = |session: &zenoh::Session, car: &str, n: u8| {
+            session.put(keys::drive("r1", car), vec![n]).wait().unwrap()
+        };
+        // Nobody takes anything while blue floods: Zenoh's FIFO channel
+        // (256) would block the putting thread for good at the 257th put.
+        let flood = 10_000;
+        let (done, finished) = std::sync::mpsc::channel();
+        let s = session.clone();
+        std::thread::spawn(move || {
+            put(&s, "red", 1);
+            for n in 0..flood {
+                put(&s, "blue", (n % 251) as u8);
+            }
+            put(&s, "red", 2);
+            put(&s, "green", 9); // not a car of the race: ignored
+            done.send(()).unwrap();
+        });
+        assert!(
+            finished.recv_timeout(Duration::from_secs(60)).is_ok(),
+            "the puts blocked"
+        );
+        let put = |car: &str, n: u8| put(&session, car, n);
+        let mut dropped = vec![0; 2];
+        inbox.take_dropped(|i, n| dropped[i] += n);
+        assert_eq!(dropped, vec![0, flood as u64 - CAPACITY as u64]);
+        let mut came = Vec::new();
+        inbox.drain(&mut came);
+        let first = |i: usize| came.iter().filter(move |a| a.0 == i);
+        let bytes = |a: &Arrival| a.2.payload().to_bytes()[0];
+        // Red's two, in order; blue's newest CAPACITY, in order.
+        assert_eq!(first(0).map(bytes).collect::<Vec<_>>(), vec![1, 2]);
+        let blue: Vec<u8> = first(1).map(bytes).collect();
+        let newest: Vec<u8> = (flood - CAPACITY..flood).map(|n| (n % 251) as u8).collect();
+        assert_eq!(blue, newest);
+        assert_eq!(came.len(), 2 + CAPACITY);
+        assert!(came
+            .windows(2)
+            .all(|w| w[0].0 != w[1].0 || w[0].1 <= w[1].1));
+        // Nothing left: the drops were counted once.
+        inbox.take_dropped(|i, n| panic!("car {i}: {n} more"));
+        // An empty inbox waits until the deadline, and a put wakes a wait.
+        let t = Instant::now();
+        assert!(inbox.pop(t + Duration::from_millis(50)).is_none());
+        assert!(t.elapsed() >= Duration::from_millis(50));
+        std::thread::scope(|s| {
+            s.spawn(|| {
+                std::thread::sleep(Duration::from_millis(100));
+                put("blue", 7);
+            });
+            let a = inbox.pop(Instant::now() + Duration::from_secs(20)).unwrap();
+            assert_eq!((a.0, bytes(&a)), (1, 7));
+        });
+    }
+}
