@@ -9,7 +9,9 @@
 //!     if queue i holds more than CAPACITY: drop its oldest, dropped[i] += 1
 //!     unlock; if the arena waits: wake it
 //! the arena's loop:
-//!     lockstep:  pop(deadline): the oldest of the first non-empty queue,
+//!     lockstep:  pop(deadline): the oldest command of the next non-empty
+//!                queue in turn after the last one popped (so that a car
+//!                flooding its queue cannot keep another's waiting),
 //!                waiting (woken by the callback) until the deadline
 //!     real time: sleep until the tick is due, then drain(): every queue
 //! ```
@@ -63,6 +65,8 @@ struct State {
     dropped: Vec<u64>,
     /// The arena waits in [`Inbox::pop`]: the callback wakes it.
     waiting: bool,
+    /// The queue [`Inbox::pop`] looks at first.
+    next: usize,
 }
 
 impl Shared {
@@ -79,6 +83,7 @@ impl Inbox {
                 queues: vec![VecDeque::new(); names.len()],
                 dropped: vec![0; names.len()],
                 waiting: false,
+                next: 0,
             }),
             arrived: Condvar::new(),
         });
@@ -115,17 +120,19 @@ impl Inbox {
         })
     }
 
-    /// The oldest command of the first car that has one, waiting for one
-    /// until `deadline`; None once it has passed.
+    /// The oldest command of the next car in turn that has one, waiting
+    /// for one until `deadline`; None once it has passed.
     pub fn pop(&self, deadline: Instant) -> Option<Arrival> {
         let mut st = self.shared.lock();
+        let n = st.queues.len();
         loop {
-            if let Some((i, (at, sample))) = st
-                .queues
-                .iter_mut()
-                .enumerate()
-                .find_map(|(i, q)| q.pop_front().map(|a| (i, a)))
+            let first = st.next;
+            if let Some(i) = (0..n)
+                .map(|k| (first + k) % n)
+                .find(|&i| !st.queues[i].is_empty())
             {
+                st.next = (i + 1) % n;
+                let (at, sample) = st.queues[i].pop_front()?;
                 return Some((i, at, sample));
             }
             let left = deadline.saturating_duration_since(Instant::now());
@@ -220,6 +227,19 @@ mod tests {
         // Nothing left: the drops were counted once.
         inbox.take_dropped(|i, n| panic!("car {i}: {n} more"));
         // An empty inbox waits until the deadline, and a put wakes a wait.
+        // Taken in turn: with red's queue (the first) full and one of
+        // blue's, blue's comes first or second, not after red's 64.
+        for n in 0..CAPACITY {
+            put("red", n as u8);
+        }
+        put("blue", 3);
+        let soon = || Instant::now() + Duration::from_secs(5);
+        let turns: Vec<usize> = (0..3).map(|_| inbox.pop(soon()).unwrap().0).collect();
+        assert!(turns[..2].contains(&1), "{turns:?}");
+        came.clear();
+        inbox.drain(&mut came);
+        assert_eq!(came.len(), CAPACITY - 2);
+        assert!(came.iter().all(|a| a.0 == 0), "blue's one was taken once");
         let t = Instant::now();
         assert!(inbox.pop(t + Duration::from_millis(50)).is_none());
         assert!(t.elapsed() >= Duration::from_millis(50));
