@@ -767,6 +767,16 @@ fn serve_refuses_bad_leagues_teams_and_certificates_in_one_line_starting_nothing
             ],
             "--listen \"nowhere\": expected tls/HOST:PORT",
         ),
+        (
+            vec![
+                p("good.toml"),
+                "--teams".into(),
+                teams.clone(),
+                "--arena-in-router".into(),
+                "--arena-process".into(),
+            ],
+            "'--arena-in-router' cannot be used with '--arena-process'",
+        ),
     ] {
         let mut cmd = std::process::Command::new(testkit::paddock());
         cmd.arg("serve").args(&args).args(["--out", &out]);
