@@ -60,6 +60,9 @@ pub fn serve(a: ServeArgs) -> Result<()> {
         _ => return Err(bounds::Invalid::config("--tls-cert and --tls-key go together").into()),
     };
     let out = a.out.unwrap_or_else(|| run_dir("-league"));
+    // Ctrl-C or SIGTERM: the race running stops (its results written), no
+    // other starts, and the report covers what ran.
+    let stop = crate::common::stop_flag()?;
     let o = ServeOptions {
         league: a.league.clone(),
         teams: a.teams,
@@ -72,7 +75,7 @@ pub fn serve(a: ServeArgs) -> Result<()> {
             quiet: a.quiet,
             before_race: None,
             zenoh_config: None,
-            abort: None,
+            abort: Some(stop.clone()),
             key_suffix: None,
             agents_in_process: false,
             router: None,
@@ -85,5 +88,14 @@ pub fn serve(a: ServeArgs) -> Result<()> {
     let summary = league::serve::serve(&c, &text, &o)?;
     tournament::report::print_standings(&summary);
     println!("report: {}", out.join("index.html").display());
+    if stop.load(std::sync::atomic::Ordering::Relaxed) {
+        let count = |why: &str| summary.failed.iter().filter(|f| f.reason == why).count();
+        let (unstarted, stopped) = (count("aborted before it started"), count("aborted"));
+        anyhow::bail!(
+            "stopped (SIGINT or SIGTERM): of {} races {} ran to their end, {stopped} stopped while running (its results written), {unstarted} not started",
+            summary.races.len(),
+            summary.races.len() - unstarted - stopped,
+        );
+    }
     Ok(())
 }

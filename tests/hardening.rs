@@ -36,6 +36,32 @@ fn signal(child: &Child, sig: &str) {
     assert!(ok.success());
 }
 
+/// Sends `sig` to `child` and waits at most `within` for it to end (killed
+/// and a failure otherwise, naming the case `what`): its status and
+/// standard error.
+fn signal_and_wait(
+    child: &mut Child,
+    sig: &str,
+    within: Duration,
+    what: &dyn std::fmt::Debug,
+) -> (std::process::ExitStatus, String) {
+    signal(child, sig);
+    let asked = Instant::now();
+    let status = loop {
+        if let Some(s) = child.try_wait().unwrap() {
+            break s;
+        }
+        if asked.elapsed() > within {
+            let _ = child.kill();
+            panic!("{what:?}: still running {within:?} after {sig}");
+        }
+        std::thread::sleep(Duration::from_millis(10));
+    };
+    let mut err = String::new();
+    std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+    (status, err)
+}
+
 /// Processes whose command line holds `needle`.
 fn processes_with(needle: &str) -> usize {
     let out = Command::new("pgrep").args(["-f", needle]).output().unwrap();
@@ -742,24 +768,94 @@ fn a_team_agent_still_connecting_stops_within_a_second_of_sigint_or_sigterm() {
             child.try_wait().unwrap().is_none(),
             "{extra:?}: the agent ended before it was asked to (the server is not up)"
         );
-        signal(&child, sig);
         let asked = Instant::now();
-        let status = loop {
-            if let Some(s) = child.try_wait().unwrap() {
-                break s;
-            }
-            if asked.elapsed() > Duration::from_secs(1) {
-                let _ = child.kill();
-                panic!("{extra:?}: still running 1 s after {sig}");
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        };
-        let mut err = String::new();
-        std::io::Read::read_to_string(child.stderr.as_mut().unwrap(), &mut err).unwrap();
+        let (status, err) = signal_and_wait(&mut child, sig, Duration::from_secs(1), &extra);
         assert!(err.contains("stopped"), "{extra:?} {sig}: {status} {err}");
         eprintln!(
             "{extra:?} {sig}: ended {:.0} ms after the signal ({status})",
             asked.elapsed().as_secs_f64() * 1e3
         );
+    }
+}
+
+/// `paddock serve` asked to stop (SIGINT, or SIGTERM) while its first race
+/// waits for a team that never joins: that race stops with its results
+/// written, the second race does not start, the report covers what ran,
+/// and the server exits non-zero saying so. Both layouts: the arena in the
+/// server's process (the default, SIGINT) and a process of its own
+/// (`--arena-process`, SIGTERM). Before, the server died at once and the
+/// race's results were lost.
+#[test]
+fn paddock_serve_asked_to_stop_keeps_the_running_races_results_and_starts_no_other() {
+    let _s = testkit::serial();
+    let tmp = testkit::tmpdir("serve-stop");
+    let d = tmp.path();
+    let port = testkit::free_port();
+    let teams = d.join("teams");
+    let teams = teams.to_str().unwrap();
+    let server = format!("tcp/127.0.0.1:{port}");
+    let (c, err) = code(&["teams", "add", "red", "--server", &server, "--dir", teams]);
+    assert_eq!(c, 0, "{err}");
+    let league = d.join("league.toml");
+    std::fs::write(
+        &league,
+        "name = \"stop\"\ntracks = [\"paddock_ring\", \"paddock_esses\"]\n\
+         start_timeout_s = 120\n[time_trial]\nlaps = 1\n\
+         [[entrants]]\nname = \"Red\"\nagent = \"remote\"\nteam = \"red\"\n",
+    )
+    .unwrap();
+    for (layout, sig) in [(None, "-INT"), (Some("--arena-process"), "-TERM")] {
+        let out = d.join(format!("out{sig}"));
+        let mut child = paddock()
+            .arg("serve")
+            .arg(&league)
+            .args(["--teams", teams, "--listen", &server, "--quiet", "--out"])
+            .arg(&out)
+            .args(layout)
+            .stdout(Stdio::null())
+            .stderr(Stdio::piped())
+            .spawn()
+            .unwrap();
+        // The first race's arena up and waiting for Red's agent.
+        let races = out.join("races");
+        let started = Instant::now();
+        let first = loop {
+            let dirs: Vec<_> = std::fs::read_dir(&races)
+                .map(|r| r.flatten().map(|e| e.path()).collect())
+                .unwrap_or_default();
+            if let Some(p) = dirs.iter().find(|p| p.join("race.log").exists()) {
+                break p.clone();
+            }
+            assert!(
+                child.try_wait().unwrap().is_none(),
+                "{layout:?}: serve ended before its first race"
+            );
+            assert!(
+                started.elapsed() < Duration::from_secs(60),
+                "{layout:?}: no race started"
+            );
+            std::thread::sleep(Duration::from_millis(100));
+        };
+        std::thread::sleep(Duration::from_secs(3));
+        assert!(
+            child.try_wait().unwrap().is_none(),
+            "{layout:?}: ended unasked"
+        );
+        let (status, err) = signal_and_wait(&mut child, sig, Duration::from_secs(30), &layout);
+        assert_eq!(status.code(), Some(1), "{layout:?} {sig}: {status} {err}");
+        assert!(
+            err.contains(
+                "stopped (SIGINT or SIGTERM): of 2 races 0 ran to their end, \
+                 1 stopped while running (its results written), 1 not started"
+            ),
+            "{layout:?} {sig}: {err}"
+        );
+        let results = wire::json::RaceResults::load(&first.join("results.json"))
+            .unwrap_or_else(|e| panic!("{layout:?}: the stopped race's results: {e:#}"));
+        assert_eq!(results.cars.len(), 1, "{results:?}");
+        assert!(!results.cars[0].finished, "{results:?}");
+        let dirs = std::fs::read_dir(&races).unwrap().count();
+        assert_eq!(dirs, 1, "{layout:?}: the second race started");
+        assert!(out.join("index.html").is_file(), "{layout:?}: no report");
     }
 }

@@ -11,10 +11,25 @@
 //! the arena's loop:
 //!     lockstep:  pop(deadline): the oldest command of the next non-empty
 //!                queue in turn after the last one popped (so that a car
-//!                flooding its queue cannot keep another's waiting),
-//!                waiting (woken by the callback) until the deadline
+//!                flooding its queue cannot keep another's waiting);
+//!                none yet: spin (yielding the CPU) until one is pushed,
+//!                for at most SPIN (300 us), then sleep (woken by the
+//!                callback) until the deadline
 //!     real time: sleep until the tick is due, then drain(): every queue
 //! ```
+//!
+//! Why spin: a thread put to sleep and woken for each command is a
+//! wake-up on every lockstep tick, and on a virtual machine waking a
+//! sleeping vCPU costs tens of microseconds. Spinning through the first
+//! 300 us of the wait (a lockstep round trip on loopback is about 100 us)
+//! keeps the arena's core awake, so the command is taken as the callback
+//! pushes it: `paddock bench loop`'s round trip p50 162-177 -> 88-100 us on
+//! this 2-core VM (docs/protocol.md). `std::thread::yield_now` in the spin
+//! gives the core to any other thread that can run on it (an agent's). A
+//! race spins only while the machine has a CPU for the arena beside one
+//! for each car ([`spin_for`]): with more agents than that on the arena's
+//! host the spin would take their CPU. `PADDOCK_ARENA_SPIN_US` sets the
+//! spin of every race, whatever its cars (0 turns it off).
 //!
 //! Why not Zenoh's FIFO channel (what the arena had before): a full one
 //! blocks the thread that delivers to it until there is room (Zenoh's own
@@ -31,8 +46,9 @@
 
 use anyhow::Result;
 use std::collections::VecDeque;
+use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
-use std::time::Instant;
+use std::time::{Duration, Instant};
 use wire::keys;
 use wire::session::zerr;
 use zenoh::pubsub::Subscriber;
@@ -44,18 +60,54 @@ use zenoh::Wait;
 /// arena takes one a tick.
 pub const CAPACITY: usize = 64;
 
+/// How long [`Inbox::pop`] spins before it sleeps (where [`spin_for`]
+/// spins at all), unless `PADDOCK_ARENA_SPIN_US` says otherwise.
+pub const SPIN: Duration = Duration::from_micros(300);
+
+/// The environment variable that sets [`SPIN`] (microseconds, 0 to 10,000).
+pub const SPIN_ENV: &str = "PADDOCK_ARENA_SPIN_US";
+
+/// How long a race of `cars` cars spins: what `PADDOCK_ARENA_SPIN_US`
+/// says, if set; else [`SPIN`] while this machine has a CPU for the arena
+/// beside one for each car's agent, none otherwise (the spin would take
+/// the agents' CPU: `bench loop --agents 4` on two cores ran 1,877 to
+/// 1,929 ticks/s spinning against 2,035 to 2,127 without).
+pub fn spin_for(cars: usize) -> Result<Duration> {
+    match std::env::var(SPIN_ENV) {
+        Ok(v) => parse_spin(&v),
+        Err(std::env::VarError::NotPresent) => {
+            let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
+            Ok(if cars < cpus { SPIN } else { Duration::ZERO })
+        }
+        Err(e) => anyhow::bail!("{SPIN_ENV}: {e}"),
+    }
+}
+
+/// `PADDOCK_ARENA_SPIN_US`'s value: whole microseconds, 0 to 10,000.
+fn parse_spin(v: &str) -> Result<Duration> {
+    match v.trim().parse::<u64>() {
+        Ok(us) if us <= 10_000 => Ok(Duration::from_micros(us)),
+        _ => anyhow::bail!("{SPIN_ENV}={v:?}: not a whole number of microseconds from 0 to 10000"),
+    }
+}
+
 /// A command as it arrived: the car's index, when, and the sample.
 pub type Arrival = (usize, Instant, Sample);
 
 /// The drive commands of a race's cars, as they arrive.
 pub struct Inbox {
     shared: Arc<Shared>,
+    /// How long [`Inbox::pop`] spins before it sleeps.
+    spin: Duration,
     _subscriber: Subscriber<()>,
 }
 
 struct Shared {
     state: Mutex<State>,
     arrived: Condvar,
+    /// Commands pushed so far: what a spinning [`Inbox::pop`] watches,
+    /// without the lock.
+    pushed: AtomicU64,
 }
 
 #[derive(Default)]
@@ -76,8 +128,14 @@ impl Shared {
 }
 
 impl Inbox {
-    /// Subscribes to the drive keys of race `race`'s cars `names`.
-    pub fn declare(session: &zenoh::Session, race: &str, names: &[String]) -> Result<Self> {
+    /// Subscribes to the drive keys of race `race`'s cars `names`;
+    /// [`Inbox::pop`] spins for `spin` before it sleeps.
+    pub fn declare(
+        session: &zenoh::Session,
+        race: &str,
+        names: &[String],
+        spin: Duration,
+    ) -> Result<Self> {
         let shared = Arc::new(Shared {
             state: Mutex::new(State {
                 queues: vec![VecDeque::new(); names.len()],
@@ -86,6 +144,7 @@ impl Inbox {
                 next: 0,
             }),
             arrived: Condvar::new(),
+            pushed: AtomicU64::new(0),
         });
         let (s, names) = (shared.clone(), names.to_vec());
         let subscriber = session
@@ -108,6 +167,7 @@ impl Inbox {
                 // not wake to wait for it.
                 let wake = st.waiting;
                 drop(st);
+                s.pushed.fetch_add(1, Ordering::Release);
                 if wake {
                     s.arrived.notify_one();
                 }
@@ -116,6 +176,7 @@ impl Inbox {
             .map_err(zerr)?;
         Ok(Self {
             shared,
+            spin,
             _subscriber: subscriber,
         })
     }
@@ -125,6 +186,7 @@ impl Inbox {
     pub fn pop(&self, deadline: Instant) -> Option<Arrival> {
         let mut st = self.shared.lock();
         let n = st.queues.len();
+        let mut spun = self.spin.is_zero();
         loop {
             let first = st.next;
             if let Some(i) = (0..n)
@@ -138,6 +200,17 @@ impl Inbox {
             let left = deadline.saturating_duration_since(Instant::now());
             if left.is_zero() {
                 return None;
+            }
+            if !spun {
+                spun = true;
+                let seen = self.shared.pushed.load(Ordering::Acquire);
+                drop(st);
+                let until = Instant::now() + self.spin.min(left);
+                while self.shared.pushed.load(Ordering::Acquire) == seen && Instant::now() < until {
+                    std::thread::yield_now();
+                }
+                st = self.shared.lock();
+                continue;
             }
             st.waiting = true;
             st = self
@@ -176,16 +249,21 @@ mod tests {
     use std::time::Duration;
     use wire::session::{open, Endpoints};
 
-    #[test]
-    fn a_flood_fills_only_its_own_cars_queue_and_never_blocks_the_sender() {
+    /// A session listening on loopback, and the cars red and blue.
+    fn session_and_cars() -> (zenoh::Session, [String; 2]) {
         let port = wire::session::free_port().unwrap();
         let session = open(&Endpoints::new(
             vec![format!("tcp/127.0.0.1:{port}")],
             vec![],
         ))
         .unwrap();
-        let names = ["red".to_string(), "blue".to_string()];
-        let inbox = Inbox::declare(&session, "r1", &names).unwrap();
+        (session, ["red".to_string(), "blue".to_string()])
+    }
+
+    #[test]
+    fn a_flood_fills_only_its_own_cars_queue_and_never_blocks_the_sender() {
+        let (session, names) = session_and_cars();
+        let inbox = Inbox::declare(&session, "r1", &names, SPIN).unwrap();
         let put = |session: &zenoh::Session, car: &str, n: u8| {
             session.put(keys::drive("r1", car), vec![n]).wait().unwrap()
         };
@@ -251,5 +329,48 @@ mod tests {
             let a = inbox.pop(Instant::now() + Duration::from_secs(20)).unwrap();
             assert_eq!((a.0, bytes(&a)), (1, 7));
         });
+    }
+
+    #[test]
+    fn a_spinning_pop_takes_a_command_that_comes_while_it_spins_and_keeps_its_deadline() {
+        let (session, names) = session_and_cars();
+        // A spin longer than any wait here: every pop below spins.
+        let inbox = Inbox::declare(&session, "r2", &names, Duration::from_secs(5)).unwrap();
+        let t = Instant::now();
+        assert!(inbox.pop(t + Duration::from_millis(20)).is_none());
+        assert!(t.elapsed() >= Duration::from_millis(20));
+        std::thread::scope(|s| {
+            s.spawn(|| {
+                std::thread::sleep(Duration::from_millis(5));
+                session
+                    .put(keys::drive("r2", "blue"), vec![4])
+                    .wait()
+                    .unwrap();
+            });
+            let a = inbox.pop(Instant::now() + Duration::from_secs(20)).unwrap();
+            assert_eq!((a.0, a.2.payload().to_bytes()[0]), (1, 4));
+        });
+        // A key of no car pushes nothing: the spin goes on to the deadline.
+        session
+            .put(keys::drive("r2", "green"), vec![1])
+            .wait()
+            .unwrap();
+        assert!(inbox
+            .pop(Instant::now() + Duration::from_millis(20))
+            .is_none());
+    }
+
+    #[test]
+    fn the_spin_is_whole_microseconds_up_to_ten_thousand() {
+        assert_eq!(parse_spin("0").unwrap(), Duration::ZERO);
+        assert_eq!(parse_spin(" 300 ").unwrap(), Duration::from_micros(300));
+        assert_eq!(parse_spin("10000").unwrap(), Duration::from_millis(10));
+        for bad in ["10001", "-1", "1.5", "", "fast"] {
+            let e = parse_spin(bad).unwrap_err().to_string();
+            assert!(
+                e.starts_with("PADDOCK_ARENA_SPIN_US=") && e.contains("0 to 10000"),
+                "{bad}: {e}"
+            );
+        }
     }
 }

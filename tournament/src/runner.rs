@@ -37,7 +37,10 @@ pub struct RunOptions {
     /// The Zenoh config file every race process (and its agents) starts
     /// from (`--zenoh-config`): a league server's, whose router they meet at.
     pub zenoh_config: Option<PathBuf>,
-    /// Set: the races running end at once (killed), as failed ("aborted").
+    /// Set: the races running end at once, as failed ("aborted"), their
+    /// results and logs written (a race process is asked to stop, SIGTERM,
+    /// and killed only if it has not within 10 s); a race not started yet
+    /// is not started ("aborted before it started").
     pub abort: Option<std::sync::Arc<std::sync::atomic::AtomicBool>>,
     /// Set: each race's key name is `<name>.<suffix>` (a worker's races
     /// with remote teams: its name, which its access control grants).
@@ -222,6 +225,14 @@ pub fn run_race(
     s: &Scheduled,
     o: &RunOptions,
 ) -> Result<RaceResults> {
+    let aborted = || {
+        o.abort
+            .as_ref()
+            .is_some_and(|a| a.load(std::sync::atomic::Ordering::Relaxed))
+    };
+    if aborted() {
+        bail!("aborted before it started");
+    }
     let dir = o.out.join("races").join(&s.name);
     std::fs::create_dir_all(&dir)?;
     let mut rc = race_config(c, s)?;
@@ -242,11 +253,6 @@ pub fn run_race(
     let externals = start_commands(c, s, &rc, &endpoint, &dir)?;
     let limit = Duration::from_secs_f64(c.time_limit * 4.0 + c.start_timeout_s + 120.0);
     let start = Instant::now();
-    let aborted = || {
-        o.abort
-            .as_ref()
-            .is_some_and(|a| a.load(std::sync::atomic::Ordering::Relaxed))
-    };
     let ended = loop {
         if race.ended()? {
             break Ok(());
@@ -363,11 +369,19 @@ impl Running {
         })
     }
 
-    /// Ends it at once: the process killed; the thread's race stopped (its
-    /// results and log written), waited for at most 10 s.
+    /// Ends it: the race stopped (its results and log written: SIGTERM to
+    /// the process, the stop flag to the thread), waited for at most 10 s;
+    /// a process still running then is killed.
     fn kill(&mut self) {
         match self {
             Self::Process(child) => {
+                // SAFETY: kill(2) on our own child's pid, not yet waited for.
+                unsafe { libc::kill(child.id() as libc::pid_t, libc::SIGTERM) };
+                let t = Instant::now();
+                while matches!(child.try_wait(), Ok(None)) && t.elapsed() < Duration::from_secs(10)
+                {
+                    std::thread::sleep(Duration::from_millis(20));
+                }
                 let _ = child.kill();
                 let _ = child.wait();
             }

@@ -359,6 +359,13 @@ pub struct FloorLoopBench {
     pub round_trip_over_floor_p50: f64,
     /// The loop's round trip p99 over the ping-pong's p99.
     pub round_trip_over_ping_pong_p99: f64,
+    /// The same ping-pong with the ping side waiting as the arena does for
+    /// this many cars ([`crate::inbox::spin_for`]: spinning before it
+    /// sleeps where the arena spins), just after.
+    pub ping_pong_spinning: super::pingpong::PingPong,
+    /// The loop's round trip p50 over (spinning ping-pong p50 + policy p50):
+    /// what the arena and the agent runtime add over Zenoh, waiting alike.
+    pub round_trip_over_spinning_floor_p50: f64,
     /// The same loop with the agents as threads on the arena's session
     /// (`--agents-in-process`), just after: no socket, no thread woken.
     pub in_process: LoopBench,
@@ -368,7 +375,9 @@ pub struct FloorLoopBench {
 
 /// The ping-pong (as many rounds as the loop's ticks), then the loop.
 pub fn run_with_floor(o: &LoopOptions) -> Result<FloorLoopBench> {
-    let ping_pong = super::pingpong::run(&o.exe, o.ticks as usize)?;
+    let ping_pong = super::pingpong::run(&o.exe, o.ticks as usize, Duration::ZERO)?;
+    let spin = crate::inbox::spin_for(o.agents)?;
+    let ping_pong_spinning = super::pingpong::run(&o.exe, o.ticks as usize, spin)?;
     let in_process = run(
         &LoopOptions {
             in_process: true,
@@ -383,8 +392,11 @@ pub fn run_with_floor(o: &LoopOptions) -> Result<FloorLoopBench> {
         round_trip_over_floor_p50: run.round_trip_us_p50
             / (ping_pong.round_trip_us_p50 + run.policy_us_p50),
         round_trip_over_ping_pong_p99: run.round_trip_us_p99 / ping_pong.round_trip_us_p99,
+        round_trip_over_spinning_floor_p50: run.round_trip_us_p50
+            / (ping_pong_spinning.round_trip_us_p50 + run.policy_us_p50),
         run,
         ping_pong,
+        ping_pong_spinning,
     })
 }
 

@@ -13,6 +13,11 @@
 //! `round_trip = t(drive arrives) - t(scan put)`, the loop's own definition,
 //! so `loop / (ping-pong + policy)` is what the arena and the agent runtime
 //! add over Zenoh.
+//!
+//! With `spin` the ping side waits as the arena's inbox does
+//! ([`crate::inbox`]): it polls the subscriber, yielding the CPU, for up to
+//! `spin` before it sleeps on it; with none it sleeps at once (Zenoh's own
+//! way to wait, the floor the issue names).
 
 use anyhow::{Context, Result};
 use serde::Serialize;
@@ -83,8 +88,9 @@ fn drive_bytes() -> Vec<u8> {
     .encode()
 }
 
-/// `rounds` ping-pongs with a `paddock bench pong` child (`exe`).
-pub fn run(exe: &Path, rounds: usize) -> Result<PingPong> {
+/// `rounds` ping-pongs with a `paddock bench pong` child (`exe`), the
+/// ping side spinning for `spin` before it sleeps.
+pub fn run(exe: &Path, rounds: usize, spin: Duration) -> Result<PingPong> {
     bounds::Fields::new("").int("rounds", rounds, 1, 10_000_000)?;
     let endpoint = loopback_endpoint()?;
     let session = wire::session::open(&Endpoints::new(vec![endpoint.clone()], vec![]))?;
@@ -131,7 +137,19 @@ pub fn run(exe: &Path, rounds: usize) -> Result<PingPong> {
         odom_pub.put(odom.clone()).wait().map_err(zerr)?;
         let t0 = Instant::now();
         scan_pub.put(scan.clone()).wait().map_err(zerr)?;
-        match drives.recv_timeout(Duration::from_secs(1)).map_err(zerr)? {
+        let mut answer = None;
+        let until = Instant::now() + spin;
+        while !spin.is_zero() && Instant::now() < until {
+            answer = drives.try_recv().map_err(zerr)?;
+            if answer.is_some() {
+                break;
+            }
+            std::thread::yield_now();
+        }
+        if answer.is_none() {
+            answer = drives.recv_timeout(Duration::from_secs(1)).map_err(zerr)?;
+        }
+        match answer {
             Some(_) => times.push(t0.elapsed().as_secs_f64() * 1e6),
             None => lost += 1,
         }
