@@ -89,12 +89,16 @@ pub fn serve(a: ServeArgs) -> Result<()> {
     tournament::report::print_standings(&summary);
     println!("report: {}", out.join("index.html").display());
     if stop.load(std::sync::atomic::Ordering::Relaxed) {
-        let count = |why: &str| summary.failed.iter().filter(|f| f.reason == why).count();
-        let (unstarted, stopped) = (count("aborted before it started"), count("aborted"));
+        let (all, failed) = (summary.races.len(), summary.failed.len());
+        let unstarted = summary
+            .failed
+            .iter()
+            .filter(|f| f.reason == "aborted before it started")
+            .count();
         anyhow::bail!(
-            "stopped (SIGINT or SIGTERM): of {} races {} ran to their end, {stopped} stopped while running (its results written), {unstarted} not started",
-            summary.races.len(),
-            summary.races.len() - unstarted - stopped,
+            "stopped (SIGINT or SIGTERM): of {all} races {} finished, {} stopped (or failed) while running, {unstarted} not started; the report covers them",
+            all - failed,
+            failed - unstarted,
         );
     }
     Ok(())

@@ -845,8 +845,8 @@ fn paddock_serve_asked_to_stop_keeps_the_running_races_results_and_starts_no_oth
         assert_eq!(status.code(), Some(1), "{layout:?} {sig}: {status} {err}");
         assert!(
             err.contains(
-                "stopped (SIGINT or SIGTERM): of 2 races 0 ran to their end, \
-                 1 stopped while running (its results written), 1 not started"
+                "stopped (SIGINT or SIGTERM): of 2 races 0 finished, \
+                 1 stopped (or failed) while running, 1 not started"
             ),
             "{layout:?} {sig}: {err}"
         );

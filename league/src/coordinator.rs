@@ -440,7 +440,10 @@ pub fn run(c: &TournamentConfig, config_text: &str, o: &CoordinatorOptions) -> R
             std::thread::sleep(Duration::from_millis(50));
         }
     });
-    drop(token);
+    // No claim or report is answered from here on: undeclared at once, a
+    // worker's query ends with no reply instead of waiting out its timeout
+    // while the end is announced.
+    drop((claims, reports, token));
     ctx.bar.finish_and_clear();
     if let (Some(r), false) = (&ctx.remote, stopped) {
         // Every remote team's agent sees the end.

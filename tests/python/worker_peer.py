@@ -7,7 +7,8 @@ With its own (valid) worker credentials, for --seconds, in a loop:
 
 - reports races it does not hold: on its own report key, a `ran` report of
   race 0 on leases 1 to 8 (the victim's), with no files; counts the
-  answers by kind (the coordinator must ignore them);
+  answers by kind (the coordinator must ignore them), and apart the
+  queries that no answer reached in time (`report_timeout`);
 - claims under the victim's name (a query on .../claim/<victim>) and asks
   the victim's files (paddock/workers/<victim>/files/**): counts every
   answer, errors included (the access control must let none through);
@@ -23,6 +24,13 @@ import time
 import zenoh
 
 
+def answered(reply):
+    """False for Zenoh's own error reply when no answer came in time: on its
+    own report key (which the access control lets it query) the coordinator
+    was slow, or ending; not an answer of the coordinator's."""
+    return reply.ok is not None or reply.err.payload.to_string() != "Timeout"
+
+
 def main():
     p = argparse.ArgumentParser()
     p.add_argument("--credentials", required=True)
@@ -33,6 +41,7 @@ def main():
     a = p.parse_args()
     s = zenoh.open(zenoh.Config.from_file(a.credentials))
     counts = {"report_accepted": 0, "report_ignored": 0, "report_other": 0,
+              "report_timeout": 0,
               "victim_claim_replies": 0, "victim_file_replies": 0,
               "fake_claims_received": 0, "reports_sent": 0}
     fake = "fake-00000000"
@@ -63,7 +72,7 @@ def main():
                 counts["reports_sent"] += 1
                 for r in s.get(f"paddock/tournaments/{t}/report/{a.me}", payload=body, timeout=2.0):
                     if r.ok is None:
-                        counts["report_other"] += 1
+                        counts["report_other" if answered(r) else "report_timeout"] += 1
                         continue
                     text = r.ok.payload.to_string()
                     if "accepted" in text:
@@ -73,6 +82,8 @@ def main():
                     else:
                         counts["report_other"] += 1
             claim = json.dumps({"worker": a.victim, "version": "0.1.0"})
+            # Every answer, a timeout too: the query got past the access
+            # control to a queryable.
             for _ in s.get(f"paddock/tournaments/{t}/claim/{a.victim}", payload=claim, timeout=1.0):
                 counts["victim_claim_replies"] += 1
         for _ in s.get(f"paddock/workers/{a.victim}/files/**?chunk=0", timeout=1.0):
