@@ -70,8 +70,10 @@ pub const SPIN_ENV: &str = "PADDOCK_ARENA_SPIN_US";
 /// How long a race of `cars` cars spins: what `PADDOCK_ARENA_SPIN_US`
 /// says, if set; else [`SPIN`] while this machine has a CPU for the arena
 /// beside one for each car's agent, none otherwise (the spin would take
-/// the agents' CPU: `bench loop --agents 4` on two cores ran 1,877 to
-/// 1,929 ticks/s spinning against 2,035 to 2,127 without).
+/// the agents' CPU: `bench loop --agents 4` on two cores, a spinning build
+/// and the one before alternated, ran 1,877 and 1,929 ticks/s spinning
+/// against 2,035 and 2,127 in two pairs of three; the third, on a busy
+/// host, 1,579 against 1,248).
 pub fn spin_for(cars: usize) -> Result<Duration> {
     match std::env::var(SPIN_ENV) {
         Ok(v) => parse_spin(&v),

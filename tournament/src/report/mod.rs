@@ -140,6 +140,12 @@ fn driven_plots(s: &Summary, out: &Path) -> Vec<Plot> {
                 continue;
             };
             let p = out.join("races").join(&race.name).join("race.mcap");
+            // A race that failed before it logged anything (one a stopped
+            // league never started) has no line to draw, and says why
+            // in the report's failed races.
+            if !p.exists() && s.failed.iter().any(|f| f.race == race.name) {
+                continue;
+            }
             match race::log::driven_line(&p, &en.car, 10) {
                 Ok((line, hits)) => lines.push((en.name.clone(), line, hits)),
                 Err(e) => tracing::warn!("driven line of {}: {e:#}", en.name),
