@@ -452,10 +452,14 @@ pub struct SlowReaderArgs {
 pub struct PongArgs {
     #[arg(long)]
     connect: Vec<String>,
+    /// Keep the CPU awake between an answer and the next scan, as an agent
+    /// process does.
+    #[arg(long)]
+    keep_awake: bool,
 }
 
 pub fn pong(a: PongArgs) -> Result<()> {
-    race::bench::pingpong::pong(a.connect, &*stop_flag()?)
+    race::bench::pingpong::pong(a.connect, a.keep_awake, &*stop_flag()?)
 }
 
 pub fn slow_reader(a: SlowReaderArgs) -> Result<()> {

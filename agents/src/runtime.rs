@@ -43,6 +43,7 @@ use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 use wire::json::{AgentStats, PolicyReport, RaceEvent};
 use wire::session::{open_unless, zerr, Endpoints};
+use wire::spin::{KeepAwake, Spin};
 use wire::{keys, AckermannDriveStamped, LaserScan, Odometry};
 use zenoh::bytes::Encoding;
 use zenoh::qos::CongestionControl;
@@ -212,6 +213,14 @@ pub fn run_on(
     }));
     let st = state.clone();
     let frame = car.to_string();
+    // An agent process keeps its CPU awake from its drive to the next scan
+    // (as its waits choose: `wire::spin`); one on its arena's session
+    // answers in the arena's own thread and has nothing to wait for.
+    let awake = Arc::new(KeepAwake::start(match origin {
+        Locality::Remote => wire::spin::agent_spin()?,
+        _ => Spin::fixed(Duration::ZERO),
+    })?);
+    let awake_in = awake.clone();
     let inputs = session
         .declare_subscriber(format!("{}/{race}/{car}/*", keys::ROOT))
         .allowed_origin(origin)
@@ -232,6 +241,7 @@ pub fn run_on(
                     Err(_) => s.stats.undecodable += 1,
                 }
             } else if key.ends_with("/scan") {
+                awake_in.input();
                 if s.error.is_some() {
                     return;
                 }
@@ -252,6 +262,7 @@ pub fn run_on(
                 if let Err(e) = publisher.put(msg.encode()).wait() {
                     s.error = Some(format!("publishing the drive: {e}"));
                 }
+                awake_in.answered();
                 s.policy.after_send();
             }
         })
@@ -312,6 +323,10 @@ pub fn run_on(
         }
     }
     drop(inputs);
+    let ((spins, caught), (blocks, spun)) = (awake.spins(), awake.blocks());
+    tracing::debug!(
+        "kept awake: {spins} spins, {caught} ended by a scan; {spun} of {blocks} blocks of waits spun"
+    );
     let stats = state.lock().unwrap_or_else(|e| e.into_inner()).finish();
     Ok(stats)
 }

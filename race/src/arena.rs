@@ -159,7 +159,7 @@ impl Io {
             status: json_publisher(keys::status(race))?,
             poses: json_publisher(keys::poses(race))?,
             events: json_publisher(keys::events(race))?,
-            drives: Inbox::declare(session, race, names, crate::inbox::spin_for(names.len())?)?,
+            drives: Inbox::declare(session, race, names, wire::spin::arena_spin()?)?,
             tokens: session
                 .liveliness()
                 .declare_subscriber(keys::agent_tokens(race))

@@ -14,7 +14,8 @@
 //!                flooding its queue cannot keep another's waiting);
 //!                none yet: spin (yielding the CPU) until one is pushed,
 //!                for at most SPIN (300 us), then sleep (woken by the
-//!                callback) until the deadline
+//!                callback) until the deadline; or sleep at once, as the
+//!                waits choose ([`wire::spin`])
 //!     real time: sleep until the tick is due, then drain(): every queue
 //! ```
 //!
@@ -24,12 +25,13 @@
 //! 300 us of the wait (a lockstep round trip on loopback is about 100 us)
 //! keeps the arena's core awake, so the command is taken as the callback
 //! pushes it: `paddock bench loop`'s round trip p50 162-177 -> 88-100 us on
-//! this 2-core VM (docs/protocol.md). `std::thread::yield_now` in the spin
-//! gives the core to any other thread that can run on it (an agent's). A
-//! race spins only while the machine has a CPU for the arena beside one
-//! for each car ([`spin_for`]): with more agents than that on the arena's
-//! host the spin would take their CPU. `PADDOCK_ARENA_SPIN_US` sets the
-//! spin of every race, whatever its cars (0 turns it off).
+//! this 2-core VM (docs/protocol.md), while the host gives the VM its
+//! CPUs; while it is oversubscribed spinning can triple it, and beside
+//! more agents than CPUs it can take theirs, so the waits themselves
+//! choose whether to spin ([`wire::spin`], which says how;
+//! [`wire::spin::arena_spin`]). `std::thread::yield_now` in the spin gives
+//! the core to any other thread that can run on it (an agent's).
+//! `PADDOCK_ARENA_SPIN_US` fixes the spin of every race (0 turns it off).
 //!
 //! Why not Zenoh's FIFO channel (what the arena had before): a full one
 //! blocks the thread that delivers to it until there is room (Zenoh's own
@@ -48,9 +50,10 @@ use anyhow::Result;
 use std::collections::VecDeque;
 use std::sync::atomic::{AtomicU64, Ordering};
 use std::sync::{Arc, Condvar, Mutex, MutexGuard};
-use std::time::{Duration, Instant};
+use std::time::Instant;
 use wire::keys;
 use wire::session::zerr;
+use wire::spin::Spin;
 use zenoh::pubsub::Subscriber;
 use zenoh::sample::Sample;
 use zenoh::Wait;
@@ -60,47 +63,12 @@ use zenoh::Wait;
 /// arena takes one a tick.
 pub const CAPACITY: usize = 64;
 
-/// How long [`Inbox::pop`] spins before it sleeps (where [`spin_for`]
-/// spins at all), unless `PADDOCK_ARENA_SPIN_US` says otherwise.
-pub const SPIN: Duration = Duration::from_micros(300);
-
-/// The environment variable that sets [`SPIN`] (microseconds, 0 to 10,000).
-pub const SPIN_ENV: &str = "PADDOCK_ARENA_SPIN_US";
-
-/// How long a race of `cars` cars spins: what `PADDOCK_ARENA_SPIN_US`
-/// says, if set; else [`SPIN`] while this machine has a CPU for the arena
-/// beside one for each car's agent, none otherwise (the spin would take
-/// the agents' CPU: `bench loop --agents 4` on two cores, a spinning build
-/// and the one before alternated, ran 1,877 and 1,929 ticks/s spinning
-/// against 2,035 and 2,127 in two pairs of three; the third, on a busy
-/// host, 1,579 against 1,248).
-pub fn spin_for(cars: usize) -> Result<Duration> {
-    match std::env::var(SPIN_ENV) {
-        Ok(v) => parse_spin(&v),
-        Err(std::env::VarError::NotPresent) => {
-            let cpus = std::thread::available_parallelism().map_or(1, |n| n.get());
-            Ok(if cars < cpus { SPIN } else { Duration::ZERO })
-        }
-        Err(e) => anyhow::bail!("{SPIN_ENV}: {e}"),
-    }
-}
-
-/// `PADDOCK_ARENA_SPIN_US`'s value: whole microseconds, 0 to 10,000.
-fn parse_spin(v: &str) -> Result<Duration> {
-    match v.trim().parse::<u64>() {
-        Ok(us) if us <= 10_000 => Ok(Duration::from_micros(us)),
-        _ => anyhow::bail!("{SPIN_ENV}={v:?}: not a whole number of microseconds from 0 to 10000"),
-    }
-}
-
 /// A command as it arrived: the car's index, when, and the sample.
 pub type Arrival = (usize, Instant, Sample);
 
 /// The drive commands of a race's cars, as they arrive.
 pub struct Inbox {
     shared: Arc<Shared>,
-    /// How long [`Inbox::pop`] spins before it sleeps.
-    spin: Duration,
     _subscriber: Subscriber<()>,
 }
 
@@ -112,7 +80,6 @@ struct Shared {
     pushed: AtomicU64,
 }
 
-#[derive(Default)]
 struct State {
     queues: Vec<VecDeque<(Instant, Sample)>>,
     /// Commands dropped from a full queue, per car, since last taken.
@@ -121,6 +88,9 @@ struct State {
     waiting: bool,
     /// The queue [`Inbox::pop`] looks at first.
     next: usize,
+    /// Whether [`Inbox::pop`] spins before it sleeps (its own: the
+    /// callback never looks at it).
+    spin: Spin,
 }
 
 impl Shared {
@@ -131,12 +101,12 @@ impl Shared {
 
 impl Inbox {
     /// Subscribes to the drive keys of race `race`'s cars `names`;
-    /// [`Inbox::pop`] spins for `spin` before it sleeps.
+    /// [`Inbox::pop`] spins before it sleeps as `spin` says.
     pub fn declare(
         session: &zenoh::Session,
         race: &str,
         names: &[String],
-        spin: Duration,
+        spin: Spin,
     ) -> Result<Self> {
         let shared = Arc::new(Shared {
             state: Mutex::new(State {
@@ -144,6 +114,7 @@ impl Inbox {
                 dropped: vec![0; names.len()],
                 waiting: false,
                 next: 0,
+                spin,
             }),
             arrived: Condvar::new(),
             pushed: AtomicU64::new(0),
@@ -178,7 +149,6 @@ impl Inbox {
             .map_err(zerr)?;
         Ok(Self {
             shared,
-            spin,
             _subscriber: subscriber,
         })
     }
@@ -188,7 +158,10 @@ impl Inbox {
     pub fn pop(&self, deadline: Instant) -> Option<Arrival> {
         let mut st = self.shared.lock();
         let n = st.queues.len();
-        let mut spun = self.spin.is_zero();
+        // When the queues were first found empty: the wait the spin's
+        // choice is made from.
+        let mut began: Option<Instant> = None;
+        let mut spun = false;
         loop {
             let first = st.next;
             if let Some(i) = (0..n)
@@ -197,17 +170,24 @@ impl Inbox {
             {
                 st.next = (i + 1) % n;
                 let (at, sample) = st.queues[i].pop_front()?;
+                if let Some(t) = began {
+                    st.spin.record(t.elapsed());
+                }
                 return Some((i, at, sample));
             }
-            let left = deadline.saturating_duration_since(Instant::now());
+            let now = Instant::now();
+            let since = *began.get_or_insert(now);
+            let left = deadline.saturating_duration_since(now);
             if left.is_zero() {
+                st.spin.record(now - since);
                 return None;
             }
-            if !spun {
+            let budget = st.spin.budget();
+            if !spun && !budget.is_zero() {
                 spun = true;
                 let seen = self.shared.pushed.load(Ordering::Acquire);
                 drop(st);
-                let until = Instant::now() + self.spin.min(left);
+                let until = Instant::now() + budget.min(left);
                 while self.shared.pushed.load(Ordering::Acquire) == seen && Instant::now() < until {
                     std::thread::yield_now();
                 }
@@ -223,6 +203,12 @@ impl Inbox {
                 .0;
             st.waiting = false;
         }
+    }
+
+    /// The blocks of waits [`Inbox::pop`] has chosen spinning or sleeping
+    /// for, and how many of them spun ([`Spin::blocks`]).
+    pub fn spin_blocks(&self) -> (u64, u64) {
+        self.shared.lock().spin.blocks()
     }
 
     /// Every command that has arrived, each car's in order, into `out`.
@@ -265,7 +251,8 @@ mod tests {
     #[test]
     fn a_flood_fills_only_its_own_cars_queue_and_never_blocks_the_sender() {
         let (session, names) = session_and_cars();
-        let inbox = Inbox::declare(&session, "r1", &names, SPIN).unwrap();
+        let inbox =
+            Inbox::declare(&session, "r1", &names, Spin::choosing(wire::spin::SPIN)).unwrap();
         let put = |session: &zenoh::Session, car: &str, n: u8| {
             session.put(keys::drive("r1", car), vec![n]).wait().unwrap()
         };
@@ -337,7 +324,8 @@ mod tests {
     fn a_spinning_pop_takes_a_command_that_comes_while_it_spins_and_keeps_its_deadline() {
         let (session, names) = session_and_cars();
         // A spin longer than any wait here: every pop below spins.
-        let inbox = Inbox::declare(&session, "r2", &names, Duration::from_secs(5)).unwrap();
+        let inbox =
+            Inbox::declare(&session, "r2", &names, Spin::fixed(Duration::from_secs(5))).unwrap();
         let t = Instant::now();
         assert!(inbox.pop(t + Duration::from_millis(20)).is_none());
         assert!(t.elapsed() >= Duration::from_millis(20));
@@ -360,19 +348,36 @@ mod tests {
         assert!(inbox
             .pop(Instant::now() + Duration::from_millis(20))
             .is_none());
+        assert_eq!(inbox.spin_blocks(), (0, 0), "a fixed spin does not choose");
     }
 
     #[test]
-    fn the_spin_is_whole_microseconds_up_to_ten_thousand() {
-        assert_eq!(parse_spin("0").unwrap(), Duration::ZERO);
-        assert_eq!(parse_spin(" 300 ").unwrap(), Duration::from_micros(300));
-        assert_eq!(parse_spin("10000").unwrap(), Duration::from_millis(10));
-        for bad in ["10001", "-1", "1.5", "", "fast"] {
-            let e = parse_spin(bad).unwrap_err().to_string();
-            assert!(
-                e.starts_with("PADDOCK_ARENA_SPIN_US=") && e.contains("0 to 10000"),
-                "{bad}: {e}"
-            );
+    fn a_choosing_pop_gives_each_arm_a_block_of_its_waits() {
+        let (session, names) = session_and_cars();
+        let inbox =
+            Inbox::declare(&session, "r3", &names, Spin::choosing(wire::spin::SPIN)).unwrap();
+        // Waits that end at their deadline count as waits too.
+        for _ in 0..2 * wire::spin::BLOCK {
+            assert!(inbox
+                .pop(Instant::now() + Duration::from_micros(200))
+                .is_none());
         }
+        assert_eq!(
+            inbox.spin_blocks(),
+            (2, 1),
+            "the first block slept, the next (its waits short) spun"
+        );
+        // A pop that finds a command waiting has not waited: no count.
+        for n in 0..wire::spin::BLOCK {
+            session
+                .put(keys::drive("r3", "red"), vec![n as u8])
+                .wait()
+                .unwrap();
+        }
+        std::thread::sleep(Duration::from_millis(300));
+        for _ in 0..wire::spin::BLOCK {
+            assert!(inbox.pop(Instant::now() + Duration::from_secs(5)).is_some());
+        }
+        assert_eq!(inbox.spin_blocks(), (2, 1));
     }
 }

@@ -11,6 +11,7 @@
 //! - [`session`]: Zenoh configuration and sessions;
 //! - [`json`]: status, events, results, agent stats, acks, checkpoints, trainer status;
 //! - [`log`]: MCAP writing and reading;
+//! - [`spin`]: how a lockstep wait waits (spinning before it sleeps, as its waits choose);
 //! - [`stats`]: percentiles, means, counts of integer values.
 
 pub mod cdr;
@@ -21,6 +22,7 @@ pub mod msgs;
 pub mod samples;
 pub mod scene;
 pub mod session;
+pub mod spin;
 pub mod stats;
 
 pub use msgs::{AckermannDriveStamped, Drive, Header, LaserScan, OccupancyGrid, Odometry, Time};

@@ -19,6 +19,7 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::Duration;
 use wire::session::{loopback_endpoint, Endpoints};
+use wire::spin::Spin;
 
 #[derive(Debug, Clone)]
 pub struct LoopOptions {
@@ -359,9 +360,11 @@ pub struct FloorLoopBench {
     pub round_trip_over_floor_p50: f64,
     /// The loop's round trip p99 over the ping-pong's p99.
     pub round_trip_over_ping_pong_p99: f64,
-    /// The same ping-pong with the ping side waiting as the arena does for
-    /// this many cars ([`crate::inbox::spin_for`]: spinning before it
-    /// sleeps where the arena spins), just after.
+    /// The same ping-pong with the ping side waiting as the arena does
+    /// ([`wire::spin::arena_spin`]: spinning before it sleeps as its waits
+    /// choose) and the pong side
+    /// keeping its CPU awake as an agent process does
+    /// ([`wire::spin::KeepAwake`]), just after.
     pub ping_pong_spinning: super::pingpong::PingPong,
     /// The loop's round trip p50 over (spinning ping-pong p50 + policy p50):
     /// what the arena and the agent runtime add over Zenoh, waiting alike.
@@ -375,9 +378,10 @@ pub struct FloorLoopBench {
 
 /// The ping-pong (as many rounds as the loop's ticks), then the loop.
 pub fn run_with_floor(o: &LoopOptions) -> Result<FloorLoopBench> {
-    let ping_pong = super::pingpong::run(&o.exe, o.ticks as usize, Duration::ZERO)?;
-    let spin = crate::inbox::spin_for(o.agents)?;
-    let ping_pong_spinning = super::pingpong::run(&o.exe, o.ticks as usize, spin)?;
+    let ping_pong =
+        super::pingpong::run(&o.exe, o.ticks as usize, Spin::fixed(Duration::ZERO), false)?;
+    let spin = wire::spin::arena_spin()?;
+    let ping_pong_spinning = super::pingpong::run(&o.exe, o.ticks as usize, spin, true)?;
     let in_process = run(
         &LoopOptions {
             in_process: true,

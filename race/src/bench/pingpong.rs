@@ -14,10 +14,13 @@
 //! so `loop / (ping-pong + policy)` is what the arena and the agent runtime
 //! add over Zenoh.
 //!
-//! With `spin` the ping side waits as the arena's inbox does
-//! ([`crate::inbox`]): it polls the subscriber, yielding the CPU, for up to
-//! `spin` before it sleeps on it; with none it sleeps at once (Zenoh's own
-//! way to wait, the floor the issue names).
+//! With a `spin` the ping side waits as the arena's inbox does
+//! ([`crate::inbox`], [`wire::spin`]): it polls the subscriber, yielding
+//! the CPU, for up to the spin's budget before it sleeps on it, as its
+//! waits choose; with [`Spin::fixed`] of zero it sleeps at once (Zenoh's
+//! own way to wait, the floor the issue names). With `keep_awake` the pong
+//! side keeps its CPU awake between its answer and the next scan as an
+//! agent process does ([`wire::spin::KeepAwake`]); without, it does not.
 
 use anyhow::{Context, Result};
 use serde::Serialize;
@@ -26,6 +29,7 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 use wire::keys;
 use wire::session::{loopback_endpoint, zerr, Endpoints};
+use wire::spin::{KeepAwake, Spin};
 use wire::{AckermannDriveStamped, Header, LaserScan, Odometry};
 use zenoh::sample::{Locality, SampleKind};
 use zenoh::Wait;
@@ -43,6 +47,10 @@ pub struct PingPong {
     pub bytes_back: usize,
     /// Rounds whose answer did not come within 1 s.
     pub lost: usize,
+    /// Blocks of waits the ping side chose spinning or sleeping for
+    /// ([`wire::spin`]), and how many of them spun; 0 for a fixed wait.
+    pub wait_blocks: u64,
+    pub wait_blocks_spun: u64,
 }
 
 fn scan_bytes(beams: usize) -> Vec<u8> {
@@ -89,8 +97,9 @@ fn drive_bytes() -> Vec<u8> {
 }
 
 /// `rounds` ping-pongs with a `paddock bench pong` child (`exe`), the
-/// ping side spinning for `spin` before it sleeps.
-pub fn run(exe: &Path, rounds: usize, spin: Duration) -> Result<PingPong> {
+/// ping side spinning before it sleeps as `spin` says, the pong side
+/// keeping awake as an agent does if `keep_awake`.
+pub fn run(exe: &Path, rounds: usize, mut spin: Spin, keep_awake: bool) -> Result<PingPong> {
     bounds::Fields::new("").int("rounds", rounds, 1, 10_000_000)?;
     let endpoint = loopback_endpoint()?;
     let session = wire::session::open(&Endpoints::new(vec![endpoint.clone()], vec![]))?;
@@ -109,6 +118,7 @@ pub fn run(exe: &Path, rounds: usize, spin: Duration) -> Result<PingPong> {
     children.push(
         "pong",
         pong.args(["bench", "pong", "--connect", &endpoint])
+            .args(keep_awake.then_some("--keep-awake"))
             .stdout(Stdio::null())
             .stderr(Stdio::null())
             .spawn()
@@ -138,8 +148,9 @@ pub fn run(exe: &Path, rounds: usize, spin: Duration) -> Result<PingPong> {
         let t0 = Instant::now();
         scan_pub.put(scan.clone()).wait().map_err(zerr)?;
         let mut answer = None;
-        let until = Instant::now() + spin;
-        while !spin.is_zero() && Instant::now() < until {
+        let budget = spin.budget();
+        let until = Instant::now() + budget;
+        while !budget.is_zero() && Instant::now() < until {
             answer = drives.try_recv().map_err(zerr)?;
             if answer.is_some() {
                 break;
@@ -149,6 +160,7 @@ pub fn run(exe: &Path, rounds: usize, spin: Duration) -> Result<PingPong> {
         if answer.is_none() {
             answer = drives.recv_timeout(Duration::from_secs(1)).map_err(zerr)?;
         }
+        spin.record(t0.elapsed());
         match answer {
             Some(_) => times.push(t0.elapsed().as_secs_f64() * 1e6),
             None => lost += 1,
@@ -165,12 +177,19 @@ pub fn run(exe: &Path, rounds: usize, spin: Duration) -> Result<PingPong> {
         bytes_out: scan.len() + odom.len(),
         bytes_back: drive_bytes().len(),
         lost,
+        wait_blocks: spin.blocks().0,
+        wait_blocks_spun: spin.blocks().1,
     })
 }
 
 /// The pong side: answers every scan on the bench's car with a drive, from
-/// the subscriber's callback, until `stop`.
-pub fn pong(connect: Vec<String>, stop: &std::sync::atomic::AtomicBool) -> Result<()> {
+/// the subscriber's callback, until `stop`; keeping its CPU awake between
+/// an answer and the next scan as an agent does if `keep_awake`.
+pub fn pong(
+    connect: Vec<String>,
+    keep_awake: bool,
+    stop: &std::sync::atomic::AtomicBool,
+) -> Result<()> {
     // Asked to stop while still connecting: `wire::session::Stopped`.
     let session = wire::session::open_unless(&Endpoints::connecting(connect), stop)?;
     let publisher = agents::runtime::drive_publisher(&session, RACE, CAR)?;
@@ -179,12 +198,19 @@ pub fn pong(connect: Vec<String>, stop: &std::sync::atomic::AtomicBool) -> Resul
         [keys::scan(RACE, CAR), keys::odom(RACE, CAR)],
     )?;
     let drive = drive_bytes();
+    let awake = KeepAwake::start(if keep_awake {
+        wire::spin::agent_spin()?
+    } else {
+        Spin::fixed(Duration::ZERO)
+    })?;
     let _sub = session
         .declare_subscriber(format!("{}/{RACE}/{CAR}/*", keys::ROOT))
         .allowed_origin(Locality::Remote)
         .callback(move |sample| {
             if sample.kind() == SampleKind::Put && sample.key_expr().as_str().ends_with("/scan") {
+                awake.input();
                 let _ = publisher.put(drive.clone()).wait();
+                awake.answered();
             }
         })
         .wait()
