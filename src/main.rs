@@ -142,7 +142,7 @@ enum TrackCommand {
 
 fn main() {
     // Before any thread: the environment is the process's alone here.
-    if let Err(e) = wire::session::default_runtime() {
+    if let Err(e) = wire::session::default_runtime().and_then(|_| wire::spin::check_env()) {
         eprintln!("error: {e:#}");
         std::process::exit(2);
     }

@@ -795,7 +795,8 @@ fn serve_refuses_bad_leagues_teams_and_certificates_in_one_line_starting_nothing
 }
 
 #[test]
-fn a_zenoh_runtime_zenoh_cannot_read_is_refused_in_one_line_and_a_good_one_kept() {
+fn a_zenoh_runtime_or_spin_setting_that_cannot_be_read_is_refused_in_one_line_and_a_good_one_kept()
+{
     // Zenoh itself panics (or hangs, with no rx worker) at its first use
     // on these; paddock refuses them before anything starts.
     for (v, want) in [
@@ -817,6 +818,26 @@ fn a_zenoh_runtime_zenoh_cannot_read_is_refused_in_one_line_and_a_good_one_kept(
             "{v}: {err}"
         );
         assert!(o.stdout.is_empty(), "{v}: nothing runs");
+    }
+    // Paddock's own spin settings (docs/protocol.md) likewise.
+    for (var, v) in [
+        ("PADDOCK_AGENT_SPIN_US", "abc"),
+        ("PADDOCK_ARENA_SPIN_US", "10001"),
+    ] {
+        let o = std::process::Command::new(testkit::paddock())
+            .args(["track", "list"])
+            .env(var, v)
+            .output()
+            .unwrap();
+        let err = String::from_utf8_lossy(&o.stderr);
+        assert_eq!(o.status.code(), Some(2), "{var}={v}: {err}");
+        assert!(
+            err.trim().lines().count() == 1
+                && err.contains(&format!("{var}=\"{v}\""))
+                && err.contains("0 to 10000"),
+            "{var}={v}: {err}"
+        );
+        assert!(o.stdout.is_empty(), "{var}={v}: nothing runs");
     }
     // A user's own settings (here Zenoh's default) are taken as they are.
     let o = std::process::Command::new(testkit::paddock())

@@ -11,11 +11,12 @@
 //!     e[arm] = m                     the arm's first block
 //!     e[arm] = (e[arm] + m) / 2      after
 //! the next block's arm:
-//!     sleep while e[sleep] is unknown or >= 2 budget (a spin cannot catch
-//!         such waits: real time, a slow policy), or while e[spin] is unknown
-//!         only after one sleeping block: spin (its first try)
-//!     every EXPLORE-th (8th) block: the arm with the larger e
-//!     else: the arm with the smaller e (spin on a tie)
+//!     sleep  while e[sleep] is unknown (the first block sleeps), or
+//!            e[sleep] >= 2 budget (a spin cannot catch such waits:
+//!            real time, a slow policy)
+//!     spin   while e[spin] is unknown (its first try)
+//!     else   every EXPLORE-th (8th) block the arm with the larger e,
+//!            the others the arm with the smaller e (spin on a tie)
 //! ```
 //!
 //! Why spin: a thread put to sleep and woken for each message is a wake-up
@@ -23,9 +24,12 @@
 //! costs tens of microseconds (docs/protocol.md: with the guest's
 //! halt-polling on, the 1-agent round trip went 87-91 -> 47-57 us). The
 //! arena spinning in its wait took `paddock bench loop`'s round trip p50
-//! from 162-177 to 88-100 us; an agent keeping its CPU awake too, from
-//! 87-101 to 65-92 us, and 4 agent processes on two cores from 1,933-2,098
-//! to 2,126-2,671 ticks/s (2026-12-20, alternated in pairs).
+//! from 162-177 to 88-100 us; an agent keeping its CPU awake too (a first
+//! build, always spinning) from 87-101 to 65-92 us, and 4 agent processes
+//! on two cores from 1,933-2,098 to 2,126-2,671 ticks/s (2026-12-20,
+//! alternated in pairs; in a later, busier window this build against the
+//! one before: 91-100 against 97-104 us, 4 agents 2,013 against 1,837
+//! ticks/s, medians of 4 rounds).
 //!
 //! Why choose, rather than always spin: while the host is oversubscribed
 //! (steal time in `/proc/stat`) spinning is the other way round: a spinning
@@ -33,8 +37,9 @@
 //! such a window (2026-12-20, the arena spinning and sleeping alternated,
 //! 5 pairs): round trip p50 458 to 1,205 us spinning against 182 to 223
 //! sleeping; spinning on `std::hint::spin_loop` instead of `yield_now`
-//! (the hypervisor's pause-loop exits) did no better (582 and 667 us).
-//! Neither window can be told from inside the VM beforehand, so the waits
+//! (the hypervisor's pause-loop exits) did no better (582 and 667 us). In
+//! another such window it was the other way (medians of 8 rounds: 111 to
+//! 119 us spinning, 210 sleeping). Neither window can be told from inside the VM beforehand, so the waits
 //! choose. A block is long enough (64 ticks, a few milliseconds to a few
 //! tens) for an arm's effect on the host to show in it, and its median is
 //! not moved by a stray long wait. One block in eight tries the other arm,
@@ -83,10 +88,19 @@ pub fn arena_spin() -> Result<Spin> {
 /// scan ([`KeepAwake`]): what `PADDOCK_AGENT_SPIN_US` says, if set; else
 /// chosen by its waits. Whatever the agents on the host: with 4 agent
 /// processes on two cores, each keeping awake, the loop ran faster, not
-/// slower (2,126 to 2,671 ticks/s against 1,933 to 2,098), and an arm
+/// slower (a first build, always spinning: 2,126 to 2,671 ticks/s against
+/// 1,933 to 2,098), and an arm
 /// that costs more than it gives loses the choice.
 pub fn agent_spin() -> Result<Spin> {
     from_env(AGENT_SPIN_ENV, || Spin::choosing(SPIN))
+}
+
+/// Whether `PADDOCK_ARENA_SPIN_US` and `PADDOCK_AGENT_SPIN_US`, where set,
+/// can be read: a bad one is refused before anything starts.
+pub fn check_env() -> Result<()> {
+    arena_spin()?;
+    agent_spin()?;
+    Ok(())
 }
 
 fn from_env(name: &str, otherwise: impl FnOnce() -> Spin) -> Result<Spin> {
