@@ -362,9 +362,8 @@ pub struct FloorLoopBench {
     pub round_trip_over_ping_pong_p99: f64,
     /// The same ping-pong with the ping side waiting as the arena does
     /// ([`wire::spin::arena_spin`]: spinning before it sleeps as its waits
-    /// choose) and the pong side
-    /// keeping its CPU awake as an agent process does
-    /// ([`wire::spin::KeepAwake`]), just after.
+    /// choose) and the pong side keeping its CPU awake as an agent process
+    /// does ([`wire::spin::KeepAwake`]), just after.
     pub ping_pong_spinning: super::pingpong::PingPong,
     /// The loop's round trip p50 over (spinning ping-pong p50 + policy p50):
     /// what the arena and the agent runtime add over Zenoh, waiting alike.
