@@ -78,6 +78,7 @@ pub fn serve(a: ServeArgs) -> Result<()> {
             abort: Some(stop.clone()),
             key_suffix: None,
             agents_in_process: false,
+            pin: false,
             router: None,
         },
         link_lease_ms: None,

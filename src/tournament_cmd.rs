@@ -28,6 +28,10 @@ pub struct TournamentArgs {
     /// (`paddock race --agents-in-process`): the same races, faster.
     #[arg(long)]
     pub agents_in_process: bool,
+    /// Each of the --jobs races at once on a CPU of its own, with its
+    /// agents (docs/protocol.md, "One race on one CPU")
+    #[arg(long)]
+    pub pin: bool,
 }
 
 pub fn tournament(a: TournamentArgs) -> Result<()> {
@@ -43,6 +47,7 @@ pub fn tournament(a: TournamentArgs) -> Result<()> {
         abort: None,
         key_suffix: None,
         agents_in_process: a.agents_in_process,
+        pin: a.pin,
         router: None,
     };
     let text = std::fs::read_to_string(&a.config)?;

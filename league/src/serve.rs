@@ -539,6 +539,7 @@ pub fn bench_secure_loop(
             abort: None,
             key_suffix: None,
             agents_in_process: false,
+            pin: false,
             router: None,
         },
         link_lease_ms: None,

@@ -339,6 +339,7 @@ fn race_all(
         abort: None,
         key_suffix: None,
         agents_in_process: o.agents_in_process,
+        pin: false,
         router: None,
     };
     // The paper's track raced as the paper's simulator races it: under
@@ -383,6 +384,7 @@ fn race_all(
             abort: None,
             key_suffix: None,
             agents_in_process: o.agents_in_process,
+            pin: false,
             router: None,
         };
         Some((g, gym_run))

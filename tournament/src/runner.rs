@@ -48,6 +48,11 @@ pub struct RunOptions {
     /// Each race's built-in agents run as threads of its race process
     /// (`paddock race --agents-in-process`) instead of as processes.
     pub agents_in_process: bool,
+    /// Each of the `jobs` workers runs its races on a CPU of its own: the
+    /// worker's thread is pinned to it before it starts any race, and the
+    /// race process, its agents and command entrants inherit it
+    /// ([`pin_this_thread`]).
+    pub pin: bool,
     /// A league server's router: each race's arena runs in this process on
     /// the router's own session (one hop from each team instead of two),
     /// its agent processes joining the router through `zenoh_config`.
@@ -503,30 +508,39 @@ pub fn run_schedules(queued: &[Queued], order: &[(usize, usize)], jobs: usize) -
         let r = m.lock().unwrap_or_else(|e| e.into_inner());
         r.values().cloned().collect::<Vec<_>>().join(" ")
     };
+    let pin = queued.iter().any(|q| q.run.pin);
     std::thread::scope(|sc| {
-        for _ in 0..jobs.max(1) {
-            sc.spawn(|| loop {
-                let k = {
-                    let mut n = next.lock().unwrap_or_else(|e| e.into_inner());
-                    *n += 1;
-                    *n - 1
-                };
-                let Some(&(t, i)) = order.get(k) else { break };
-                let (q, s) = (&queued[t], &queued[t].races[i]);
-                running
-                    .lock()
-                    .unwrap_or_else(|e| e.into_inner())
-                    .insert(k, s.name.clone());
-                bar.set_message(lock(&running));
-                let res = run_race(q.config, i, s, q.run);
-                if let Err(e) = &res {
-                    bar.println(format!("{}: {e:#}", s.name));
+        for w in 0..jobs.max(1) {
+            let (next, running, results, bar, lock) = (&next, &running, &results, &bar, &lock);
+            sc.spawn(move || {
+                if pin {
+                    if let Err(e) = pin_this_thread(w) {
+                        bar.println(format!("races not pinned to a CPU: {e}"));
+                    }
                 }
-                results.lock().unwrap_or_else(|e| e.into_inner())[t][i] =
-                    Some(rows_of(q.config, s, &res));
-                running.lock().unwrap_or_else(|e| e.into_inner()).remove(&k);
-                bar.set_message(lock(&running));
-                bar.inc(1);
+                loop {
+                    let k = {
+                        let mut n = next.lock().unwrap_or_else(|e| e.into_inner());
+                        *n += 1;
+                        *n - 1
+                    };
+                    let Some(&(t, i)) = order.get(k) else { break };
+                    let (q, s) = (&queued[t], &queued[t].races[i]);
+                    running
+                        .lock()
+                        .unwrap_or_else(|e| e.into_inner())
+                        .insert(k, s.name.clone());
+                    bar.set_message(lock(running));
+                    let res = run_race(q.config, i, s, q.run);
+                    if let Err(e) = &res {
+                        bar.println(format!("{}: {e:#}", s.name));
+                    }
+                    results.lock().unwrap_or_else(|e| e.into_inner())[t][i] =
+                        Some(rows_of(q.config, s, &res));
+                    running.lock().unwrap_or_else(|e| e.into_inner()).remove(&k);
+                    bar.set_message(lock(running));
+                    bar.inc(1);
+                }
             });
         }
     });
@@ -537,6 +551,34 @@ pub fn run_schedules(queued: &[Queued], order: &[(usize, usize)], jobs: usize) -
         .into_iter()
         .map(|rs| rs.into_iter().flatten().flatten().collect())
         .collect()
+}
+
+/// Pins the calling thread to the `w`-th CPU this process may run on
+/// (round the list): a process it starts after, and theirs, inherit it.
+/// Why: a lockstep race is a chain of wake-ups with nothing to run side by
+/// side; on one vCPU none crosses to another (docs/protocol.md, "One race
+/// on one CPU").
+pub fn pin_this_thread(w: usize) -> std::io::Result<usize> {
+    // SAFETY: `cpu_set_t` is plain data; the calls get its size and a valid
+    // pointer, and pid 0 is the calling thread.
+    unsafe {
+        let mut allowed: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut allowed) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        let cpus: Vec<usize> = (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &allowed))
+            .collect();
+        let Some(&cpu) = cpus.get(w % cpus.len().max(1)) else {
+            return Err(std::io::Error::other("no CPU to run on"));
+        };
+        let mut one: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut one);
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &one) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        Ok(cpu)
+    }
 }
 
 /// Schedules and runs a tournament's races.
@@ -550,6 +592,40 @@ pub fn run_races(c: &TournamentConfig, o: &RunOptions) -> (Vec<Scheduled>, Vec<R
 mod tests {
     use super::*;
     use crate::config::{Entrant, TimeTrial};
+
+    #[test]
+    fn a_pinned_worker_and_the_processes_it_starts_run_on_one_cpu_each_worker_its_own() {
+        let cpus = std::thread::available_parallelism().unwrap().get();
+        let seen: Vec<(usize, String)> = (0..2)
+            .map(|w| {
+                std::thread::spawn(move || {
+                    let cpu = pin_this_thread(w).unwrap();
+                    // A process started from the pinned thread, as a race is.
+                    let out = std::process::Command::new("grep")
+                        .args(["Cpus_allowed_list", "/proc/self/status"])
+                        .output()
+                        .unwrap();
+                    (cpu, String::from_utf8_lossy(&out.stdout).trim().to_string())
+                })
+                .join()
+                .unwrap()
+            })
+            .collect();
+        for (cpu, status) in &seen {
+            assert!(
+                status.ends_with(&format!("\t{cpu}")),
+                "pinned to {cpu}: {status}"
+            );
+        }
+        if cpus > 1 {
+            assert_ne!(seen[0].0, seen[1].0, "two workers, two CPUs: {seen:?}");
+        }
+        // This thread was not pinned: it may still run anywhere it could.
+        let mut set: libc::cpu_set_t = unsafe { std::mem::zeroed() };
+        let size = std::mem::size_of::<libc::cpu_set_t>();
+        assert_eq!(unsafe { libc::sched_getaffinity(0, size, &mut set) }, 0);
+        assert_eq!(unsafe { libc::CPU_COUNT(&set) } as usize, cpus);
+    }
 
     #[test]
     fn a_failed_race_gives_dnf_rows_with_the_reason_and_results_fill_rows() {
