@@ -187,10 +187,9 @@ impl Inbox {
                 spun = true;
                 let seen = self.shared.pushed.load(Ordering::Acquire);
                 drop(st);
-                let until = Instant::now() + budget.min(left);
-                while self.shared.pushed.load(Ordering::Acquire) == seen && Instant::now() < until {
-                    std::thread::yield_now();
-                }
+                wire::spin::spin_while(budget.min(left), || {
+                    self.shared.pushed.load(Ordering::Acquire) == seen
+                });
                 st = self.shared.lock();
                 continue;
             }

@@ -119,6 +119,22 @@ pub fn parse_spin(name: &str, v: &str) -> Result<Duration> {
     }
 }
 
+/// Spins (yielding the CPU each turn) while `waiting()` holds, for at most
+/// `budget`; whether it stopped holding (rather than the budget running
+/// out). Every spin of Paddock's lockstep waits is this one.
+pub fn spin_while(budget: Duration, mut waiting: impl FnMut() -> bool) -> bool {
+    let until = Instant::now() + budget;
+    loop {
+        if !waiting() {
+            return true;
+        }
+        if Instant::now() >= until {
+            return false;
+        }
+        std::thread::yield_now();
+    }
+}
+
 /// One waiting thread's choice of spinning (the algorithm: this module's
 /// top).
 #[derive(Debug, Clone)]
@@ -316,17 +332,12 @@ impl Awake {
                 continue;
             }
             self.begun.fetch_add(1, Ordering::Relaxed);
-            let until =
-                Instant::now() + Duration::from_micros(self.budget_us.load(Ordering::Relaxed));
-            loop {
-                if self.inputs.load(Ordering::Acquire) != from {
-                    self.caught.fetch_add(1, Ordering::Relaxed);
-                    break;
-                }
-                if Instant::now() >= until || self.done.load(Ordering::Relaxed) {
-                    break;
-                }
-                std::thread::yield_now();
+            let budget = Duration::from_micros(self.budget_us.load(Ordering::Relaxed));
+            spin_while(budget, || {
+                self.inputs.load(Ordering::Acquire) == from && !self.done.load(Ordering::Relaxed)
+            });
+            if self.inputs.load(Ordering::Acquire) != from {
+                self.caught.fetch_add(1, Ordering::Relaxed);
             }
         }
     }

@@ -149,13 +149,12 @@ pub fn run(exe: &Path, rounds: usize, mut spin: Spin, keep_awake: bool) -> Resul
         scan_pub.put(scan.clone()).wait().map_err(zerr)?;
         let mut answer = None;
         let budget = spin.budget();
-        let until = Instant::now() + budget;
-        while !budget.is_zero() && Instant::now() < until {
-            answer = drives.try_recv().map_err(zerr)?;
-            if answer.is_some() {
-                break;
-            }
-            std::thread::yield_now();
+        if !budget.is_zero() {
+            // A channel that failed fails the recv below too, and says so.
+            wire::spin::spin_while(budget, || {
+                answer = drives.try_recv().ok().flatten();
+                answer.is_none()
+            });
         }
         if answer.is_none() {
             answer = drives.recv_timeout(Duration::from_secs(1)).map_err(zerr)?;
