@@ -1,6 +1,7 @@
-//! The agent runtime: subscribes a car's odometry and scan, calls a
-//! [`Policy`] on each scan, and publishes the drive command stamped with the
-//! scan's stamp (the arena's lockstep matches on it).
+//! The agent runtime: subscribes a car's scan (its odometry rides on it as
+//! the sample's attachment), calls a [`Policy`] on each scan, and publishes
+//! the drive command stamped with the scan's stamp (the arena's lockstep
+//! matches on it).
 //!
 //! A new policy is one small type implementing [`Policy`]:
 //!
@@ -55,7 +56,9 @@ pub use wire::Drive;
 /// What a policy sees each tick.
 pub struct Observation<'a> {
     pub scan: &'a LaserScan,
-    /// The latest odometry (published by the arena just before the scan).
+    /// The latest odometry: the one the arena attached to this scan (the
+    /// same it published on the odometry key just before), else the last
+    /// one attached to an earlier scan.
     pub odom: Option<&'a Odometry>,
 }
 
@@ -198,10 +201,7 @@ pub fn run_on(
     );
     let origin = inputs;
     let publisher = drive_publisher(session, race, car)?;
-    let _input_keys = wire::session::declare_receiving_keys(
-        session,
-        [keys::scan(race, car), keys::odom(race, car)],
-    )?;
+    let _input_keys = wire::session::declare_receiving_keys(session, [keys::scan(race, car)])?;
     let state = Arc::new(Mutex::new(AgentState {
         policy,
         odom: None,
@@ -221,50 +221,47 @@ pub fn run_on(
         _ => Spin::fixed(Duration::ZERO),
     })?);
     let awake_in = awake.clone();
+    // The scan key alone: the arena attaches the car's odometry of the tick
+    // to its scan (the bytes it puts on the odometry key just before), so
+    // one message a tick reaches the agent, not two.
     let inputs = session
-        .declare_subscriber(format!("{}/{race}/{car}/*", keys::ROOT))
+        .declare_subscriber(keys::scan(race, car))
         .allowed_origin(origin)
         .callback(move |sample| {
-            let key = sample.key_expr().as_str();
-            // Odometry and scans only: on its arena's session the agent's
-            // own drive (published from inside this callback) comes here too.
-            let input = key.ends_with("/odom") || key.ends_with("/scan");
-            if sample.kind() != SampleKind::Put || !input {
+            if sample.kind() != SampleKind::Put {
                 return;
             }
             let mut s = st.lock().unwrap_or_else(|e| e.into_inner());
             s.last_input = Instant::now();
-            let bytes = sample.payload().to_bytes();
-            if key.ends_with("/odom") {
-                match Odometry::decode(&bytes) {
+            if let Some(odom) = sample.attachment() {
+                match Odometry::decode(&odom.to_bytes()) {
                     Ok(o) => s.odom = Some(o),
                     Err(_) => s.stats.undecodable += 1,
                 }
-            } else if key.ends_with("/scan") {
-                awake_in.input();
-                if s.error.is_some() {
-                    return;
-                }
-                let Ok(scan) = LaserScan::decode(&bytes) else {
-                    s.stats.undecodable += 1;
-                    return;
-                };
-                // A policy that panics ends this agent (its car retires), not
-                // the process the callback runs in: the arena's own, when the
-                // agent shares its session.
-                let acted = std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| {
-                    s.on_scan(&scan, &frame)
-                }));
-                let Ok(msg) = acted else {
-                    s.error = Some("the policy panicked".into());
-                    return;
-                };
-                if let Err(e) = publisher.put(msg.encode()).wait() {
-                    s.error = Some(format!("publishing the drive: {e}"));
-                }
-                awake_in.answered();
-                s.policy.after_send();
             }
+            let bytes = sample.payload().to_bytes();
+            awake_in.input();
+            if s.error.is_some() {
+                return;
+            }
+            let Ok(scan) = LaserScan::decode(&bytes) else {
+                s.stats.undecodable += 1;
+                return;
+            };
+            // A policy that panics ends this agent (its car retires), not
+            // the process the callback runs in: the arena's own, when the
+            // agent shares its session.
+            let acted =
+                std::panic::catch_unwind(std::panic::AssertUnwindSafe(|| s.on_scan(&scan, &frame)));
+            let Ok(msg) = acted else {
+                s.error = Some("the policy panicked".into());
+                return;
+            };
+            if let Err(e) = publisher.put(msg.encode()).wait() {
+                s.error = Some(format!("publishing the drive: {e}"));
+            }
+            awake_in.answered();
+            s.policy.after_send();
         })
         .wait()
         .map_err(zerr)?;
@@ -432,6 +429,105 @@ mod tests {
         let e = r.err().map(|e| e.to_string()).unwrap_or_default();
         assert!(e.contains("the policy panicked"), "{e}");
         stop.store(true, Ordering::Relaxed);
+    }
+
+    /// Keeps the forward speed of the odometry each scan came with.
+    struct Speeds(Arc<Mutex<Vec<Option<f64>>>>);
+
+    impl Policy for Speeds {
+        fn act(&mut self, obs: &Observation) -> Drive {
+            let v = obs.odom.map(|o| o.linear[0]);
+            self.0.lock().unwrap().push(v);
+            Drive::default()
+        }
+    }
+
+    #[test]
+    fn an_agent_process_takes_its_odometry_from_the_scans_attachment_only() {
+        // The arena's side listens, the agent's connects: a remote agent,
+        // as an agent process is.
+        let endpoint = wire::session::loopback_endpoint().unwrap();
+        let arena = wire::session::open(&Endpoints::new(vec![endpoint.clone()], vec![])).unwrap();
+        let agent_session = wire::session::open(&Endpoints::connecting(vec![endpoint])).unwrap();
+        let seen = Arc::new(Mutex::new(Vec::new()));
+        let stop = Arc::new(AtomicBool::new(false));
+        let (p, st) = (Box::new(Speeds(seen.clone())), stop.clone());
+        let agent = std::thread::spawn(move || {
+            let timeout = Duration::from_secs(20);
+            run_on(&agent_session, "r", "c", p, st, timeout, Locality::Remote)
+        });
+        let drives = arena
+            .declare_subscriber(keys::drive("r", "c"))
+            .wait()
+            .unwrap();
+        let scans = arena
+            .declare_publisher(keys::scan("r", "c"))
+            .wait()
+            .unwrap();
+        let odoms = arena
+            .declare_publisher(keys::odom("r", "c"))
+            .wait()
+            .unwrap();
+        let scan = LaserScan {
+            ranges: vec![1.0; 8],
+            ..Default::default()
+        };
+        let odom = |v: f64| {
+            Odometry {
+                linear: [v, 0.0, 0.0],
+                ..Default::default()
+            }
+            .encode()
+        };
+        let answered = || {
+            drives
+                .recv_timeout(Duration::from_secs(10))
+                .unwrap()
+                .expect("no drive came back")
+        };
+        // Until the agent's subscriber is up: a scan carrying v = 1.
+        let start = Instant::now();
+        while drives.try_recv().unwrap().is_none() {
+            assert!(start.elapsed() < Duration::from_secs(10), "no drive");
+            scans
+                .put(scan.encode())
+                .attachment(odom(1.0))
+                .wait()
+                .unwrap();
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        std::thread::sleep(Duration::from_millis(100));
+        while drives.try_recv().unwrap().is_some() {}
+        let before = seen.lock().unwrap().len();
+        // The odometry key alone is not taken; a scan without an
+        // attachment keeps the last one attached.
+        odoms.put(odom(9.0)).wait().unwrap();
+        scans.put(scan.encode()).wait().unwrap();
+        answered();
+        // An attachment that is not an Odometry is counted, and the scan
+        // is still answered.
+        scans
+            .put(scan.encode())
+            .attachment(vec![0xde, 0xad])
+            .wait()
+            .unwrap();
+        answered();
+        scans
+            .put(scan.encode())
+            .attachment(odom(2.0))
+            .wait()
+            .unwrap();
+        answered();
+        stop.store(true, Ordering::Relaxed);
+        let stats = agent.join().unwrap().unwrap();
+        let seen = seen.lock().unwrap();
+        assert_eq!(
+            seen[before..],
+            [Some(1.0), Some(1.0), Some(2.0)],
+            "{seen:?}"
+        );
+        assert!(seen[..before].iter().all(|v| *v == Some(1.0)), "{seen:?}");
+        assert_eq!(stats.undecodable, 1);
     }
 
     #[test]

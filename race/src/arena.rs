@@ -247,9 +247,17 @@ pub fn publish_observations(io: &Io, sim: &mut Sim) -> Result<Vec<Option<Instant
             continue;
         }
         let o = sim.observe(i)?;
-        io.odoms[i].put(o.odom).wait().map_err(zerr)?;
+        // The odometry goes on its own key (ROS tools, other languages'
+        // agents, spectators) and rides on the scan as its attachment, which
+        // is all Paddock's own agents take: one message a car a tick reaches
+        // them, not two (docs/protocol.md, "The scan carries its odometry").
+        io.odoms[i].put(o.odom.clone()).wait().map_err(zerr)?;
         *t = Some(Instant::now());
-        io.scans[i].put(o.scan_cdr).wait().map_err(zerr)?;
+        io.scans[i]
+            .put(o.scan_cdr)
+            .attachment(o.odom)
+            .wait()
+            .map_err(zerr)?;
     }
     Ok(sent)
 }

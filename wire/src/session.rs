@@ -328,7 +328,7 @@ impl Drop for ReceivingKeys {
 /// matches. Without one, every arriving sample recomputes its route (a walk
 /// of the tables, `Resource::get_matches`): in `bench loop --agents 4`,
 /// about 7 % of the arena's CPU. A process declares here the exact keys it
-/// receives on (the arena each car's drive, an agent its scan and odometry).
+/// receives on (the arena each car's drive, an agent its scan).
 /// Zenoh counts declarations, so two holders of one key on one session
 /// (an in-process agent's and its arena's) keep it until both are dropped.
 pub fn declare_receiving_keys(

@@ -3,9 +3,11 @@
 //! else. Each round the ping side (this process, listening on loopback as
 //! the arena does) puts a car's odometry and a 1080-beam LaserScan, encoded
 //! as the arena encodes them, on the car's keys with the arena's publisher
-//! settings (CDR, congestion control Drop, not express), and waits on a FIFO
+//! settings (CDR, congestion control Drop, not express), the odometry also
+//! on the scan as its attachment, and waits on a FIFO
 //! subscriber for the answer, as the arena's loop does. The pong side
 //! (`paddock bench pong`, its own process, connecting as an agent does)
+//! subscribes the scan key alone, as the agent runtime does, and
 //! answers each scan from its subscriber's callback with a pre-encoded
 //! AckermannDriveStamped on the car's drive key (Block, express), as the
 //! agent runtime does, without decoding or computing anything.
@@ -130,7 +132,11 @@ pub fn run(exe: &Path, rounds: usize, mut spin: Spin, keep_awake: bool) -> Resul
     let ready = Instant::now() + Duration::from_secs(20);
     loop {
         odom_pub.put(odom.clone()).wait().map_err(zerr)?;
-        scan_pub.put(scan.clone()).wait().map_err(zerr)?;
+        scan_pub
+            .put(scan.clone())
+            .attachment(odom.clone())
+            .wait()
+            .map_err(zerr)?;
         if drives
             .recv_timeout(Duration::from_millis(100))
             .map_err(zerr)?
@@ -146,7 +152,13 @@ pub fn run(exe: &Path, rounds: usize, mut spin: Spin, keep_awake: bool) -> Resul
     for _ in 0..100 + rounds {
         odom_pub.put(odom.clone()).wait().map_err(zerr)?;
         let t0 = Instant::now();
-        scan_pub.put(scan.clone()).wait().map_err(zerr)?;
+        // The arena's messages: the odometry on its own key (no subscriber
+        // here) and on the scan as its attachment.
+        scan_pub
+            .put(scan.clone())
+            .attachment(odom.clone())
+            .wait()
+            .map_err(zerr)?;
         let mut answer = None;
         let budget = spin.budget();
         if !budget.is_zero() {
@@ -192,10 +204,7 @@ pub fn pong(
     // Asked to stop while still connecting: `wire::session::Stopped`.
     let session = wire::session::open_unless(&Endpoints::connecting(connect), stop)?;
     let publisher = agents::runtime::drive_publisher(&session, RACE, CAR)?;
-    let _keys = wire::session::declare_receiving_keys(
-        &session,
-        [keys::scan(RACE, CAR), keys::odom(RACE, CAR)],
-    )?;
+    let _keys = wire::session::declare_receiving_keys(&session, [keys::scan(RACE, CAR)])?;
     let drive = drive_bytes();
     let awake = KeepAwake::start(if keep_awake {
         wire::spin::agent_spin()?
@@ -203,10 +212,10 @@ pub fn pong(
         Spin::fixed(Duration::ZERO)
     })?;
     let _sub = session
-        .declare_subscriber(format!("{}/{RACE}/{CAR}/*", keys::ROOT))
+        .declare_subscriber(keys::scan(RACE, CAR))
         .allowed_origin(Locality::Remote)
         .callback(move |sample| {
-            if sample.kind() == SampleKind::Put && sample.key_expr().as_str().ends_with("/scan") {
+            if sample.kind() == SampleKind::Put {
                 awake.input();
                 let _ = publisher.put(drive.clone()).wait();
                 awake.answered();
