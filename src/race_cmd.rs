@@ -76,6 +76,12 @@ pub struct RaceArgs {
     /// Not with --record (its agents stay processes).
     #[arg(long)]
     agents_in_process: bool,
+    /// The race (the arena, the agent processes it starts) on one CPU: the
+    /// N-th this process may run on (default the first). A lockstep race is
+    /// a chain of wake-ups; on one CPU none crosses to another
+    /// (docs/protocol.md, "One race on one CPU").
+    #[arg(long, value_name = "N", num_args = 0..=1, default_missing_value = "0")]
+    pin: Option<usize>,
     /// Also serve the live page of this race (`paddock view`) at ADDR
     /// (default 127.0.0.1:8080) and print its URL.
     #[arg(long, num_args = 0..=1, default_missing_value = "127.0.0.1:8080")]
@@ -165,6 +171,14 @@ pub fn race(a: RaceArgs) -> Result<()> {
         )?),
         _ => None,
     };
+    // After the viewer (its own process, left to run anywhere), before
+    // any thread or agent of the race.
+    if let Some(w) = a.pin {
+        let cpu = race::local::pin_command(w)?;
+        if !a.quiet {
+            eprintln!("pinned to CPU {cpu}: the arena and its agent processes");
+        }
+    }
     let o = LocalOptions {
         exe: exe()?,
         out: out.clone(),

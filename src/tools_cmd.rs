@@ -435,6 +435,11 @@ pub struct LoopBenchArgs {
     /// Interleaved rounds of --view, --slow-reader and --secure.
     #[arg(long, default_value_t = 3)]
     rounds: usize,
+    /// This bench, the arenas and agent processes it starts, on one CPU (the
+    /// N-th this process may run on, default the first), as `paddock race
+    /// --pin` runs a race; printed as `pinned_cpu`.
+    #[arg(long, value_name = "N", num_args = 0..=1, default_missing_value = "0")]
+    pin: Option<usize>,
 }
 
 #[derive(Args)]
@@ -521,7 +526,22 @@ pub fn bench_sim(a: SimBenchArgs) -> Result<()> {
     )?)
 }
 
+/// A bench's figures, with the CPU it ran pinned to (`--pin`).
+#[derive(serde::Serialize)]
+struct MaybePinned<T> {
+    #[serde(flatten)]
+    bench: T,
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pinned_cpu: Option<usize>,
+}
+
+fn print_pinned<T: serde::Serialize>(bench: T, pinned_cpu: Option<usize>) -> Result<()> {
+    print(&MaybePinned { bench, pinned_cpu })
+}
+
 pub fn bench_loop(a: LoopBenchArgs) -> Result<()> {
+    // Before any thread or process of the bench.
+    let pinned_cpu = a.pin.map(race::local::pin_command).transpose()?;
     let o = race::bench::lockstep::LoopOptions {
         exe: exe()?,
         agents: a.agents,
@@ -534,18 +554,18 @@ pub fn bench_loop(a: LoopBenchArgs) -> Result<()> {
     };
     use race::bench::lockstep::{run_beside, Beside};
     if a.secure {
-        return print(&league::serve::bench_secure_loop(&o, a.rounds)?);
+        return print_pinned(league::serve::bench_secure_loop(&o, a.rounds)?, pinned_cpu);
     }
     if a.view {
-        return print(&run_beside(&o, Beside::Viewer, a.rounds)?);
+        return print_pinned(run_beside(&o, Beside::Viewer, a.rounds)?, pinned_cpu);
     }
     if a.slow_reader {
-        return print(&run_beside(&o, Beside::SlowReader, a.rounds)?);
+        return print_pinned(run_beside(&o, Beside::SlowReader, a.rounds)?, pinned_cpu);
     }
     if a.record {
-        print(&race::bench::lockstep::run_recording(&o)?)
+        print_pinned(race::bench::lockstep::run_recording(&o)?, pinned_cpu)
     } else {
-        print(&race::bench::lockstep::run_with_floor(&o)?)
+        print_pinned(race::bench::lockstep::run_with_floor(&o)?, pinned_cpu)
     }
 }
 

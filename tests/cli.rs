@@ -379,6 +379,96 @@ fn the_demo_race_finishes_and_writes_results() {
     assert_eq!(positions, [1, 2]);
 }
 
+/// The `Cpus_allowed_list` of every process whose command line has all of
+/// `words`, by pid.
+fn cpus_of_processes_with(words: &[&str]) -> Vec<(u32, String)> {
+    let mut found = Vec::new();
+    for e in std::fs::read_dir("/proc").unwrap().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
+            continue;
+        };
+        let args: Vec<String> = cmd
+            .split(|b| *b == 0)
+            .map(|a| String::from_utf8_lossy(a).into_owned())
+            .collect();
+        if !words.iter().all(|w| args.iter().any(|a| a == w)) {
+            continue;
+        }
+        let status = std::fs::read_to_string(e.path().join("status")).unwrap_or_default();
+        if let Some(l) = status.lines().find(|l| l.starts_with("Cpus_allowed_list:")) {
+            found.push((pid, l["Cpus_allowed_list:".len()..].trim().to_string()));
+        }
+    }
+    found
+}
+
+#[test]
+fn a_pinned_race_runs_its_arena_and_agent_processes_on_the_one_cpu_it_names() {
+    let tmp = testkit::tmpdir("pinned");
+    let out = tmp.path().join("out");
+    let name = format!("pinned{}", std::process::id());
+    let n = std::thread::available_parallelism().unwrap().get();
+    // The second CPU where there are two: not the one a process starts on
+    // by default.
+    let w = n.min(2) - 1;
+    let race = std::process::Command::new(testkit::paddock())
+        .args(["race", "--agents", "ftg,ftg", "--track", "paddock_esses"])
+        .args([
+            "--laps",
+            "1",
+            "--name",
+            &name,
+            "--pin",
+            &w.to_string(),
+            "--out",
+        ])
+        .arg(&out)
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    let arena_pid = race.id();
+    // While it runs: the CPUs of its agent processes (and of the race's).
+    let mut seen = std::collections::BTreeMap::new();
+    let start = std::time::Instant::now();
+    while start.elapsed() < std::time::Duration::from_secs(60) {
+        for (pid, cpus) in cpus_of_processes_with(&["agent", "--race", &name]) {
+            seen.insert(pid, cpus);
+        }
+        if let Some((_, cpus)) = cpus_of_processes_with(&["--name", &name])
+            .into_iter()
+            .find(|(pid, _)| *pid == arena_pid)
+        {
+            seen.insert(arena_pid, cpus);
+        }
+        if seen.len() >= 3 {
+            break;
+        }
+        std::thread::sleep(std::time::Duration::from_millis(5));
+    }
+    let o = testkit::wait(race, std::time::Duration::from_secs(120));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(o.status.success(), "{err}");
+    let cpu = err
+        .lines()
+        .find_map(|l| l.strip_prefix("pinned to CPU "))
+        .and_then(|l| l.split(':').next())
+        .unwrap_or_else(|| panic!("no pinned line: {err}"))
+        .to_string();
+    assert_eq!(seen.len(), 3, "the race and its two agents: {seen:?}");
+    assert!(
+        seen.values().all(|c| *c == cpu),
+        "all on CPU {cpu}: {seen:?}"
+    );
+    let v: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("results.json")).unwrap()).unwrap();
+    let cars = v["cars"].as_array().unwrap();
+    assert!(cars.iter().all(|c| c["finished"] == true), "{v}");
+}
+
 #[test]
 fn bad_input_gives_a_clear_error() {
     let (success, _, stderr) = testkit::run(&[
@@ -413,6 +503,7 @@ fn bad_input_gives_a_clear_error() {
             vec!["race", "--agents-in-process", "--record"],
             vec!["--agents-in-process with --record"],
         ),
+        (vec!["race", "--pin", "9999"], vec!["--pin 9999", "CPU"]),
     ] {
         let out = tmp.path().join("out");
         let o = std::process::Command::new(testkit::paddock())

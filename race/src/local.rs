@@ -68,6 +68,63 @@ pub struct OnRouter {
     pub config: PathBuf,
 }
 
+/// The CPUs this process may run on (its affinity), in order.
+pub fn allowed_cpus() -> std::io::Result<Vec<usize>> {
+    // SAFETY: `cpu_set_t` is plain data; the call gets its size and a
+    // valid pointer, and pid 0 is the calling thread.
+    unsafe {
+        let mut allowed: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut allowed) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+        Ok((0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &allowed))
+            .collect())
+    }
+}
+
+/// `--pin N` of a command: pins this (the main) thread, so every thread
+/// and process the command starts after, to the `w`-th CPU this process
+/// may run on; `w` past the list is refused, naming the list.
+pub fn pin_command(w: usize) -> Result<usize> {
+    let cpus = allowed_cpus().context("reading this process's CPUs")?;
+    if w >= cpus.len() {
+        return Err(bounds::Invalid::config(format!(
+            "--pin {w}: this process may run on {} CPU(s) ({}); give 0 to {}",
+            cpus.len(),
+            cpus.iter()
+                .map(|c| c.to_string())
+                .collect::<Vec<_>>()
+                .join(", "),
+            cpus.len().saturating_sub(1)
+        ))
+        .into());
+    }
+    pin_this_thread(w).context("pinning to a CPU")
+}
+
+/// Pins the calling thread to the `w`-th CPU this process may run on
+/// (round the list) and returns that CPU: the threads and processes it
+/// starts after, and theirs, inherit it. Why: a lockstep race is a chain of
+/// wake-ups with nothing to run side by side; on one vCPU none crosses to
+/// another (docs/protocol.md, "One race on one CPU"). `paddock race --pin`,
+/// `paddock bench loop --pin` and `paddock tournament --pin`'s workers.
+pub fn pin_this_thread(w: usize) -> std::io::Result<usize> {
+    let cpus = allowed_cpus()?;
+    let Some(&cpu) = cpus.get(w % cpus.len().max(1)) else {
+        return Err(std::io::Error::other("no CPU to run on"));
+    };
+    // SAFETY: as in `allowed_cpus`.
+    unsafe {
+        let mut one: libc::cpu_set_t = std::mem::zeroed();
+        libc::CPU_SET(cpu, &mut one);
+        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &one) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+    }
+    Ok(cpu)
+}
+
 /// Makes `cmd`'s process end when this thread's process does: on Linux,
 /// the kernel sends it SIGTERM when its parent dies (even by kill -9), and
 /// Paddock's processes end cleanly on SIGTERM. Call it on every child:

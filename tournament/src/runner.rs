@@ -51,7 +51,7 @@ pub struct RunOptions {
     /// Each of the `jobs` workers runs its races on a CPU of its own: the
     /// worker's thread is pinned to it before it starts any race, and the
     /// race process, its agents and command entrants inherit it
-    /// ([`pin_this_thread`]).
+    /// ([`race::local::pin_this_thread`]).
     pub pin: bool,
     /// A league server's router: each race's arena runs in this process on
     /// the router's own session (one hop from each team instead of two),
@@ -514,7 +514,7 @@ pub fn run_schedules(queued: &[Queued], order: &[(usize, usize)], jobs: usize) -
             let (next, running, results, bar, lock) = (&next, &running, &results, &bar, &lock);
             sc.spawn(move || {
                 if pin {
-                    if let Err(e) = pin_this_thread(w) {
+                    if let Err(e) = race::local::pin_this_thread(w) {
                         bar.println(format!("races not pinned to a CPU: {e}"));
                     }
                 }
@@ -553,34 +553,6 @@ pub fn run_schedules(queued: &[Queued], order: &[(usize, usize)], jobs: usize) -
         .collect()
 }
 
-/// Pins the calling thread to the `w`-th CPU this process may run on
-/// (round the list): a process it starts after, and theirs, inherit it.
-/// Why: a lockstep race is a chain of wake-ups with nothing to run side by
-/// side; on one vCPU none crosses to another (docs/protocol.md, "One race
-/// on one CPU").
-pub fn pin_this_thread(w: usize) -> std::io::Result<usize> {
-    // SAFETY: `cpu_set_t` is plain data; the calls get its size and a valid
-    // pointer, and pid 0 is the calling thread.
-    unsafe {
-        let mut allowed: libc::cpu_set_t = std::mem::zeroed();
-        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut allowed) != 0 {
-            return Err(std::io::Error::last_os_error());
-        }
-        let cpus: Vec<usize> = (0..libc::CPU_SETSIZE as usize)
-            .filter(|&c| libc::CPU_ISSET(c, &allowed))
-            .collect();
-        let Some(&cpu) = cpus.get(w % cpus.len().max(1)) else {
-            return Err(std::io::Error::other("no CPU to run on"));
-        };
-        let mut one: libc::cpu_set_t = std::mem::zeroed();
-        libc::CPU_SET(cpu, &mut one);
-        if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &one) != 0 {
-            return Err(std::io::Error::last_os_error());
-        }
-        Ok(cpu)
-    }
-}
-
 /// Schedules and runs a tournament's races.
 pub fn run_races(c: &TournamentConfig, o: &RunOptions) -> (Vec<Scheduled>, Vec<Row>) {
     let races = schedule(c);
@@ -599,7 +571,7 @@ mod tests {
         let seen: Vec<(usize, String)> = (0..2)
             .map(|w| {
                 std::thread::spawn(move || {
-                    let cpu = pin_this_thread(w).unwrap();
+                    let cpu = race::local::pin_this_thread(w).unwrap();
                     // A process started from the pinned thread, as a race is.
                     let out = std::process::Command::new("grep")
                         .args(["Cpus_allowed_list", "/proc/self/status"])
