@@ -29,7 +29,8 @@ pub struct TournamentArgs {
     #[arg(long)]
     pub agents_in_process: bool,
     /// Each of the --jobs races at once on a CPU of its own, with its
-    /// agents (docs/protocol.md, "One race on one CPU")
+    /// agents (with --workers: each local slot's races); docs/protocol.md,
+    /// "One race on one CPU".
     #[arg(long)]
     pub pin: bool,
 }

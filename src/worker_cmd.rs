@@ -27,6 +27,11 @@ pub struct WorkerArgs {
     /// worker`): the same as --zenoh-config.
     #[arg(long, value_name = "WORKER.json5")]
     credentials: Option<PathBuf>,
+    /// Each slot's races on a CPU of its own (the slot's thread pinned to
+    /// it, the race processes it starts inheriting it), as `paddock
+    /// tournament --pin` (docs/protocol.md, "One race on one CPU").
+    #[arg(long)]
+    pin: bool,
     #[command(flatten)]
     zenoh: ZenohArgs,
 }
@@ -88,6 +93,7 @@ pub fn worker(a: WorkerArgs) -> Result<()> {
         dir: a.dir.unwrap_or_else(default_dir),
         exe: exe()?,
         endpoints,
+        pin: a.pin,
         stop,
         abort,
         version: std::env::var("PADDOCK_WORKER_VERSION")

@@ -379,32 +379,6 @@ fn the_demo_race_finishes_and_writes_results() {
     assert_eq!(positions, [1, 2]);
 }
 
-/// The `Cpus_allowed_list` of every process whose command line has all of
-/// `words`, by pid.
-fn cpus_of_processes_with(words: &[&str]) -> Vec<(u32, String)> {
-    let mut found = Vec::new();
-    for e in std::fs::read_dir("/proc").unwrap().flatten() {
-        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
-            continue;
-        };
-        let Ok(cmd) = std::fs::read(e.path().join("cmdline")) else {
-            continue;
-        };
-        let args: Vec<String> = cmd
-            .split(|b| *b == 0)
-            .map(|a| String::from_utf8_lossy(a).into_owned())
-            .collect();
-        if !words.iter().all(|w| args.iter().any(|a| a == w)) {
-            continue;
-        }
-        let status = std::fs::read_to_string(e.path().join("status")).unwrap_or_default();
-        if let Some(l) = status.lines().find(|l| l.starts_with("Cpus_allowed_list:")) {
-            found.push((pid, l["Cpus_allowed_list:".len()..].trim().to_string()));
-        }
-    }
-    found
-}
-
 #[test]
 fn a_pinned_race_runs_its_arena_and_agent_processes_on_the_one_cpu_it_names() {
     let tmp = testkit::tmpdir("pinned");
@@ -435,14 +409,11 @@ fn a_pinned_race_runs_its_arena_and_agent_processes_on_the_one_cpu_it_names() {
     let mut seen = std::collections::BTreeMap::new();
     let start = std::time::Instant::now();
     while start.elapsed() < std::time::Duration::from_secs(60) {
-        for (pid, cpus) in cpus_of_processes_with(&["agent", "--race", &name]) {
-            seen.insert(pid, cpus);
-        }
-        if let Some((_, cpus)) = cpus_of_processes_with(&["--name", &name])
-            .into_iter()
-            .find(|(pid, _)| *pid == arena_pid)
-        {
-            seen.insert(arena_pid, cpus);
+        for p in testkit::processes() {
+            let agent = p.ppid == arena_pid && p.args.iter().any(|a| a == "agent");
+            if p.pid == arena_pid || agent {
+                seen.insert(p.pid, p.cpus);
+            }
         }
         if seen.len() >= 3 {
             break;

@@ -787,6 +787,8 @@ fn bad_worker_settings_are_refused_with_one_line_and_exit_code_2() {
 
 /// A worker of another Paddock version is left out (the coordinator names
 /// both versions) and the tournament goes on with the others.
+/// A worker of another version is left out; the good one, pinned
+/// (`--pin`), runs every race, each race's processes on its slot's CPU.
 #[test]
 fn a_worker_of_another_version_is_left_out_and_the_tournament_goes_on() {
     let _serial = testkit::serial();
@@ -796,21 +798,43 @@ fn a_worker_of_another_version_is_left_out_and_the_tournament_goes_on() {
     let listen = loopback_tournament(&cfg, "versions", 1);
     let spawn = |name: &str, version: Option<&str>| {
         let mut c = loopback_worker(dir, name, &listen);
-        if let Some(v) = version {
-            c.env("PADDOCK_WORKER_VERSION", v);
-        }
+        match version {
+            Some(v) => c.env("PADDOCK_WORKER_VERSION", v),
+            None => c.arg("--pin"),
+        };
         c.spawn().unwrap()
     };
     let mut old = spawn("old", Some("0.0.1"));
     let mut good = spawn("good", None);
-    let o = paddock()
+    let mut tournament = paddock()
         .arg("tournament")
         .arg(&cfg)
         .arg("--out")
         .arg(dir.join("out"))
         .arg("--quiet")
-        .output()
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
         .unwrap();
+    // While it runs: the CPUs of the good worker's race processes (its
+    // children) and of their agents (theirs).
+    let mut cpus = std::collections::BTreeMap::new();
+    let start = Instant::now();
+    while tournament.try_wait().unwrap().is_none() && start.elapsed() < Duration::from_secs(300) {
+        let all = testkit::processes();
+        let races: Vec<u32> = all
+            .iter()
+            .filter(|p| p.ppid == good.id() && p.args.iter().any(|a| a == "race"))
+            .map(|p| p.pid)
+            .collect();
+        for p in &all {
+            if races.contains(&p.pid) || races.contains(&p.ppid) {
+                cpus.insert(p.pid, p.cpus.clone());
+            }
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let o = testkit::wait(tournament, Duration::from_secs(10));
     let err = String::from_utf8_lossy(&o.stderr);
     assert!(o.status.success(), "{err}");
     let version = env!("CARGO_PKG_VERSION");
@@ -829,6 +853,16 @@ fn a_worker_of_another_version_is_left_out_and_the_tournament_goes_on() {
             .unwrap();
         let _ = c.wait();
     }
+    let good_err = std::fs::read_to_string(dir.join("good.err")).unwrap();
+    let cpu = good_err
+        .lines()
+        .find_map(|l| l.strip_prefix("worker good: slot 0: its races on CPU "))
+        .unwrap_or_else(|| panic!("not pinned: {good_err}"));
+    assert!(cpus.len() >= 2, "a race and its agent seen: {cpus:?}");
+    assert!(
+        cpus.values().all(|c| c == cpu),
+        "all on CPU {cpu}: {cpus:?}"
+    );
     let old_err = std::fs::read_to_string(dir.join("old.err")).unwrap();
     assert!(
         old_err.contains(&format!(

@@ -411,8 +411,17 @@ pub fn run(c: &TournamentConfig, config_text: &str, o: &CoordinatorOptions) -> R
         w.min.max(0)
     ));
     let stopped = std::thread::scope(|sc| {
-        for _ in 0..local_slots {
-            sc.spawn(|| local_slot(ctx));
+        for w in 0..local_slots {
+            sc.spawn(move || {
+                // `--pin`: each local slot's races on a CPU of its own.
+                if ctx.o.run.pin {
+                    match race::local::pin_this_thread(w) {
+                        Ok(cpu) => ctx.say(format!("local slot {w}: its races on CPU {cpu}")),
+                        Err(e) => ctx.say(format!("local slot {w}: races not pinned: {e}")),
+                    }
+                }
+                local_slot(ctx)
+            });
         }
         sc.spawn(|| {
             while !ctx.o.stop.load(Ordering::Relaxed) && !ctx.lock().done() {

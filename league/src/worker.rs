@@ -44,6 +44,10 @@ pub struct WorkerOptions {
     /// The `paddock` binary the races run as.
     pub exe: PathBuf,
     pub endpoints: Endpoints,
+    /// Slot w's thread is pinned to the w-th CPU this process may run on
+    /// (round the list) before it claims a race, and its races inherit it
+    /// (`race::local::pin_this_thread`).
+    pub pin: bool,
     /// Set by the first signal.
     pub stop: Arc<AtomicBool>,
     /// Set by the second.
@@ -175,7 +179,17 @@ pub fn run(o: &WorkerOptions) -> Result<WorkerSummary> {
     std::thread::scope(|sc| {
         let sh = &sh;
         let slots: Vec<_> = (0..o.slots)
-            .map(|_| sc.spawn(move || slot(sh, sc)))
+            .map(|w| {
+                sc.spawn(move || {
+                    if o.pin {
+                        match race::local::pin_this_thread(w) {
+                            Ok(cpu) => log(o, format_args!("slot {w}: its races on CPU {cpu}")),
+                            Err(e) => log(o, format_args!("slot {w}: races not pinned: {e}")),
+                        }
+                    }
+                    slot(sh, sc)
+                })
+            })
             .collect();
         while !slots.iter().all(|h| h.is_finished()) || sh.reporting.load(Ordering::SeqCst) > 0 {
             while let Ok(Some(s)) = tokens.recv_timeout(Duration::from_millis(100)) {

@@ -8,6 +8,7 @@
 //! - [`tmpdir`], [`serial`], [`wait`], [`paddock`]: temp folders removed on
 //!   drop, one-at-a-time sections for tests that race processes on 2 cores,
 //!   a child with a time limit, the `paddock` binary.
+//! - [`processes`]: the machine's processes, their parents and CPUs.
 
 pub mod netns;
 
@@ -146,6 +147,53 @@ pub fn free_port() -> u16 {
         .and_then(|l| l.local_addr())
         .expect("a free port")
         .port()
+}
+
+/// A process of this machine, as `/proc` shows it.
+#[derive(Debug, Clone)]
+pub struct Process {
+    pub pid: u32,
+    pub ppid: u32,
+    pub args: Vec<String>,
+    /// Its `Cpus_allowed_list` (`0-1`, `1`, ...).
+    pub cpus: String,
+}
+
+/// Every process of this machine that `/proc` shows now (those that end
+/// while it reads are left out).
+pub fn processes() -> Vec<Process> {
+    let mut found = Vec::new();
+    for e in std::fs::read_dir("/proc").into_iter().flatten().flatten() {
+        let Ok(pid) = e.file_name().to_string_lossy().parse::<u32>() else {
+            continue;
+        };
+        let (Ok(cmd), Ok(status)) = (
+            std::fs::read(e.path().join("cmdline")),
+            std::fs::read_to_string(e.path().join("status")),
+        ) else {
+            continue;
+        };
+        let field = |name: &str| {
+            status
+                .lines()
+                .find_map(|l| l.strip_prefix(name))
+                .map(|v| v.trim().to_string())
+        };
+        let (Some(ppid), Some(cpus)) = (field("PPid:"), field("Cpus_allowed_list:")) else {
+            continue;
+        };
+        found.push(Process {
+            pid,
+            ppid: ppid.parse().unwrap_or(0),
+            args: cmd
+                .split(|b| *b == 0)
+                .filter(|a| !a.is_empty())
+                .map(|a| String::from_utf8_lossy(a).into_owned())
+                .collect(),
+            cpus,
+        });
+    }
+    found
 }
 
 /// `paddock ARGS`: (success, stdout, stderr).
