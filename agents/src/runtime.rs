@@ -1,5 +1,6 @@
 //! The agent runtime: subscribes a car's scan (its odometry rides on it as
-//! the sample's attachment), calls a [`Policy`] on each scan, and publishes
+//! the sample's attachment; from an arena whose first scan carries none,
+//! the odometry key is subscribed too), calls a [`Policy`] on each scan, and publishes
 //! the drive command stamped with the scan's stamp (the arena's lockstep
 //! matches on it).
 //!
@@ -87,9 +88,22 @@ pub fn decide(policy: &mut dyn Policy, obs: &Observation) -> Drive {
     d
 }
 
+/// Where an agent takes its odometry from.
+#[derive(Debug, Clone, Copy, PartialEq)]
+enum OdomFrom {
+    /// No scan yet.
+    Unknown,
+    /// The scans' attachments (Paddock's arena).
+    Attachment,
+    /// The first scan came without one (an arena of an older Paddock, or
+    /// another's): the odometry key, subscribed from the next poll on.
+    Key,
+}
+
 struct AgentState {
     policy: Box<dyn Policy>,
     odom: Option<Odometry>,
+    odom_from: OdomFrom,
     stats: AgentStats,
     times: Vec<f64>,
     last_input: Instant,
@@ -205,6 +219,7 @@ pub fn run_on(
     let state = Arc::new(Mutex::new(AgentState {
         policy,
         odom: None,
+        odom_from: OdomFrom::Unknown,
         stats: AgentStats::default(),
         times: Vec::new(),
         last_input: Instant::now(),
@@ -238,6 +253,12 @@ pub fn run_on(
                     Ok(o) => s.odom = Some(o),
                     Err(_) => s.stats.undecodable += 1,
                 }
+            }
+            if s.odom_from == OdomFrom::Unknown {
+                s.odom_from = match sample.attachment() {
+                    Some(_) => OdomFrom::Attachment,
+                    None => OdomFrom::Key,
+                };
             }
             let bytes = sample.payload().to_bytes();
             awake_in.input();
@@ -282,7 +303,16 @@ pub fn run_on(
         .wait()
         .map_err(zerr)?;
     let mut last_ask = Instant::now();
+    let mut odom_key = None;
     while !stop.load(Ordering::Relaxed) {
+        let from = state.lock().unwrap_or_else(|e| e.into_inner()).odom_from;
+        if from == OdomFrom::Key && odom_key.is_none() {
+            tracing::warn!(
+                "the scans of race {race} carry no odometry (an arena of an older Paddock?): taking it from {}",
+                keys::odom(race, car)
+            );
+            odom_key = Some(odometry_key_subscriber(session, race, car, origin, &state)?);
+        }
         if let Some(ev) = events
             .recv_timeout(Duration::from_millis(50))
             .map_err(zerr)?
@@ -319,13 +349,42 @@ pub fn run_on(
             }
         }
     }
-    drop(inputs);
+    drop((inputs, odom_key));
     let ((spins, caught), (blocks, spun)) = (awake.spins(), awake.blocks());
     tracing::debug!(
         "kept awake: {spins} spins, {caught} ended by a scan; {spun} of {blocks} blocks of waits spun"
     );
     let stats = state.lock().unwrap_or_else(|e| e.into_inner()).finish();
     Ok(stats)
+}
+
+/// The odometry key's subscriber (and its declared key) for an arena whose
+/// scans carry no odometry: each sample becomes the agent's odometry.
+fn odometry_key_subscriber(
+    session: &zenoh::Session,
+    race: &str,
+    car: &str,
+    origin: Locality,
+    state: &Arc<Mutex<AgentState>>,
+) -> Result<(zenoh::pubsub::Subscriber<()>, wire::session::ReceivingKeys)> {
+    let keys = wire::session::declare_receiving_keys(session, [keys::odom(race, car)])?;
+    let st = state.clone();
+    let sub = session
+        .declare_subscriber(keys::odom(race, car))
+        .allowed_origin(origin)
+        .callback(move |sample| {
+            if sample.kind() != SampleKind::Put {
+                return;
+            }
+            let mut s = st.lock().unwrap_or_else(|e| e.into_inner());
+            match Odometry::decode(&sample.payload().to_bytes()) {
+                Ok(o) => s.odom = Some(o),
+                Err(_) => s.stats.undecodable += 1,
+            }
+        })
+        .wait()
+        .map_err(zerr)?;
+    Ok((sub, keys))
 }
 
 /// Whether the arena's liveliness token is there now (a liveliness query).
@@ -432,7 +491,7 @@ mod tests {
     }
 
     /// Keeps the forward speed of the odometry each scan came with.
-    struct Speeds(Arc<Mutex<Vec<Option<f64>>>>);
+    struct Speeds(Seen);
 
     impl Policy for Speeds {
         fn act(&mut self, obs: &Observation) -> Drive {
@@ -442,10 +501,14 @@ mod tests {
         }
     }
 
-    #[test]
-    fn an_agent_process_takes_its_odometry_from_the_scans_attachment_only() {
-        // The arena's side listens, the agent's connects: a remote agent,
-        // as an agent process is.
+    type Agent = std::thread::JoinHandle<Result<AgentStats>>;
+    /// The speeds (forward, m/s) of the odometry each scan came with.
+    type Seen = Arc<Mutex<Vec<Option<f64>>>>;
+
+    /// An agent of race "r", car "c", recording its speeds, on a session
+    /// connected to the returned one (the arena's side listens, the
+    /// agent's connects: a remote agent, as an agent process is).
+    fn remote_agent() -> (zenoh::Session, Seen, Arc<AtomicBool>, Agent) {
         let endpoint = wire::session::loopback_endpoint().unwrap();
         let arena = wire::session::open(&Endpoints::new(vec![endpoint.clone()], vec![])).unwrap();
         let agent_session = wire::session::open(&Endpoints::connecting(vec![endpoint])).unwrap();
@@ -456,6 +519,20 @@ mod tests {
             let timeout = Duration::from_secs(20);
             run_on(&agent_session, "r", "c", p, st, timeout, Locality::Remote)
         });
+        (arena, seen, stop, agent)
+    }
+
+    fn odom(v: f64) -> Vec<u8> {
+        Odometry {
+            linear: [v, 0.0, 0.0],
+            ..Default::default()
+        }
+        .encode()
+    }
+
+    #[test]
+    fn an_agent_process_takes_its_odometry_from_the_scans_attachment_only() {
+        let (arena, seen, stop, agent) = remote_agent();
         let drives = arena
             .declare_subscriber(keys::drive("r", "c"))
             .wait()
@@ -471,13 +548,6 @@ mod tests {
         let scan = LaserScan {
             ranges: vec![1.0; 8],
             ..Default::default()
-        };
-        let odom = |v: f64| {
-            Odometry {
-                linear: [v, 0.0, 0.0],
-                ..Default::default()
-            }
-            .encode()
         };
         let answered = || {
             drives
@@ -528,6 +598,46 @@ mod tests {
         );
         assert!(seen[..before].iter().all(|v| *v == Some(1.0)), "{seen:?}");
         assert_eq!(stats.undecodable, 1);
+    }
+
+    #[test]
+    fn an_agent_whose_first_scan_carries_no_odometry_takes_it_from_the_odometry_key() {
+        let (arena, seen, stop, agent) = remote_agent();
+        let drives = arena
+            .declare_subscriber(keys::drive("r", "c"))
+            .wait()
+            .unwrap();
+        let scans = arena
+            .declare_publisher(keys::scan("r", "c"))
+            .wait()
+            .unwrap();
+        let odoms = arena
+            .declare_publisher(keys::odom("r", "c"))
+            .wait()
+            .unwrap();
+        let scan = LaserScan {
+            ranges: vec![1.0; 8],
+            ..Default::default()
+        };
+        // As an older arena: the odometry on its key, then the scan bare,
+        // each tick; until the agent takes it from the key.
+        let start = Instant::now();
+        while seen.lock().unwrap().last() != Some(&Some(5.0)) {
+            assert!(
+                start.elapsed() < Duration::from_secs(10),
+                "{:?}",
+                seen.lock().unwrap()
+            );
+            odoms.put(odom(5.0)).wait().unwrap();
+            scans.put(scan.encode()).wait().unwrap();
+            let _ = drives.recv_timeout(Duration::from_millis(100)).unwrap();
+        }
+        stop.store(true, Ordering::Relaxed);
+        let stats = agent.join().unwrap().unwrap();
+        let seen = seen.lock().unwrap();
+        // Its first scans came before the key's subscriber: no odometry.
+        assert_eq!(seen[0], None, "{seen:?}");
+        assert_eq!(stats.undecodable, 0);
     }
 
     #[test]
