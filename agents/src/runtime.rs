@@ -114,6 +114,15 @@ struct AgentState {
 }
 
 impl AgentState {
+    /// An odometry's CDR (a scan's attachment, or the odometry key's
+    /// sample): the agent's odometry from now on, or counted undecodable.
+    fn take_odom(&mut self, cdr: &[u8]) {
+        match Odometry::decode(cdr) {
+            Ok(o) => self.odom = Some(o),
+            Err(_) => self.stats.undecodable += 1,
+        }
+    }
+
     /// One scan: decide, publish the drive with the scan's stamp.
     fn on_scan(&mut self, scan: &LaserScan, frame: &str) -> AckermannDriveStamped {
         let t0 = Instant::now();
@@ -249,10 +258,7 @@ pub fn run_on(
             let mut s = st.lock().unwrap_or_else(|e| e.into_inner());
             s.last_input = Instant::now();
             if let Some(odom) = sample.attachment() {
-                match Odometry::decode(&odom.to_bytes()) {
-                    Ok(o) => s.odom = Some(o),
-                    Err(_) => s.stats.undecodable += 1,
-                }
+                s.take_odom(&odom.to_bytes());
             }
             if s.odom_from == OdomFrom::Unknown {
                 s.odom_from = match sample.attachment() {
@@ -377,10 +383,7 @@ fn odometry_key_subscriber(
                 return;
             }
             let mut s = st.lock().unwrap_or_else(|e| e.into_inner());
-            match Odometry::decode(&sample.payload().to_bytes()) {
-                Ok(o) => s.odom = Some(o),
-                Err(_) => s.stats.undecodable += 1,
-            }
+            s.take_odom(&sample.payload().to_bytes());
         })
         .wait()
         .map_err(zerr)?;
@@ -491,7 +494,7 @@ mod tests {
     }
 
     /// Keeps the forward speed of the odometry each scan came with.
-    struct Speeds(Seen);
+    struct Speeds(Arc<Mutex<Vec<Option<f64>>>>);
 
     impl Policy for Speeds {
         fn act(&mut self, obs: &Observation) -> Drive {
@@ -501,14 +504,24 @@ mod tests {
         }
     }
 
-    type Agent = std::thread::JoinHandle<Result<AgentStats>>;
-    /// The speeds (forward, m/s) of the odometry each scan came with.
-    type Seen = Arc<Mutex<Vec<Option<f64>>>>;
+    /// An agent of race "r", car "c", recording the forward speed of the
+    /// odometry each scan came with, on a session connected to `arena`'s
+    /// (the arena's side listens, the agent's connects: a remote agent, as
+    /// an agent process is), and the arena side's keys.
+    struct RemoteAgent {
+        /// The arena side's session: kept open while the test runs.
+        _arena: zenoh::Session,
+        drives:
+            zenoh::pubsub::Subscriber<zenoh::handlers::FifoChannelHandler<zenoh::sample::Sample>>,
+        scans: zenoh::pubsub::Publisher<'static>,
+        odoms: zenoh::pubsub::Publisher<'static>,
+        scan: Vec<u8>,
+        seen: Arc<Mutex<Vec<Option<f64>>>>,
+        stop: Arc<AtomicBool>,
+        agent: std::thread::JoinHandle<Result<AgentStats>>,
+    }
 
-    /// An agent of race "r", car "c", recording its speeds, on a session
-    /// connected to the returned one (the arena's side listens, the
-    /// agent's connects: a remote agent, as an agent process is).
-    fn remote_agent() -> (zenoh::Session, Seen, Arc<AtomicBool>, Agent) {
+    fn remote_agent() -> RemoteAgent {
         let endpoint = wire::session::loopback_endpoint().unwrap();
         let arena = wire::session::open(&Endpoints::new(vec![endpoint.clone()], vec![])).unwrap();
         let agent_session = wire::session::open(&Endpoints::connecting(vec![endpoint])).unwrap();
@@ -519,7 +532,29 @@ mod tests {
             let timeout = Duration::from_secs(20);
             run_on(&agent_session, "r", "c", p, st, timeout, Locality::Remote)
         });
-        (arena, seen, stop, agent)
+        let scan = LaserScan {
+            ranges: vec![1.0; 8],
+            ..Default::default()
+        };
+        RemoteAgent {
+            drives: arena
+                .declare_subscriber(keys::drive("r", "c"))
+                .wait()
+                .unwrap(),
+            scans: arena
+                .declare_publisher(keys::scan("r", "c"))
+                .wait()
+                .unwrap(),
+            odoms: arena
+                .declare_publisher(keys::odom("r", "c"))
+                .wait()
+                .unwrap(),
+            _arena: arena,
+            scan: scan.encode(),
+            seen,
+            stop,
+            agent,
+        }
     }
 
     fn odom(v: f64) -> Vec<u8> {
@@ -532,65 +567,49 @@ mod tests {
 
     #[test]
     fn an_agent_process_takes_its_odometry_from_the_scans_attachment_only() {
-        let (arena, seen, stop, agent) = remote_agent();
-        let drives = arena
-            .declare_subscriber(keys::drive("r", "c"))
-            .wait()
-            .unwrap();
-        let scans = arena
-            .declare_publisher(keys::scan("r", "c"))
-            .wait()
-            .unwrap();
-        let odoms = arena
-            .declare_publisher(keys::odom("r", "c"))
-            .wait()
-            .unwrap();
-        let scan = LaserScan {
-            ranges: vec![1.0; 8],
-            ..Default::default()
-        };
+        let a = remote_agent();
         let answered = || {
-            drives
+            a.drives
                 .recv_timeout(Duration::from_secs(10))
                 .unwrap()
                 .expect("no drive came back")
         };
         // Until the agent's subscriber is up: a scan carrying v = 1.
         let start = Instant::now();
-        while drives.try_recv().unwrap().is_none() {
+        while a.drives.try_recv().unwrap().is_none() {
             assert!(start.elapsed() < Duration::from_secs(10), "no drive");
-            scans
-                .put(scan.encode())
+            a.scans
+                .put(a.scan.clone())
                 .attachment(odom(1.0))
                 .wait()
                 .unwrap();
             std::thread::sleep(Duration::from_millis(20));
         }
         std::thread::sleep(Duration::from_millis(100));
-        while drives.try_recv().unwrap().is_some() {}
-        let before = seen.lock().unwrap().len();
+        while a.drives.try_recv().unwrap().is_some() {}
+        let before = a.seen.lock().unwrap().len();
         // The odometry key alone is not taken; a scan without an
         // attachment keeps the last one attached.
-        odoms.put(odom(9.0)).wait().unwrap();
-        scans.put(scan.encode()).wait().unwrap();
+        a.odoms.put(odom(9.0)).wait().unwrap();
+        a.scans.put(a.scan.clone()).wait().unwrap();
         answered();
         // An attachment that is not an Odometry is counted, and the scan
         // is still answered.
-        scans
-            .put(scan.encode())
+        a.scans
+            .put(a.scan.clone())
             .attachment(vec![0xde, 0xad])
             .wait()
             .unwrap();
         answered();
-        scans
-            .put(scan.encode())
+        a.scans
+            .put(a.scan.clone())
             .attachment(odom(2.0))
             .wait()
             .unwrap();
         answered();
-        stop.store(true, Ordering::Relaxed);
-        let stats = agent.join().unwrap().unwrap();
-        let seen = seen.lock().unwrap();
+        a.stop.store(true, Ordering::Relaxed);
+        let stats = a.agent.join().unwrap().unwrap();
+        let seen = a.seen.lock().unwrap();
         assert_eq!(
             seen[before..],
             [Some(1.0), Some(1.0), Some(2.0)],
@@ -602,39 +621,23 @@ mod tests {
 
     #[test]
     fn an_agent_whose_first_scan_carries_no_odometry_takes_it_from_the_odometry_key() {
-        let (arena, seen, stop, agent) = remote_agent();
-        let drives = arena
-            .declare_subscriber(keys::drive("r", "c"))
-            .wait()
-            .unwrap();
-        let scans = arena
-            .declare_publisher(keys::scan("r", "c"))
-            .wait()
-            .unwrap();
-        let odoms = arena
-            .declare_publisher(keys::odom("r", "c"))
-            .wait()
-            .unwrap();
-        let scan = LaserScan {
-            ranges: vec![1.0; 8],
-            ..Default::default()
-        };
+        let a = remote_agent();
         // As an older arena: the odometry on its key, then the scan bare,
         // each tick; until the agent takes it from the key.
         let start = Instant::now();
-        while seen.lock().unwrap().last() != Some(&Some(5.0)) {
+        while a.seen.lock().unwrap().last() != Some(&Some(5.0)) {
             assert!(
                 start.elapsed() < Duration::from_secs(10),
                 "{:?}",
-                seen.lock().unwrap()
+                a.seen.lock().unwrap()
             );
-            odoms.put(odom(5.0)).wait().unwrap();
-            scans.put(scan.encode()).wait().unwrap();
-            let _ = drives.recv_timeout(Duration::from_millis(100)).unwrap();
+            a.odoms.put(odom(5.0)).wait().unwrap();
+            a.scans.put(a.scan.clone()).wait().unwrap();
+            let _ = a.drives.recv_timeout(Duration::from_millis(100)).unwrap();
         }
-        stop.store(true, Ordering::Relaxed);
-        let stats = agent.join().unwrap().unwrap();
-        let seen = seen.lock().unwrap();
+        a.stop.store(true, Ordering::Relaxed);
+        let stats = a.agent.join().unwrap().unwrap();
+        let seen = a.seen.lock().unwrap();
         // Its first scans came before the key's subscriber: no odometry.
         assert_eq!(seen[0], None, "{seen:?}");
         assert_eq!(stats.undecodable, 0);
