@@ -1,8 +1,8 @@
 //! The agent runtime: subscribes a car's scan (its odometry rides on it as
 //! the sample's attachment; from an arena whose first scan carries none,
-//! the odometry key is subscribed too), calls a [`Policy`] on each scan, and publishes
-//! the drive command stamped with the scan's stamp (the arena's lockstep
-//! matches on it).
+//! the odometry key is subscribed too), calls a [`Policy`] on each scan,
+//! and publishes the drive command stamped with the scan's stamp (the
+//! arena's lockstep matches on it).
 //!
 //! A new policy is one small type implementing [`Policy`]:
 //!
