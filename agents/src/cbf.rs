@@ -48,6 +48,7 @@
 //! barrier over the car's whole body and a short rollout, which never
 //! changes a command that keeps the body clear.
 
+pub use crate::filtered::Filtered;
 use crate::footprint::{FootprintConfig, FootprintFilter};
 use crate::ftg::SpeedConfig;
 use clarabel::algebra::CscMatrix;
@@ -159,16 +160,6 @@ pub struct Constraint {
     pub b: f64,
     /// The beam's smoothed range (m).
     pub range: f64,
-}
-
-/// What the filter did.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Filtered {
-    pub steer: f64,
-    /// The returned steering differs from the (clipped) raw one.
-    pub changed: bool,
-    /// Some steering in the box satisfies every constraint.
-    pub feasible: bool,
 }
 
 /// The closed-form solution of the one-constraint QP.

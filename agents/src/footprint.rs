@@ -33,7 +33,7 @@
 //! against the points within reach) per candidate; a tick whose raw command
 //! is safe tests one rollout.
 
-use crate::cbf::Filtered;
+use crate::filtered::Filtered;
 use crate::ftg::SpeedConfig;
 use serde::{Deserialize, Serialize};
 

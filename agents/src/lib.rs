@@ -5,6 +5,7 @@
 //! - [`models`]: AttNP, PI-AttNP, Res-MLP and the prior MLP in candle;
 //! - [`cbf`]: the control-barrier-function steering filter;
 //! - [`footprint`]: the footprint barrier filter (`cbf = "footprint"`);
+//! - [`filtered`]: what either filter did to a steering command;
 //! - [`headway`]: a speed cap that keeps a time gap to what is ahead;
 //! - [`learned`]: the learned controllers as policies, the CBF as a wrapper;
 //! - [`build`]: a policy from its kind and parameters;
@@ -16,6 +17,7 @@
 
 pub mod build;
 pub mod cbf;
+pub mod filtered;
 pub mod follow;
 pub mod footprint;
 pub mod ftg;

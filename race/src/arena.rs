@@ -22,6 +22,7 @@
 use crate::config::{Mode, RaceConfig};
 use crate::duel::Duel;
 use crate::inbox::{Arrival, Inbox};
+use crate::link::CarLink;
 use crate::log::RaceLog;
 use crate::progress::RaceProgress;
 use crate::sim::Sim;
@@ -56,42 +57,6 @@ pub struct ArenaOptions {
     /// serve`'s races, and `bench loop --secure`'s, on the router's own
     /// session: one hop from each agent).
     pub session: Option<zenoh::Session>,
-}
-
-/// Per-car bookkeeping of the process (the simulator keeps the rest).
-#[derive(Debug, Default, Clone)]
-pub struct CarLink {
-    /// The agent's liveliness token is there.
-    pub alive: bool,
-    /// The command in force (the last valid one).
-    pub command: Command,
-    pub missed: u64,
-    pub missed_in_row: u32,
-    /// Ticks the car was sent a scan (it was racing).
-    pub scans: u64,
-    /// Commands the arena took (at most one a tick).
-    pub commands: u64,
-    /// Each taken command's age (ns of sim time from the scan it answers),
-    /// counted by value.
-    pub ages_ns: wire::stats::Counts,
-    /// The age of the last command taken: what a later one in the same
-    /// real-time tick takes back out of `ages_ns` when it supersedes it.
-    pub last_age_ns: u64,
-    last_warning: Option<Instant>,
-}
-
-impl CarLink {
-    fn warn(&mut self, car: &str, what: &str) {
-        if self
-            .last_warning
-            .is_none_or(|t| t.elapsed() > Duration::from_secs(1))
-        {
-            tracing::warn!(
-                "car {car}: dropped a drive command: {what} (further warnings for 1 s suppressed)"
-            );
-            self.last_warning = Some(Instant::now());
-        }
-    }
 }
 
 type Subscribed = Subscriber<zenoh::handlers::FifoChannelHandler<Sample>>;
@@ -728,10 +693,8 @@ mod tests {
         let cfg = one_car(1);
         let track = Arc::new(arena::resolve_track(&cfg.track).unwrap());
         let mut sim = Sim::new(&cfg, track, RaceLog::off()).unwrap();
-        let mut links = vec![CarLink {
-            alive: true,
-            ..Default::default()
-        }];
+        let mut links = vec![CarLink::default()];
+        links[0].alive = true;
         apply_deadlines(&mut sim, &mut links, &[false], 3);
         apply_deadlines(&mut sim, &mut links, &[true], 3);
         assert_eq!((links[0].missed, links[0].missed_in_row), (1, 0));

@@ -79,7 +79,7 @@ pub fn demo_race(
         cars: crate::results::car_results(
             &race,
             &agents,
-            &vec![crate::arena::CarLink::default(); cars],
+            &vec![crate::link::CarLink::default(); cars],
             &duel,
         ),
         timing: None,

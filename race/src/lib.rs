@@ -8,6 +8,7 @@
 //! - [`results`]: `results.json`, status samples, the results table;
 //! - [`duel`]: overtakes and car contacts;
 //! - [`inbox`]: the arena's drive commands as they arrive, per car;
+//! - [`link`]: what the arena counts of each car's link to its agent;
 //! - [`log`]: `race.mcap`, written and read;
 //! - [`progress`]: the live display;
 //! - [`collect`]: FTG driving data in-process (`paddock collect`);
@@ -21,6 +22,7 @@ pub mod config;
 pub mod demo;
 pub mod duel;
 pub mod inbox;
+pub mod link;
 pub mod local;
 pub mod log;
 pub mod messages;

@@ -10,7 +10,7 @@ use wire::json::{CarResult, CarStatus, RaceStatus};
 pub fn car_results(
     race: &Race,
     agents: &[&str],
-    links: &[crate::arena::CarLink],
+    links: &[crate::link::CarLink],
     duel: &Duel,
 ) -> Vec<CarResult> {
     race.results()

@@ -11,6 +11,15 @@ use serde::{Deserialize, Serialize};
 use std::fs::File;
 use std::path::Path;
 
+/// Metrics of one batch or split: the loss trained on, the steering's mean
+/// absolute error, the negative log-likelihood.
+#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
+pub struct Metrics {
+    pub loss: f64,
+    pub mae: f64,
+    pub nll: f64,
+}
+
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum Split {

@@ -42,7 +42,7 @@ use crate::dense::{
     relu_back, sigmoid, sized, softplus, weight_grad, Adam, Layer, Params, Source, Spec,
     HALF_LOG_2PI,
 };
-use crate::train::Metrics;
+use crate::metrics::Metrics;
 use agents::models::{Model, Net};
 use anyhow::Result;
 

@@ -4,9 +4,9 @@
 //! and `summary.json` ([`Summary`]).
 
 use crate::dataset::{self, Topics};
-use crate::metrics::{Layout, MetricsRow, MetricsWriter, Split};
+use crate::metrics::{Layout, Metrics, MetricsRow, MetricsWriter, Split};
 use crate::plot::{curves_svg, Curve};
-use crate::train::{split, Metrics, Trainer};
+use crate::train::{split, Trainer};
 use agents::models::{ControlPrior, Model, ModelConfig, ModelKind};
 use agents::preprocess::Preprocess;
 use anyhow::{Context, Result};

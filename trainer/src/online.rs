@@ -5,8 +5,8 @@
 //! served and announced.
 
 use crate::dataset::Samples;
-use crate::metrics::{Layout, MetricsRow, MetricsWriter, Split};
-use crate::train::{Metrics, Trainer};
+use crate::metrics::{Layout, Metrics, MetricsRow, MetricsWriter, Split};
+use crate::train::Trainer;
 use agents::models::{Model, ModelConfig};
 use anyhow::{Context, Result};
 use std::collections::{HashMap, VecDeque};

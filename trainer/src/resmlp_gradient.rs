@@ -23,7 +23,7 @@ use crate::dense::{
     dense_spec, forward, input_grad, norm_backward, norm_forward, norm_spec, relu, relu_back,
     sigmoid, sized, softplus, weight_grad, Adam, Layer, Params, HALF_LOG_2PI,
 };
-use crate::train::Metrics;
+use crate::metrics::Metrics;
 use agents::models::fast::erf;
 use agents::models::{Model, Net};
 use anyhow::Result;

@@ -23,6 +23,7 @@
 //! NLL below by 0.5 ln(2 pi 0.01) = -1.38.
 
 use crate::dataset::Samples;
+use crate::metrics::Metrics;
 use crate::np_gradient::NpStep;
 use crate::resmlp_gradient::ResMlpStep;
 use agents::models::{gaussian_log_prob, kl_normal, ControlPrior, Model, ModelKind, Net};
@@ -31,14 +32,6 @@ use candle_core::{Device, Tensor, D};
 use candle_nn::{AdamW, Optimizer, ParamsAdamW};
 use rand::{Rng, SeedableRng};
 use rand_chacha::ChaCha8Rng;
-
-/// Metrics of one batch or split.
-#[derive(Debug, Clone, Copy, Default, serde::Serialize)]
-pub struct Metrics {
-    pub loss: f64,
-    pub mae: f64,
-    pub nll: f64,
-}
 
 pub struct Trainer {
     model: Model,

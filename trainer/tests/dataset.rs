@@ -18,7 +18,11 @@ fn write_bag(path: &std::path::Path, ticks: u64, finish: bool) {
         ("/tf", msgs::ODOMETRY),
     ] {
         let s = w
-            .add_schema(ty, "ros2msg", msgs::definition(ty).unwrap().as_bytes())
+            .add_schema(
+                ty,
+                "ros2msg",
+                wire::definitions::definition(ty).unwrap().as_bytes(),
+            )
             .unwrap();
         chans.insert(
             topic,

@@ -91,7 +91,7 @@ impl State {
         if let Some(c) = self.channels.get(topic) {
             return Some(c.clone());
         }
-        let def = msgs::definition(type_name)?;
+        let def = wire::definitions::definition(type_name)?;
         let c = ChannelBuilder::new(topic)
             .context(&self.ctx)
             .message_encoding("cdr")

@@ -6,6 +6,7 @@
 //! - [`cdr`]: XCDR1 little-endian, as ROS 2 writes it;
 //! - [`msgs`]: LaserScan, Odometry, AckermannDriveStamped, OccupancyGrid, [`Drive`];
 //! - [`scene`]: TFMessage and MarkerArray, where the cars are (for Foxglove and RViz);
+//! - [`definitions`]: the `ros2msg` text of each of those types, as MCAP schemas carry it;
 //! - [`samples`]: `paddock_msgs/msg/SampleBatch`, what recorders send trainers;
 //! - [`keys`]: key expressions and MCAP topic names;
 //! - [`session`]: Zenoh configuration and sessions;
@@ -15,6 +16,7 @@
 //! - [`stats`]: percentiles, means, counts of integer values.
 
 pub mod cdr;
+pub mod definitions;
 pub mod json;
 pub mod keys;
 pub mod log;

@@ -2,7 +2,7 @@
 //! output and the trainer's dataset shards.
 //!
 //! Writing: zstd chunks, the `ros2` profile, one schema per message type
-//! (`ros2msg` text from [`crate::msgs::definition`], or JSON channels with no
+//! (`ros2msg` text from [`crate::definitions::definition`], or JSON channels with no
 //! schema), one channel per topic, message log and publish time the sim
 //! time. With `flush_every` set, a chunk is closed at least that often so a
 //! killed writer leaves a file readable up to its last closed chunk.
@@ -27,7 +27,7 @@ pub enum Schema<'a> {
 }
 
 impl<'a> Schema<'a> {
-    /// A ROS 2 type Paddock knows ([`crate::msgs::definition`]).
+    /// A ROS 2 type Paddock knows ([`crate::definitions::definition`]).
     pub fn ros2(name: &'a str) -> Schema<'a> {
         Schema::Ros2 {
             name,
@@ -110,7 +110,7 @@ impl McapWriter {
                     None => {
                         let known;
                         let def = if definition.is_empty() {
-                            known = crate::msgs::definition(name)
+                            known = crate::definitions::definition(name)
                                 .with_context(|| format!("no ros2msg definition of {name}"))?;
                             known.as_str()
                         } else {

@@ -347,62 +347,6 @@ pub const ODOMETRY: &str = "nav_msgs/msg/Odometry";
 pub const ACKERMANN_DRIVE_STAMPED: &str = "ackermann_msgs/msg/AckermannDriveStamped";
 pub const OCCUPANCY_GRID: &str = "nav_msgs/msg/OccupancyGrid";
 
-pub(crate) const SEP: &str =
-    "================================================================================\n";
-
-pub(crate) const HEADER_DEF: &str = "builtin_interfaces/Time stamp\nstring frame_id\n";
-pub(crate) const TIME_DEF: &str = "int32 sec\nuint32 nanosec\n";
-pub(crate) const POSE_DEF: &str = "Point position\nQuaternion orientation\n";
-pub(crate) const POINT_DEF: &str = "float64 x\nfloat64 y\nfloat64 z\n";
-pub(crate) const QUATERNION_DEF: &str = "float64 x 0\nfloat64 y 0\nfloat64 z 0\nfloat64 w 1\n";
-
-pub(crate) fn dep(name: &str, def: &str) -> String {
-    format!("{SEP}MSG: {name}\n{def}")
-}
-
-/// The `ros2msg` schema text of a type: its definition followed by those of
-/// every type it uses, as rosbag2 and Foxglove expect.
-pub fn definition(type_name: &str) -> Option<String> {
-    let header = || dep("std_msgs/Header", HEADER_DEF) + &dep("builtin_interfaces/Time", TIME_DEF);
-    Some(match type_name {
-        LASER_SCAN => format!(
-            "std_msgs/Header header\nfloat32 angle_min\nfloat32 angle_max\nfloat32 angle_increment\nfloat32 time_increment\nfloat32 scan_time\nfloat32 range_min\nfloat32 range_max\nfloat32[] ranges\nfloat32[] intensities\n{}",
-            header()
-        ),
-        ODOMETRY => format!(
-            "std_msgs/Header header\nstring child_frame_id\ngeometry_msgs/PoseWithCovariance pose\ngeometry_msgs/TwistWithCovariance twist\n{}{}{}{}{}{}{}{}",
-            header(),
-            dep("geometry_msgs/PoseWithCovariance", "Pose pose\nfloat64[36] covariance\n"),
-            dep("geometry_msgs/Pose", POSE_DEF),
-            dep("geometry_msgs/Point", POINT_DEF),
-            dep("geometry_msgs/Quaternion", QUATERNION_DEF),
-            dep("geometry_msgs/TwistWithCovariance", "Twist twist\nfloat64[36] covariance\n"),
-            dep("geometry_msgs/Twist", "Vector3 linear\nVector3 angular\n"),
-            dep("geometry_msgs/Vector3", POINT_DEF),
-        ),
-        ACKERMANN_DRIVE_STAMPED => format!(
-            "std_msgs/Header header\nAckermannDrive drive\n{}{}",
-            header(),
-            dep(
-                "ackermann_msgs/AckermannDrive",
-                "float32 steering_angle\nfloat32 steering_angle_velocity\nfloat32 speed\nfloat32 acceleration\nfloat32 jerk\n"
-            ),
-        ),
-        OCCUPANCY_GRID => format!(
-            "std_msgs/Header header\nMapMetaData info\nint8[] data\n{}{}{}{}{}",
-            header(),
-            dep(
-                "nav_msgs/MapMetaData",
-                "builtin_interfaces/Time map_load_time\nfloat32 resolution\nuint32 width\nuint32 height\ngeometry_msgs/Pose origin\n"
-            ),
-            dep("geometry_msgs/Pose", POSE_DEF),
-            dep("geometry_msgs/Point", POINT_DEF),
-            dep("geometry_msgs/Quaternion", QUATERNION_DEF),
-        ),
-        _ => return crate::scene::definition(type_name),
-    })
-}
-
 #[cfg(test)]
 mod tests {
     use super::*;

@@ -8,7 +8,7 @@
 //! meshes, per-point colours) are written empty.
 
 use crate::cdr::CdrWriter;
-use crate::msgs::{dep, Header, Time, HEADER_DEF, POINT_DEF, POSE_DEF, QUATERNION_DEF, TIME_DEF};
+use crate::msgs::{Header, Time};
 
 pub const TF_MESSAGE: &str = "tf2_msgs/msg/TFMessage";
 pub const MARKER_ARRAY: &str = "visualization_msgs/msg/MarkerArray";
@@ -225,115 +225,9 @@ pub fn footprints(cars: &[CarPlace], stamp: Time) -> MarkerArray {
     MarkerArray { markers }
 }
 
-/// The `ros2msg` text of [`TF_MESSAGE`] and [`MARKER_ARRAY`].
-pub(crate) fn definition(type_name: &str) -> Option<String> {
-    let header = || dep("std_msgs/Header", HEADER_DEF) + &dep("builtin_interfaces/Time", TIME_DEF);
-    Some(match type_name {
-        TF_MESSAGE => format!(
-            "geometry_msgs/TransformStamped[] transforms\n{}{}{}{}{}",
-            dep(
-                "geometry_msgs/TransformStamped",
-                "std_msgs/Header header\nstring child_frame_id\nTransform transform\n"
-            ),
-            header(),
-            dep(
-                "geometry_msgs/Transform",
-                "Vector3 translation\nQuaternion rotation\n"
-            ),
-            dep("geometry_msgs/Vector3", POINT_DEF),
-            dep("geometry_msgs/Quaternion", QUATERNION_DEF),
-        ),
-        MARKER_ARRAY => format!(
-            "Marker[] markers\n{}{}{}{}{}{}{}{}{}{}{}",
-            dep("visualization_msgs/Marker", MARKER_DEF),
-            header(),
-            dep("geometry_msgs/Pose", POSE_DEF),
-            dep("geometry_msgs/Point", POINT_DEF),
-            dep("geometry_msgs/Quaternion", QUATERNION_DEF),
-            dep("geometry_msgs/Vector3", POINT_DEF),
-            dep(
-                "std_msgs/ColorRGBA",
-                "float32 r\nfloat32 g\nfloat32 b\nfloat32 a\n"
-            ),
-            dep("builtin_interfaces/Duration", TIME_DEF),
-            dep(
-                "sensor_msgs/CompressedImage",
-                "std_msgs/Header header\nstring format\nuint8[] data\n"
-            ),
-            dep("visualization_msgs/UVCoordinate", "float32 u\nfloat32 v\n"),
-            dep(
-                "visualization_msgs/MeshFile",
-                "string filename\nuint8[] data\n"
-            ),
-        ),
-        _ => return None,
-    })
-}
-
-const MARKER_DEF: &str = "int32 ARROW=0
-int32 CUBE=1
-int32 SPHERE=2
-int32 CYLINDER=3
-int32 LINE_STRIP=4
-int32 LINE_LIST=5
-int32 CUBE_LIST=6
-int32 SPHERE_LIST=7
-int32 POINTS=8
-int32 TEXT_VIEW_FACING=9
-int32 MESH_RESOURCE=10
-int32 TRIANGLE_LIST=11
-int32 ADD=0
-int32 MODIFY=0
-int32 DELETE=2
-int32 DELETEALL=3
-std_msgs/Header header
-string ns
-int32 id
-int32 type
-int32 action
-geometry_msgs/Pose pose
-geometry_msgs/Vector3 scale
-std_msgs/ColorRGBA color
-builtin_interfaces/Duration lifetime
-bool frame_locked
-geometry_msgs/Point[] points
-std_msgs/ColorRGBA[] colors
-string texture_resource
-sensor_msgs/CompressedImage texture
-UVCoordinate[] uv_coordinates
-string text
-string mesh_resource
-MeshFile mesh_file
-bool mesh_use_embedded_materials
-";
-
 #[cfg(test)]
 mod tests {
     use super::*;
-
-    #[test]
-    fn definitions_name_every_type_they_use() {
-        for t in [TF_MESSAGE, MARKER_ARRAY] {
-            let d = crate::msgs::definition(t).unwrap();
-            for used in ["std_msgs/Header", "builtin_interfaces/Time"] {
-                assert!(d.contains(&format!("MSG: {used}\n")), "{t} lacks {used}");
-            }
-        }
-        let d = crate::msgs::definition(MARKER_ARRAY).unwrap();
-        for used in [
-            "visualization_msgs/Marker",
-            "std_msgs/ColorRGBA",
-            "builtin_interfaces/Duration",
-            "sensor_msgs/CompressedImage",
-            "visualization_msgs/UVCoordinate",
-            "visualization_msgs/MeshFile",
-        ] {
-            assert!(
-                d.contains(&format!("MSG: {used}\n")),
-                "MarkerArray lacks {used}"
-            );
-        }
-    }
 
     #[test]
     fn a_transform_has_the_ros2_layout() {
