@@ -780,14 +780,20 @@ impl Race {
     }
 
     /// Spreads the cars' exact scans (walls, noise, other cars) over
-    /// `threads` threads of a pool of the race's own; 1 (the default): on
-    /// the stepping thread. Each car draws from its own generator, so the
-    /// scans are the same whatever the count. The `gym` rule and LiDAR
-    /// model scan on the stepping thread.
+    /// `threads` threads: the stepping thread, which scans its share
+    /// itself, and `threads - 1` of a pool of the race's own; 1 (the
+    /// default): the stepping thread alone. Each car draws from its own
+    /// generator, so the scans are the same whatever the count. The `gym`
+    /// rule and LiDAR model scan on the stepping thread. (On the 2-vCPU
+    /// machines Paddock is measured on, two threads of pure arithmetic run
+    /// 1.36x one, not 2x: `bench sim --cars 4 --threads 2` holds about
+    /// 6,500 to 8,000 steps/s where one thread gives 6,500 to 12,900 as the
+    /// host's speed moves; the stepping thread sleeping while a pool of two
+    /// scanned, as before, measured the same, 7,000 to 7,700.)
     pub fn set_scan_threads(&mut self, threads: usize) -> Result<(), String> {
         self.scan_pool = if threads > 1 {
             let pool = rayon::ThreadPoolBuilder::new()
-                .num_threads(threads)
+                .num_threads(threads - 1)
                 .thread_name(|i| format!("paddock-scan-{i}"))
                 .build()
                 .map_err(|e| format!("starting {threads} scan threads: {e}"))?;
@@ -815,14 +821,24 @@ impl Race {
                     .filter(|c| c.status == CarStatus::Racing)
                     .enumerate()
                     .collect();
-                pool.scope(|scope| {
+                let scan = move |k: usize, car: &mut CarRuntime| {
+                    let s = car.vehicle.state;
+                    let pose = [s.x, s.y, s.yaw];
+                    lidar.scan_walls(map, pose, &mut car.rng, &mut car.scan);
+                    lidar.add_cars_but(pose, footprints, k, &mut car.scan);
+                };
+                // The stepping thread scans its share itself while the
+                // pool's threads take the rest.
+                let threads = pool.current_num_threads() + 1;
+                let own = racing.len().div_ceil(threads);
+                pool.in_place_scope(|scope| {
+                    let mut racing = racing.into_iter();
+                    let mine: Vec<_> = racing.by_ref().take(own).collect();
                     for (k, car) in racing {
-                        scope.spawn(move |_| {
-                            let s = car.vehicle.state;
-                            let pose = [s.x, s.y, s.yaw];
-                            lidar.scan_walls(map, pose, &mut car.rng, &mut car.scan);
-                            lidar.add_cars_but(pose, footprints, k, &mut car.scan);
-                        });
+                        scope.spawn(move |_| scan(k, car));
+                    }
+                    for (k, car) in mine {
+                        scan(k, car);
                     }
                 });
                 return;
