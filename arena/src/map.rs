@@ -39,7 +39,22 @@
 //! runs along each axis in a 32-bit cell, so that a ray grazing a wall
 //! crosses a row in one step (5.7 reads a beam instead of 8.3, but 25 %
 //! slower: the cell four times larger, twenty more instructions a step,
-//! and the batch still waits for its slowest lane).
+//! and the batch still waits for its slowest lane). Later, on an AMD EPYC
+//! with AVX-512 (2026-12-20, one binary timing both casters at the same
+//! poses, in both orders): sixteen lanes a 512-bit vector with every lane
+//! its own beam (a lane that stops takes the next beam at once by
+//! `vexpandps`, its range packed out by `vcompressps`; no lane waits for
+//! its batch; the same bits as this caster, checked on 35,000 beams): no
+//! faster (1 to 2 % with the expand's memory form, 10 % slower with its
+//! register form); this caster compiled with AVX-512VL's 32 registers (no
+//! spills): the same; five batches in flight instead of three: the same.
+//! There half the profile's samples fall on the instruction after the
+//! gather. Of two casts at one pose the second runs about 2.5 us faster
+//! than the first (the order decided every comparison until both orders
+//! were timed), so an A/B of casters must alternate their order; a scan
+//! at the pose of the tick before costs what one at the pose just scanned
+//! does (0.25 us apart), so `bench sim`'s `scan_us_p50` is what a race's
+//! own scan costs.
 //!
 //! f1tenth_gym instead marches over a distance field to the nearest wall cell
 //! *centre* and stops inside the wall, so its ranges run about half a cell
