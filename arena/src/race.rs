@@ -785,8 +785,8 @@ impl Race {
     /// default): the stepping thread alone. Each car draws from its own
     /// generator, so the scans are the same whatever the count. The `gym`
     /// rule and LiDAR model scan on the stepping thread. (On the 2-vCPU
-    /// machines Paddock is measured on, two threads of pure arithmetic run
-    /// 1.36x one, not 2x: `bench sim --cars 4 --threads 2` holds about
+    /// machines Paddock is measured on, two busy threads run 1.4x to 1.65x
+    /// one, not 2x (docs/arena.md): `bench sim --cars 4 --threads 2` holds about
     /// 6,500 to 8,000 steps/s where one thread gives 6,500 to 12,900 as the
     /// host's speed moves; the stepping thread sleeping while a pool of two
     /// scanned, as before, measured the same, 7,000 to 7,700.)
