@@ -48,7 +48,7 @@
 //! barrier over the car's whole body and a short rollout, which never
 //! changes a command that keeps the body clear.
 
-pub use crate::filtered::Filtered;
+use crate::filtered::Filtered;
 use crate::footprint::{FootprintConfig, FootprintFilter};
 use crate::ftg::SpeedConfig;
 use clarabel::algebra::CscMatrix;

@@ -786,10 +786,10 @@ impl Race {
     /// generator, so the scans are the same whatever the count. The `gym`
     /// rule and LiDAR model scan on the stepping thread. (On the 2-vCPU
     /// machines Paddock is measured on, two busy threads run 1.4x to 1.65x
-    /// one, not 2x (docs/arena.md): `bench sim --cars 4 --threads 2` holds about
-    /// 6,500 to 8,000 steps/s where one thread gives 6,500 to 12,900 as the
-    /// host's speed moves; the stepping thread sleeping while a pool of two
-    /// scanned, as before, measured the same, 7,000 to 7,700.)
+    /// one, not 2x, docs/arena.md: `bench sim --cars 4 --threads 2` holds
+    /// about 6,500 to 8,000 steps/s where one thread gives 6,500 to 12,900
+    /// as the host's speed moves; the stepping thread sleeping while a pool
+    /// of two scanned, as before, measured the same, 7,000 to 7,700.)
     pub fn set_scan_threads(&mut self, threads: usize) -> Result<(), String> {
         self.scan_pool = if threads > 1 {
             let pool = rayon::ThreadPoolBuilder::new()
@@ -831,13 +831,12 @@ impl Race {
                 // pool's threads take the rest.
                 let threads = pool.current_num_threads() + 1;
                 let own = racing.len().div_ceil(threads);
+                let mut racing = racing;
                 pool.in_place_scope(|scope| {
-                    let mut racing = racing.into_iter();
-                    let mine: Vec<_> = racing.by_ref().take(own).collect();
-                    for (k, car) in racing {
+                    for (k, car) in racing.drain(own.min(racing.len())..) {
                         scope.spawn(move |_| scan(k, car));
                     }
-                    for (k, car) in mine {
+                    for (k, car) in racing {
                         scan(k, car);
                     }
                 });

@@ -1,5 +1,6 @@
 //! The ROS 2 messages Paddock exchanges, with their full field layout, CDR
-//! encoding and decoding, and the message definitions that MCAP logs carry.
+//! encoding and decoding (the `ros2msg` text that MCAP logs carry of them
+//! is [`crate::definitions`]).
 
 use crate::cdr::{CdrError, CdrReader, CdrWriter};
 
