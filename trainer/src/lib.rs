@@ -6,7 +6,7 @@
 //! - [`np_gradient`], [`resmlp_gradient`]: the NPs' and the Res-MLP's step
 //!   written out by hand (what [`train`] runs), over [`dense`];
 //! - [`offline`]: `paddock train`, a whole training run and its files;
-//! - [`metrics`]: `metrics.csv`, written and read by column name;
+//! - [`metrics`]: a batch's loss, MAE and NLL, and `metrics.csv`, written and read by column name;
 //! - [`plot`]: training curves as SVG;
 //! - [`ingest`]: recorded sample batches into a dataset, exactly once;
 //! - [`server`]: `paddock trainer`, collecting over Zenoh and serving weights;

@@ -1,6 +1,6 @@
-//! `metrics.csv`: one row per training step (and per held-out evaluation),
-//! written by `paddock train` and `paddock trainer` alike and read by the
-//! tournament report, by column name.
+//! A batch's [`Metrics`], and `metrics.csv`: one row per training step (and
+//! per held-out evaluation), written by `paddock train` and `paddock
+//! trainer` alike and read by the tournament report, by column name.
 //!
 //! Offline runs write `step,split,loss,mae,nll` (`split`: `train` or
 //! `val`); the online trainer adds `replay_rows` (its replay buffer) and
