@@ -1,6 +1,10 @@
 //! `paddock`: the one command-line interface of Paddock. Every command is
 //! a clap struct turned into a library config; the work is in the crates.
 
+// The commands' doc comments are their `--help` text, where `<host>` or
+// `<timestamp>` is a placeholder, not HTML.
+#![allow(rustdoc::invalid_html_tags)]
+
 mod agent_cmd;
 mod common;
 mod race_cmd;

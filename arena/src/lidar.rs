@@ -1,6 +1,6 @@
 //! The 2-D LiDAR: beam i points at `yaw - fov/2 + i * fov/(beams - 1)` (right
 //! to left, the ROS LaserScan order), returns the distance to the first wall
-//! cell (see [`OccupancyMap::cast`]) plus optional Gaussian noise, clamped to
+//! cell (see [`OccupancyMap::cast_fan`]) plus optional Gaussian noise, clamped to
 //! [0, `max_range`] (the noise: [`crate::noise`]), then shortened to any other car it meets (exact, no
 //! noise). That is f1tenth_gym's order: the walls' scan with its noise
 //! first (its collision test reads that one, see [`crate::ttc`]), the other

@@ -437,7 +437,7 @@ impl OccupancyMap {
     }
 
     /// Exact distance (metres) from a ray cast in f64 by plain grid traversal;
-    /// slow, used to check [`cast`](Self::cast).
+    /// slow, used to check [`cast_fan`](Self::cast_fan).
     pub fn cast_reference(&self, x: f64, y: f64, dx: f64, dy: f64, max_range: f64) -> f64 {
         let (px, py) = self.world_to_padded(x, y);
         let (mdx, mdy) = self.dir_to_map(dx, dy);

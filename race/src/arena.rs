@@ -17,7 +17,7 @@
 //! [`run`] is these steps: [`Io::declare`], [`wait_for_agents`], then each
 //! tick [`Io::liveliness`], [`publish_observations`], [`collect_commands`],
 //! [`apply_deadlines`], the physics step with its events and status, and at
-//! the end [`finish`].
+//! the end `finish`.
 
 use crate::config::{Mode, RaceConfig};
 use crate::duel::Duel;

@@ -13,7 +13,7 @@
 //! - [`progress`]: the live display;
 //! - [`collect`]: FTG driving data in-process (`paddock collect`);
 //! - [`demo`]: scripted cars in-process (`paddock sim race`);
-//! - [`bench`]: `paddock bench`.
+//! - [`bench`](mod@bench): `paddock bench`.
 
 pub mod arena;
 pub mod bench;

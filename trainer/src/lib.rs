@@ -4,7 +4,8 @@
 //!   output, rosbag2 recordings, a trainer's shards);
 //! - [`train`]: the losses and Adam steps (ELBO, NLL);
 //! - [`np_gradient`], [`resmlp_gradient`]: the NPs' and the Res-MLP's step
-//!   written out by hand (what [`train`] runs), over [`dense`];
+//!   written out by hand (what [`train`] runs), over `dense` (private: dense
+//!   layers over one flat parameter vector);
 //! - [`offline`]: `paddock train`, a whole training run and its files;
 //! - [`metrics`]: a batch's loss, MAE and NLL, and `metrics.csv`, written and read by column name;
 //! - [`plot`]: training curves as SVG;

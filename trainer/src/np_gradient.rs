@@ -29,10 +29,10 @@
 //! columns of the velocity embedding). Attention's q and k projections and
 //! `query_proj` get no gradient, as in candle (a softmax over one key is 1).
 //!
-//! The candle model ([`agents::models::AttNp`]) stays the definition: the
+//! The candle model ([`agents::models::attnp::AttNp`]) stays the definition: the
 //! tests compare this loss and every gradient with candle's autograd, and
 //! the weights are written back into the model's variables before anything
-//! reads them ([`NpStep::write_back`]).
+//! reads them (`dense::Params::write_back`, from [`crate::train::Trainer::model`]).
 
 // Index loops over rows and columns read as the equations do.
 #![allow(clippy::needless_range_loop)]
@@ -565,7 +565,7 @@ impl NpStep {
         &mut self.p
     }
 
-    /// Each trained variable's gradient (see [`Params::gradients`]).
+    /// Each trained variable's gradient (see `dense::Params::gradients`).
     pub fn gradients(&self) -> Vec<(String, Vec<f32>)> {
         self.p.gradients()
     }

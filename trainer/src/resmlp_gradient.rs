@@ -1,5 +1,6 @@
 //! The Res-MLP training step written out by hand: the Gaussian NLL of
-//! [`crate::train`], its gradient and Adam, over [`crate::dense`].
+//! [`crate::train`], its gradient and Adam, over `dense` (the crate's own
+//! dense layers over one flat parameter vector, private).
 //!
 //! ```text
 //! e   = V2 relu(V1 [v, omega] / 5)
@@ -373,7 +374,7 @@ impl ResMlpStep {
         &mut self.p
     }
 
-    /// Each trained variable's gradient (see [`crate::dense::Params::gradients`]).
+    /// Each trained variable's gradient (see `dense::Params::gradients`).
     pub fn gradients(&self) -> Vec<(String, Vec<f32>)> {
         self.p.gradients()
     }
