@@ -815,7 +815,7 @@ impl Race {
         if let (Some(pool), None) = (&self.scan_pool, &self.gym) {
             if self.footprints.len() > 1 {
                 let (lidar, map, footprints) = (&self.lidar, &self.track.map, &self.footprints);
-                let racing: Vec<(usize, &mut CarRuntime)> = self
+                let mut racing: Vec<(usize, &mut CarRuntime)> = self
                     .cars
                     .iter_mut()
                     .filter(|c| c.status == CarStatus::Racing)
@@ -831,9 +831,8 @@ impl Race {
                 // pool's threads take the rest.
                 let threads = pool.current_num_threads() + 1;
                 let own = racing.len().div_ceil(threads);
-                let mut racing = racing;
                 pool.in_place_scope(|scope| {
-                    for (k, car) in racing.drain(own.min(racing.len())..) {
+                    for (k, car) in racing.drain(own..) {
                         scope.spawn(move |_| scan(k, car));
                     }
                     for (k, car) in racing {
