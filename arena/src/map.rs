@@ -56,6 +56,27 @@
 //! does (0.25 us apart), so `bench sim`'s `scan_us_p50` is what a race's
 //! own scan costs.
 //!
+//! Counted, not built (2026-12-23, a scalar model of this caster, 200
+//! poses along each of four shared centerlines): a beam may start where
+//! its neighbour's free disks still cover it (disk k, at `t_k` with radius
+//! `R_k`, holds the neighbour's point `s` when `|s - t_k| + s c <= R_k`,
+//! `c` the chord of the angle between them; chained from the shared first
+//! jump, it never skipped a wall). From the beam just before: 8.25 reads
+//! a beam become 6.15 on Spielberg (7.77 to 5.83 on Monza); but this
+//! caster's batch holds eight neighbours at once, so its start could only
+//! come from the beam eight before (7.34, 11 % fewer reads) for about
+//! seven more instructions a step (the cover's test and bound), about
+//! 20 % more: no gain to expect, unless lanes walked their own sectors
+//! one beam after another (and waited for their slowest neighbour far
+//! more than now).
+//!
+//! Exact is up to f32's rounding: along the six shared centerlines (200
+//! poses each, 1.3 million beams) 20 beams, 1 in 65,000, differ from the
+//! f64 traversal by over 1 cm (up to 0.6 m); for 16 of them the f64
+//! traversal itself gives this caster's answer from an origin moved
+//! 2e-4 cells (about 10 um): rays grazing a pixel's corner, which f32's
+//! rounding decides one way or the other.
+//!
 //! f1tenth_gym instead marches over a distance field to the nearest wall cell
 //! *centre* and stops inside the wall, so its ranges run about half a cell
 //! longer than the exact ones (measured: median |diff| 0.037 m over the six

@@ -14,10 +14,22 @@
 //! below 1.15e-9 everywhere, far under f32's resolution; since `u` is never
 //! 0 or 1, `|z| < 6.3`. One u32 a beam and no rejection loop: about five
 //! times cheaper than a ziggurat on f64 draws (rand_distr's `Normal`, which
-//! Paddock used before). A 1080-beam scan's noise measured 3.5 us (4.0
-//! before its add-and-clamp loop vectorised; about 1 us of it the 5 % of
-//! draws in a tail, each an f64 logarithm), next to 15 us for the walls'
-//! cast. The stream is the car's own seeded xoshiro256++ (the
+//! Paddock used before).
+//!
+//! Both formulas run in f32, eight lanes a vector where the CPU has AVX2:
+//! the central one for every draw of a chunk, then the draws in a tail
+//! (found from a byte flag a draw, eight flags a word) gathered eight to a
+//! vector, `ln` by Cephes' `logf` polynomial (2^-32 taken off the exponent,
+//! exact). The chunk is 1,024 draws, so that a scan's ~54 tail draws make
+//! seven independent vectors, whose latencies overlap (with a chunk of 64,
+//! each chunk's one tail vector waited out its own chain of ~40 dependent
+//! operations). Accuracy against the f64 quantile: the tails to 1e-6
+//! relative, the central formula to 6e-5 at its ends (f32's cancellation
+//! in A and B; it was f32 before too). A 1080-beam scan's noise measured
+//! 2.7 us against 3.3 for the tails in f64, one draw at a time (1.5 us
+//! with no tail at all); in `bench sim` the scan's p50 went from 18.45 to
+//! 17.54 us (three alternated pairs, 2026-12-23). The stream is the car's
+//! own seeded xoshiro256++ (the
 //! `rand_xoshiro` crate): the same seed gives the same noise.
 
 use rand::RngCore;
@@ -81,7 +93,7 @@ pub struct RangeNoise {
 }
 
 /// Draws made at a time: one u64 from the generator gives two.
-const CHUNK: usize = 64;
+const CHUNK: usize = 1024;
 /// The integers below which (or above `u32::MAX - K_LOW`) `u` is in a
 /// tail: `P_LOW * 2^32`, rounded down (a draw at the boundary takes the
 /// tail's formula, which is as accurate there).
@@ -115,68 +127,152 @@ impl RangeNoise {
     }
 
     /// `n` draws, `CHUNK` at a time: the chunk's integers in one call to
-    /// the generator, the central formula for all of them in f32 (no
-    /// branch: the compiler vectorises it), then the few in a tail again
-    /// from their integer, in f64.
+    /// the generator, then [`draws`]: the central formula for all of them,
+    /// the tail's again for the few in a tail, both in f32 vectors.
     fn chunks<R: RngCore + ?Sized>(&self, rng: &mut R, n: usize, mut f: impl FnMut(usize, &[f32])) {
-        let (a, b) = (A.map(|x| x as f32), B.map(|x| x as f32));
+        let coefficients = Coefficients::new();
         let mut k = [0u32; CHUNK];
         let mut e = [0.0f32; CHUNK];
         let mut at = 0;
         while at < n {
             let m = (n - at).min(CHUNK);
             rand::Rng::fill(rng, &mut k[..m]);
-            central_dispatch(&a, &b, self.std, &k, &mut e);
-            for (e, &k) in e[..m].iter_mut().zip(&k[..m]) {
-                if k.wrapping_add(K_LOW) < 2 * K_LOW {
-                    *e = (self.std as f64 * normal_quantile(uniform(k))) as f32;
-                }
-            }
+            draws_dispatch(&coefficients, self.std, &k[..m], &mut e[..m]);
             f(at, &e[..m]);
             at += m;
         }
     }
 }
 
-/// The central formula for a whole chunk, eight lanes wide where the CPU
-/// has AVX2 (the same operations in the same order: the same bits).
-fn central_dispatch(a: &[f32; 6], b: &[f32; 5], std: f32, k: &[u32; CHUNK], e: &mut [f32; CHUNK]) {
+/// Acklam's coefficients in f32, as the vector formulas use them.
+struct Coefficients {
+    a: [f32; 6],
+    b: [f32; 5],
+    c: [f32; 6],
+    d: [f32; 4],
+}
+
+impl Coefficients {
+    fn new() -> Self {
+        Coefficients {
+            a: A.map(|x| x as f32),
+            b: B.map(|x| x as f32),
+            c: C.map(|x| x as f32),
+            d: D.map(|x| x as f32),
+        }
+    }
+}
+
+/// Every draw of a chunk, eight lanes wide where the CPU has AVX2 (the
+/// same operations in the same order: the same bits).
+fn draws_dispatch(co: &Coefficients, std: f32, k: &[u32], e: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
     if std::arch::is_x86_feature_detected!("avx2") {
         // SAFETY: the CPU has AVX2 (checked just above).
-        unsafe { central_avx2(a, b, std, k, e) };
+        unsafe { draws_avx2(co, std, k, e) };
         return;
     }
-    central(a, b, std, k, e)
+    draws(co, std, k, e)
 }
 
 #[cfg(target_arch = "x86_64")]
 #[target_feature(enable = "avx2")]
-unsafe fn central_avx2(
-    a: &[f32; 6],
-    b: &[f32; 5],
-    std: f32,
-    k: &[u32; CHUNK],
-    e: &mut [f32; CHUNK],
-) {
-    central(a, b, std, k, e)
+unsafe fn draws_avx2(co: &Coefficients, std: f32, k: &[u32], e: &mut [f32]) {
+    draws(co, std, k, e)
 }
 
 #[inline(always)]
-fn central(a: &[f32; 6], b: &[f32; 5], std: f32, k: &[u32; CHUNK], e: &mut [f32; CHUNK]) {
-    for (e, &k) in e.iter_mut().zip(k) {
+fn draws(co: &Coefficients, std: f32, k: &[u32], e: &mut [f32]) {
+    let (a, b) = (&co.a, &co.b);
+    debug_assert!(k.len() == e.len() && k.len() <= CHUNK);
+    let mut in_tail = [0u8; CHUNK];
+    for ((e, &k), tail) in e.iter_mut().zip(k).zip(&mut in_tail) {
         // q = u - 1/2 = (k - 2^31 + 1/2) / 2^32, exact in i32 first.
         let q = (((k ^ 0x8000_0000) as i32) as f32 + 0.5) * (1.0 / 4_294_967_296.0);
         let r = q * q;
         let num = ((((a[0] * r + a[1]) * r + a[2]) * r + a[3]) * r + a[4]) * r + a[5];
         let den = ((((b[0] * r + b[1]) * r + b[2]) * r + b[3]) * r + b[4]) * r + 1.0;
         *e = std * q * num / den;
+        *tail = (k.wrapping_add(K_LOW) < 2 * K_LOW) as u8;
+    }
+    // The few draws in a tail (5 %), found eight flags a word, then
+    // eight at a time through the tail's formula: independent vectors,
+    // so that one's latency hides behind the next.
+    let mut at = [0u16; CHUNK];
+    let mut taken = 0;
+    for (w, flags) in in_tail[..k.len().next_multiple_of(8)]
+        .chunks_exact(8)
+        .enumerate()
+    {
+        let mut word = u64::from_le_bytes(flags.try_into().expect("eight flags"));
+        while word != 0 {
+            at[taken] = (w * 8 + word.trailing_zeros() as usize / 8) as u16;
+            word &= word - 1;
+            taken += 1;
+        }
+    }
+    for group in at[..taken].chunks(TAIL_LANES) {
+        tails(co, std, group, k, e);
     }
 }
 
-/// `(k + 1/2) / 2^32`, never 0 or 1.
-fn uniform(k: u32) -> f64 {
-    (k as f64 + 0.5) * (1.0 / 4_294_967_296.0)
+/// Tail draws a vector.
+const TAIL_LANES: usize = 8;
+
+/// The tail's formula for the draws at `at` (at most [`TAIL_LANES`]):
+/// the nearer end's `u' = min(u, 1 - u) = (j + 1/2) / 2^32` with
+/// `j = min(k, !k) < 2^31`, `t = sqrt(-2 ln u')`, `z = C(t) / D(t)`; the
+/// upper tail is the lower one negated.
+#[inline(always)]
+fn tails(co: &Coefficients, std: f32, at: &[u16], k: &[u32], e: &mut [f32]) {
+    let (c, d) = (&co.c, &co.d);
+    let mut kt = [0u32; TAIL_LANES];
+    for (kt, &i) in kt.iter_mut().zip(at) {
+        *kt = k[i as usize];
+    }
+    let mut z = [0.0f32; TAIL_LANES];
+    for (z, &k) in z.iter_mut().zip(&kt) {
+        let j = k.min(!k);
+        let t = (-2.0 * ln_scaled(j as i32 as f32 + 0.5)).sqrt();
+        let num = ((((c[0] * t + c[1]) * t + c[2]) * t + c[3]) * t + c[4]) * t + c[5];
+        let den = (((d[0] * t + d[1]) * t + d[2]) * t + d[3]) * t + 1.0;
+        let num = if (k as i32) < 0 { -num } else { num };
+        *z = std * (num / den);
+    }
+    for (&i, &z) in at.iter().zip(&z) {
+        e[i as usize] = z;
+    }
+}
+
+/// `ln(x / 2^32)` for `1/2 <= x < 2^31`, in f32 with no branch: Cephes'
+/// `logf` (x = 2^e m with m in [sqrt(1/2), sqrt(2)), ln m by a degree-8
+/// polynomial in m - 1, ln 2 in two parts), the 2^32 taken off the
+/// exponent, where it is exact.
+#[inline(always)]
+fn ln_scaled(x: f32) -> f32 {
+    let bits = x.to_bits() as i32;
+    // x = 2^e m, m in [1/2, 1).
+    let mut e = (bits >> 23) - 126;
+    let mut m = f32::from_bits(((bits & 0x007f_ffff) | 0x3f00_0000) as u32);
+    let low = m < std::f32::consts::FRAC_1_SQRT_2;
+    e -= low as i32;
+    m = if low { m + m - 1.0 } else { m - 1.0 };
+    let e = (e - 32) as f32;
+    let z = m * m;
+    let p = (((((((7.037_683_6e-2 * m - 1.151_461e-1) * m + 1.167_699_9e-1) * m
+        - 1.242_014_1e-1)
+        * m
+        + 1.424_932_3e-1)
+        * m
+        - 1.666_805_8e-1)
+        * m
+        + 2.000_071_5e-1)
+        * m
+        - 2.499_999_4e-1)
+        * m
+        + 3.333_333e-1;
+    let y = p * m * z - 2.121_944_4e-4 * e - 0.5 * z;
+    m + y + 0.693_359_4 * e
 }
 
 #[cfg(test)]
@@ -212,6 +308,49 @@ mod tests {
         }
         assert_eq!(normal_quantile(0.5), 0.0);
         assert!((normal_quantile(0.3) + normal_quantile(0.7)).abs() < 1e-12);
+    }
+
+    /// `(k + 1/2) / 2^32`, never 0 or 1.
+    fn uniform(k: u32) -> f64 {
+        (k as f64 + 0.5) * (1.0 / 4_294_967_296.0)
+    }
+
+    #[test]
+    fn vector_draws_are_the_f64_quantile_to_f32_precision() {
+        // Integers all over, the tails' ends and both sides of each
+        // boundary between the formulas.
+        let mut ks: Vec<u32> = (0..20_000u64)
+            .map(|i| (i * 214_748_357 % (1 << 32)) as u32)
+            .collect();
+        for b in [0, 1, 2, K_LOW - 1, K_LOW, K_LOW + 1, 1 << 31, (1 << 31) - 1] {
+            ks.extend([b, u32::MAX - b]);
+        }
+        ks.extend((0..30).map(|s| 1u32 << s));
+        let co = Coefficients::new();
+        let mut worst = 0.0f64;
+        for chunk in ks.chunks(CHUNK) {
+            let mut k = [0u32; CHUNK];
+            k[..chunk.len()].copy_from_slice(chunk);
+            let mut e = [0.0f32; CHUNK];
+            draws_dispatch(&co, 1.0, &k, &mut e);
+            let mut plain = [0.0f32; CHUNK];
+            draws(&co, 1.0, &k, &mut plain);
+            for ((&k, &e), &p) in k.iter().zip(&e).zip(&plain) {
+                assert_eq!(e.to_bits(), p.to_bits(), "k {k}: vector {e}, scalar {p}");
+                let z = normal_quantile(uniform(k));
+                let err = (e as f64 - z).abs() / z.abs().max(1e-3);
+                // The tails in f32 to a few units of its last place; the
+                // central formula (f32 too) loses more near its ends.
+                let tol = if k.wrapping_add(K_LOW) < 2 * K_LOW {
+                    1e-6
+                } else {
+                    1e-4
+                };
+                assert!(err < tol, "k {k}: draw {e}, quantile {z}");
+                worst = worst.max(err);
+            }
+        }
+        println!("worst relative error {worst:e}");
     }
 
     #[test]
