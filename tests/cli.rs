@@ -336,6 +336,15 @@ fn bench_sim_prints_its_figures() {
         (0.2..50_000.0).contains(&f("cast_us_p50")),
         "cast_us_p50: {v}"
     );
+    // f1tenth_gym's ray marching, ported in f64 and scalar, as the same
+    // run's reference: slower than the vector caster on any CPU that runs
+    // the suite, and the ratio is the two medians'.
+    let gym = f("gym_scan_us_p50");
+    assert!((0.5..500_000.0).contains(&gym), "gym_scan_us_p50: {v}");
+    assert!(
+        (f("cast_over_gym_scan") - f("cast_us_p50") / gym).abs() < 1e-9,
+        "cast_over_gym_scan: {v}"
+    );
     // A tick holds both cars' scans.
     assert!(step >= scan && step < 500_000.0, "step_us_p50: {v}");
     // The median tick is no slower than the mean one by much.

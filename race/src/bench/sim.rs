@@ -4,6 +4,10 @@
 //! car's scan) plus the drivers, per wall second; `step_us_p50` the median
 //! tick; `scan_us_p50` the median of one car's scan timed on its own at each
 //! tick's pose, and `cast_us_p50` its walls' exact ranges alone (no noise).
+//! `gym_scan_us_p50` is f1tenth_gym's own ray marching (its algorithm as
+//! `arena::gym_scan` ports it, f64, no noise) at every tenth tick's pose,
+//! timed after the race: a reference in the same run, so that `cast_over_gym_scan` compares
+//! across runs on a host whose speed moves.
 
 use crate::demo::{demo_driver, scripted_commands};
 use anyhow::Result;
@@ -23,6 +27,10 @@ pub struct SimBench {
     pub scan_us_p50: f64,
     /// The walls' exact ranges alone (no noise, no cars) at the same poses.
     pub cast_us_p50: f64,
+    /// f1tenth_gym's scan (`arena::gym_scan`) at every tenth tick's pose.
+    pub gym_scan_us_p50: f64,
+    /// `cast_us_p50 / gym_scan_us_p50`.
+    pub cast_over_gym_scan: f64,
     pub step_us_p50: f64,
     pub beams: usize,
     pub track: String,
@@ -66,8 +74,12 @@ pub fn run(
     let mut step_us = Vec::with_capacity(steps);
     let mut scan_us = Vec::with_capacity(steps);
     let mut cast_us = Vec::with_capacity(steps);
+    let gym = arena::gym_scan::GymScan::new(&track.map);
+    let mut gym_buf = Vec::with_capacity(beams);
+    let mut gym_poses = Vec::with_capacity(steps / 10 + 1);
+    let mut gym_us = Vec::with_capacity(steps / 10 + 1);
     let mut loop_time = 0.0;
-    for _ in 0..steps {
+    for step in 0..steps {
         let t0 = Instant::now();
         scripted_commands(&race, &drivers, &mut cmds);
         let t1 = Instant::now();
@@ -88,13 +100,33 @@ pub fn run(
         let t4 = Instant::now();
         lidar.cast_walls(&track.map, [st.x, st.y, st.yaw], &mut scan_buf);
         cast_us.push(t4.elapsed().as_secs_f64() * 1e6);
+        if step % 10 == 0 {
+            gym_poses.push([st.x, st.y, st.yaw]);
+        }
     }
+    // After the race, so that its field (eight bytes a cell) does not
+    // crowd the caster's out of the caches between the race's ticks.
+    for &pose in &gym_poses {
+        let t5 = Instant::now();
+        gym.scan(
+            pose,
+            beams,
+            lidar_cfg.fov,
+            lidar_cfg.max_range,
+            &mut gym_buf,
+        );
+        gym_us.push(t5.elapsed().as_secs_f64() * 1e6);
+    }
+    let cast_us_p50 = percentile(&mut cast_us, 0.5);
+    let gym_scan_us_p50 = percentile(&mut gym_us, 0.5);
     Ok(SimBench {
         cars,
         threads,
         steps_per_second: steps as f64 / loop_time,
         scan_us_p50: percentile(&mut scan_us, 0.5),
-        cast_us_p50: percentile(&mut cast_us, 0.5),
+        cast_us_p50,
+        gym_scan_us_p50,
+        cast_over_gym_scan: cast_us_p50 / gym_scan_us_p50,
         step_us_p50: percentile(&mut step_us, 0.5),
         beams,
         track: track.name.clone(),
