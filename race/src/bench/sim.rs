@@ -6,8 +6,8 @@
 //! tick's pose, and `cast_us_p50` its walls' exact ranges alone (no noise).
 //! `gym_scan_us_p50` is f1tenth_gym's own ray marching (its algorithm as
 //! `arena::gym_scan` ports it, f64, no noise) at every tenth tick's pose,
-//! timed after the race: a reference in the same run, so that `cast_over_gym_scan` compares
-//! across runs on a host whose speed moves.
+//! timed after the race: a reference in the same run, so that
+//! `cast_over_gym_scan` compares across runs on a host whose speed moves.
 
 use crate::demo::{demo_driver, scripted_commands};
 use anyhow::Result;
