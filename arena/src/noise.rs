@@ -16,8 +16,13 @@
 //! times cheaper than a ziggurat on f64 draws (rand_distr's `Normal`, which
 //! Paddock used before).
 //!
-//! Both formulas run in f32, eight lanes a vector where the CPU has AVX2:
-//! the central one for every draw of a chunk, then the draws in a tail
+//! Both formulas run in f32, eight lanes a vector where the CPU has AVX2
+//! and FMA, their polynomials by Horner's rule in fused multiply-adds
+//! (`f32::mul_add`: the same bits on every CPU; without FMA each is a
+//! call to libm's `fmaf`, no vector: 1,024 draws measured 29 us that way
+//! here against 1.06 with AVX2 and FMA, so a scan's noise costs a CPU
+//! older than FMA (before 2013) about 30 us): the central one for every
+//! draw of a chunk, then the draws in a tail
 //! (found from a byte flag a draw, eight flags a word) gathered eight to a
 //! vector, `ln` by Cephes' `logf` polynomial (2^-32 taken off the exponent,
 //! exact). The chunk is 1,024 draws, so that a scan's ~54 tail draws make
@@ -27,8 +32,9 @@
 //! relative, the central formula to 6e-5 at its ends (f32's cancellation
 //! in A and B; it was f32 before too). A 1080-beam scan's noise measured
 //! 2.7 us against 3.3 for the tails in f64, one draw at a time (1.5 us
-//! with no tail at all); in `bench sim` the scan's p50 went from 18.45 to
-//! 17.54 us (three alternated pairs, 2026-12-23). The stream is the car's
+//! with no tail at all), and 2.5 with the multiply-adds fused; in `bench
+//! sim` the scan's p50 went from 18.45 to 17.54 us with the tails, to
+//! 17.35 with FMA (three alternated pairs each, 2026-12-23). The stream is the car's
 //! own seeded xoshiro256++ (the
 //! `rand_xoshiro` crate): the same seed gives the same noise.
 
@@ -163,12 +169,12 @@ impl Coefficients {
     }
 }
 
-/// Every draw of a chunk, eight lanes wide where the CPU has AVX2 (the
-/// same operations in the same order: the same bits).
+/// Every draw of a chunk, eight lanes wide where the CPU has AVX2 and FMA
+/// (the same operations in the same order: the same bits).
 fn draws_dispatch(co: &Coefficients, std: f32, k: &[u32], e: &mut [f32]) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") {
-        // SAFETY: the CPU has AVX2 (checked just above).
+    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
+        // SAFETY: the CPU has AVX2 and FMA (checked just above).
         unsafe { draws_avx2(co, std, k, e) };
         return;
     }
@@ -176,7 +182,7 @@ fn draws_dispatch(co: &Coefficients, std: f32, k: &[u32], e: &mut [f32]) {
 }
 
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2")]
+#[target_feature(enable = "avx2,fma")]
 unsafe fn draws_avx2(co: &Coefficients, std: f32, k: &[u32], e: &mut [f32]) {
     draws(co, std, k, e)
 }
@@ -190,8 +196,8 @@ fn draws(co: &Coefficients, std: f32, k: &[u32], e: &mut [f32]) {
         // q = u - 1/2 = (k - 2^31 + 1/2) / 2^32, exact in i32 first.
         let q = (((k ^ 0x8000_0000) as i32) as f32 + 0.5) * (1.0 / 4_294_967_296.0);
         let r = q * q;
-        let num = ((((a[0] * r + a[1]) * r + a[2]) * r + a[3]) * r + a[4]) * r + a[5];
-        let den = ((((b[0] * r + b[1]) * r + b[2]) * r + b[3]) * r + b[4]) * r + 1.0;
+        let num = horner(r, a);
+        let den = horner(r, b).mul_add(r, 1.0);
         *e = std * q * num / den;
         *tail = (k.wrapping_add(K_LOW) < 2 * K_LOW) as u8;
     }
@@ -234,14 +240,21 @@ fn tails(co: &Coefficients, std: f32, at: &[u16], k: &[u32], e: &mut [f32]) {
     for (z, &k) in z.iter_mut().zip(&kt) {
         let j = k.min(!k);
         let t = (-2.0 * ln_scaled(j as i32 as f32 + 0.5)).sqrt();
-        let num = ((((c[0] * t + c[1]) * t + c[2]) * t + c[3]) * t + c[4]) * t + c[5];
-        let den = (((d[0] * t + d[1]) * t + d[2]) * t + d[3]) * t + 1.0;
+        let num = horner(t, c);
+        let den = horner(t, d).mul_add(t, 1.0);
         let num = if (k as i32) < 0 { -num } else { num };
         *z = std * (num / den);
     }
     for (&i, &z) in at.iter().zip(&z) {
         e[i as usize] = z;
     }
+}
+
+/// `p[0] x^(n-1) + ... + p[n-1]` by Horner's rule, fused multiply-adds
+/// (the same bits with or without the CPU's FMA).
+#[inline(always)]
+fn horner<const N: usize>(x: f32, p: &[f32; N]) -> f32 {
+    p[1..].iter().fold(p[0], |acc, &c| acc.mul_add(x, c))
 }
 
 /// `ln(x / 2^32)` for `1/2 <= x < 2^31`, in f32 with no branch: Cephes'
