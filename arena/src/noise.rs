@@ -17,25 +17,25 @@
 //! Paddock used before).
 //!
 //! Both formulas run in f32, eight lanes a vector where the CPU has AVX2
-//! and FMA, their polynomials by Horner's rule in fused multiply-adds
-//! (`f32::mul_add`: the same bits on every CPU; without FMA each is a
-//! call to libm's `fmaf`, no vector: 1,024 draws measured 29 us that way
-//! here against 1.06 with AVX2 and FMA, so a scan's noise costs a CPU
-//! older than FMA (before 2013) about 30 us): the central one for every
-//! draw of a chunk, then the draws in a tail
-//! (found from a byte flag a draw, eight flags a word) gathered eight to a
-//! vector, `ln` by Cephes' `logf` polynomial (2^-32 taken off the exponent,
-//! exact). The chunk is 1,024 draws, so that a scan's ~54 tail draws make
-//! seven independent vectors, whose latencies overlap (with a chunk of 64,
-//! each chunk's one tail vector waited out its own chain of ~40 dependent
-//! operations). Accuracy against the f64 quantile: the tails to 1e-6
-//! relative, the central formula to 6e-5 at its ends (f32's cancellation
-//! in A and B; it was f32 before too). A 1080-beam scan's noise measured
-//! 2.7 us against 3.3 for the tails in f64, one draw at a time (1.5 us
-//! with no tail at all), and 2.5 with the multiply-adds fused; in `bench
-//! sim` the scan's p50 went from 18.45 to 17.54 us with the tails, to
-//! 17.35 with FMA (three alternated pairs each, 2026-12-23). The stream is the car's
-//! own seeded xoshiro256++ (the
+//! and FMA: the central one for every draw of a chunk, then the draws in
+//! a tail (found from a byte flag a draw, eight flags a word) gathered
+//! eight to a vector, `ln` by Cephes' `logf` polynomial (2^-32 taken off
+//! the exponent, exact). The chunk is 1,024 draws, so that a scan's ~54
+//! tail draws make seven independent vectors, whose latencies overlap
+//! (with a chunk of 64, each chunk's one tail vector waited out its own
+//! chain of ~40 dependent operations). The polynomials go by Horner's rule
+//! in fused multiply-adds (`f32::mul_add`), which give the same bits on
+//! every CPU; without FMA each is a call to libm's `fmaf` and nothing is
+//! vectorised (1,024 draws took 29 us that way here, against 1.06 us with
+//! AVX2 and FMA: a CPU older than FMA, before 2013, pays 30 us or more a
+//! scan). Accuracy against the f64 quantile: the tails to 1e-6 relative,
+//! the central formula to 6e-5 at its ends (f32's cancellation in A and
+//! B; it was f32 before too). A 1080-beam scan's noise measured 2.5 us,
+//! against 3.3 with the tails in f64 one draw at a time and 2.75 with them
+//! in vectors but not fused (1.5 us with no tail at all); `bench sim`'s
+//! scan p50 went from 18.45 to 17.54 us with the tails' vectors, then to
+//! 17.35 with FMA (three alternated pairs each, 2026-12-23). The stream is
+//! the car's own seeded xoshiro256++ (the
 //! `rand_xoshiro` crate): the same seed gives the same noise.
 
 use rand::RngCore;
