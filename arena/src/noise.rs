@@ -1,42 +1,40 @@
 //! The LiDAR's Gaussian range noise, one draw per beam, by inverse transform
-//! sampling:
+//! sampling from a table:
 //!
 //! ```text
-//! u = (k + 1/2) / 2^32            k: one u32 from the car's own generator
-//! z = Phi^-1(u)                   Acklam's rational approximation
+//! k                               one u32 from the car's own generator
+//! j = min(k, !k),  x = j + 1/2    u' = x / 2^32 = min(u, 1 - u) < 1/2
+//! bin i = x's f32 exponent and top 7 mantissa bits     (128 bins an octave)
+//! f     = x's other 16 mantissa bits, in [0, 1)        (where x is in bin i)
+//! z = c0[i] + c1[i] f             ~ Phi^-1(u'), negated where k >= 2^31
 //! e = sigma * z
 //! ```
 //!
-//! Acklam's algorithm: for `p_low <= u <= 1 - p_low` (p_low = 0.02425, 95 %
-//! of the draws) `z = q A(r) / B(r)` with `q = u - 1/2`, `r = q^2` and
-//! degree-5 polynomials A, B; below `p_low` `z = C(t) / D(t)` with
-//! `t = sqrt(-2 ln u)` (above `1 - p_low` by symmetry). Its relative error is
-//! below 1.15e-9 everywhere, far under f32's resolution; since `u` is never
-//! 0 or 1, `|z| < 6.3`. One u32 a beam and no rejection loop: about five
-//! times cheaper than a ziggurat on f64 draws (rand_distr's `Normal`, which
-//! Paddock used before).
+//! The table holds a line a bin, fitted once (on first use) to
+//! [`normal_quantile`], Acklam's rational approximation in f64 (relative
+//! error below 1.15e-9): the chord of the bin, moved by half its gap to
+//! the curve at the bin's middle. Bins equal in `log x` follow the
+//! quantile's steepening into the tails, so one line a bin is accurate
+//! everywhere: within 2.1e-6 relative of the f64 quantile (at u near 0.3,
+//! the widest bins), within 6.1e-7 beyond 1.96 sigma, measured on every
+//! bin's edges (`table_draws_are_the_f64_quantile_to_f32_precision`); the
+//! f32 formulas before were within 6e-5. Since `u` is never 0 or 1,
+//! `|z| < 6.3`. The table is 4,097 lines (32 octaves of `x` in
+//! [1/2, 2^31), and `x = 2^31` itself, where f32's rounding of `j + 1/2`
+//! can land), 32 KB; with 256 bins an octave (64 KB, errors a quarter as
+//! large) the cast after it lost 0.1 to 0.3 us to the caches.
 //!
-//! Both formulas run in f32, eight lanes a vector where the CPU has AVX2
-//! and FMA: the central one for every draw of a chunk, then the draws in
-//! a tail (found from a byte flag a draw, eight flags a word) gathered
-//! eight to a vector, `ln` by Cephes' `logf` polynomial (2^-32 taken off
-//! the exponent, exact). The chunk is 1,024 draws, so that a scan's ~54
-//! tail draws make seven independent vectors, whose latencies overlap
-//! (with a chunk of 64, each chunk's one tail vector waited out its own
-//! chain of ~40 dependent operations). The polynomials go by Horner's rule
-//! in fused multiply-adds (`f32::mul_add`), which give the same bits on
-//! every CPU; without FMA each is a call to libm's `fmaf` and nothing is
-//! vectorised (1,024 draws took 29 us that way here, against 1.06 us with
-//! AVX2 and FMA: a CPU older than FMA, before 2013, pays 30 us or more a
-//! scan). Accuracy against the f64 quantile: the tails to 1e-6 relative,
-//! the central formula to 6e-5 at its ends (f32's cancellation in A and
-//! B; it was f32 before too). A 1080-beam scan's noise measured 2.5 us,
-//! against 3.3 with the tails in f64 one draw at a time and 2.75 with them
-//! in vectors but not fused (1.5 us with no tail at all); `bench sim`'s
-//! scan p50 went from 18.45 to 17.54 us with the tails' vectors, then to
-//! 17.35 with FMA (three alternated pairs each, 2026-12-23). The stream is
-//! the car's own seeded xoshiro256++ (the
-//! `rand_xoshiro` crate): the same seed gives the same noise.
+//! With AVX2 a vector holds eight draws, the lines come by two 64-bit
+//! gathers of four, and the rest is a dozen integer and float operations
+//! with no branch; elsewhere the same operations one draw at a time (no
+//! fused multiply-add anywhere: the same bits on every CPU). The
+//! integers come from [`crate::scan_rng::ScanRng`], eight xoshiro256++
+//! streams stepped together. A 1080-beam scan's noise measured 1.15 us
+//! (2026-12-23, a timing loop over `add_to`), against 2.37 us for Acklam's
+//! formulas in f32 vectors with the crate's one-stream generator (0.54 us
+//! of it the generator, 0.18 us now); `bench sim`'s scan p50 went from
+//! 17.66 to 16.10 us (three alternated runs of each build). The same seed
+//! gives the same noise; the draws are not the bits of the builds before.
 
 use rand::RngCore;
 
@@ -71,7 +69,12 @@ const D: [f64; 4] = [
 ];
 const P_LOW: f64 = 0.02425;
 
-/// The standard normal quantile `Phi^-1(u)` for `0 < u < 1` (Acklam).
+/// The standard normal quantile `Phi^-1(u)` for `0 < u < 1`, Acklam's
+/// algorithm: for `p_low <= u <= 1 - p_low` (p_low = 0.02425)
+/// `z = q A(r) / B(r)` with `q = u - 1/2`, `r = q^2` and degree-5
+/// polynomials A, B; below `p_low` `z = C(t) / D(t)` with
+/// `t = sqrt(-2 ln u)`, above `1 - p_low` by symmetry. The noise's table
+/// is fitted to it.
 pub fn normal_quantile(u: f64) -> f64 {
     if u < P_LOW {
         tail(u)
@@ -98,12 +101,8 @@ pub struct RangeNoise {
     pub std: f32,
 }
 
-/// Draws made at a time: one u64 from the generator gives two.
+/// Draws made at a time: the chunk's integers in one call to the generator.
 const CHUNK: usize = 1024;
-/// The integers below which (or above `u32::MAX - K_LOW`) `u` is in a
-/// tail: `P_LOW * 2^32`, rounded down (a draw at the boundary takes the
-/// tail's formula, which is as accurate there).
-const K_LOW: u32 = (P_LOW * 4_294_967_296.0) as u32;
 
 impl RangeNoise {
     /// One draw.
@@ -115,177 +114,187 @@ impl RangeNoise {
 
     /// `out.len()` draws, in order.
     pub fn fill<R: RngCore + ?Sized>(&self, rng: &mut R, out: &mut [f32]) {
-        self.chunks(rng, out.len(), |at, e| {
-            out[at..at + e.len()].copy_from_slice(e)
-        });
+        self.chunks(rng, out, None);
     }
 
     /// Adds one draw to each range, clamped to [0, `max_range`]: the same
     /// draws as [`Self::fill`] makes for `ranges.len()` beams.
     pub fn add_to<R: RngCore + ?Sized>(&self, rng: &mut R, ranges: &mut [f32], max_range: f32) {
-        self.chunks(rng, ranges.len(), |at, e| {
-            // max then min, not clamp: the same for every finite range,
-            // and the loop vectorises (clamp's NaN rule keeps it scalar).
-            for (r, e) in ranges[at..at + e.len()].iter_mut().zip(e) {
-                *r = (*r + e).max(0.0).min(max_range);
-            }
-        });
+        self.chunks(rng, ranges, Some(max_range));
     }
 
-    /// `n` draws, `CHUNK` at a time: the chunk's integers in one call to
-    /// the generator, then [`draws`]: the central formula for all of them,
-    /// the tail's again for the few in a tail, both in f32 vectors.
-    fn chunks<R: RngCore + ?Sized>(&self, rng: &mut R, n: usize, mut f: impl FnMut(usize, &[f32])) {
-        let coefficients = Coefficients::new();
+    /// `out.len()` draws, `CHUNK` at a time: the chunk's integers in one
+    /// call to the generator, then [`draws_dispatch`].
+    fn chunks<R: RngCore + ?Sized>(&self, rng: &mut R, out: &mut [f32], add: Option<f32>) {
+        let table = QuantileTable::get();
         let mut k = [0u32; CHUNK];
-        let mut e = [0.0f32; CHUNK];
-        let mut at = 0;
-        while at < n {
-            let m = (n - at).min(CHUNK);
-            rand::Rng::fill(rng, &mut k[..m]);
-            draws_dispatch(&coefficients, self.std, &k[..m], &mut e[..m]);
-            f(at, &e[..m]);
-            at += m;
+        for out in out.chunks_mut(CHUNK) {
+            let k = &mut k[..out.len()];
+            rand::Rng::fill(rng, k);
+            draws_dispatch(table, self.std, k, out, add);
         }
     }
 }
 
-/// Acklam's coefficients in f32, as the vector formulas use them.
-struct Coefficients {
-    a: [f32; 6],
-    b: [f32; 5],
-    c: [f32; 6],
-    d: [f32; 4],
+/// Bins an octave of `x`: the top `BIN_BITS` bits of its f32 mantissa.
+const BIN_BITS: u32 = 7;
+/// Bins in all: 32 octaves (`x` in [1/2, 2^31)), and one for `x = 2^31`,
+/// which f32's rounding of `j + 1/2` can reach (`u'` = 1/2, `z` = 0).
+const BINS: usize = (32 << BIN_BITS) + 1;
+
+/// Each bin's line `z = c0 + c1 f`, `(c0, c1)` next to each other (one
+/// 64-bit read a draw).
+struct QuantileTable {
+    lines: Vec<[f32; 2]>,
 }
 
-impl Coefficients {
+impl QuantileTable {
+    /// The table, built from [`normal_quantile`] on first use (about
+    /// 12,000 quantiles, well under a millisecond).
+    fn get() -> &'static QuantileTable {
+        static TABLE: std::sync::OnceLock<QuantileTable> = std::sync::OnceLock::new();
+        TABLE.get_or_init(QuantileTable::new)
+    }
+
     fn new() -> Self {
-        Coefficients {
-            a: A.map(|x| x as f32),
-            b: B.map(|x| x as f32),
-            c: C.map(|x| x as f32),
-            d: D.map(|x| x as f32),
-        }
+        // The quantile of `x / 2^32`, at most 1/2 (the last bin's end).
+        let z = |x: f64| normal_quantile((x / 4_294_967_296.0).min(0.5));
+        let lines = (0..BINS)
+            .map(|i| {
+                let (a, b) = (bin_start(i), bin_start(i + 1));
+                let (za, zb) = (z(a), z(b));
+                // The chord, moved by half its gap to the curve at the
+                // bin's middle, so that the error is about equal at the
+                // ends and the middle.
+                let sag = z(0.5 * (a + b)) - 0.5 * (za + zb);
+                [(za + 0.5 * sag) as f32, (zb - za) as f32]
+            })
+            .collect();
+        QuantileTable { lines }
     }
 }
 
-/// Every draw of a chunk, eight lanes wide where the CPU has AVX2 and FMA
-/// (the same operations in the same order: the same bits).
-fn draws_dispatch(co: &Coefficients, std: f32, k: &[u32], e: &mut [f32]) {
+/// Where bin `i` starts, in `x` (bin 0 at 1/2).
+fn bin_start(i: usize) -> f64 {
+    let octave = (i >> BIN_BITS) as i32 - 1;
+    let f = (i & ((1 << BIN_BITS) - 1)) as f64 / (1 << BIN_BITS) as f64;
+    2f64.powi(octave) * (1.0 + f)
+}
+
+/// The bits of `x = min(k, !k) + 1/2` as f32, for a draw `k`.
+#[inline(always)]
+fn x_bits(k: u32) -> u32 {
+    (k.min(!k) as i32 as f32 + 0.5).to_bits()
+}
+
+/// The bin of `x` (from its bits): its exponent and top mantissa bits.
+#[inline(always)]
+fn bin(bits: u32) -> usize {
+    ((bits >> (23 - BIN_BITS)) - (126 << BIN_BITS)) as usize
+}
+
+/// Where `x` is in its bin, in [0, 1): the mantissa's other bits.
+#[inline(always)]
+fn in_bin(bits: u32) -> f32 {
+    f32::from_bits(((bits << BIN_BITS) & 0x007f_ffff) | 0x3f80_0000) - 1.0
+}
+
+/// Every draw of a chunk, eight lanes a vector where the CPU has AVX2
+/// (the same operations in the same order: the same bits). With `add`,
+/// `out` holds ranges and each becomes `(r + e).max(0).min(max_range)`
+/// (max then min, not clamp: the same for every finite range), else each
+/// is the draw `e`.
+fn draws_dispatch(table: &QuantileTable, std: f32, k: &[u32], out: &mut [f32], add: Option<f32>) {
     #[cfg(target_arch = "x86_64")]
-    if std::arch::is_x86_feature_detected!("avx2") && std::arch::is_x86_feature_detected!("fma") {
-        // SAFETY: the CPU has AVX2 and FMA (checked just above).
-        unsafe { draws_avx2(co, std, k, e) };
+    if std::arch::is_x86_feature_detected!("avx2") {
+        // SAFETY: the CPU has AVX2 (checked just above).
+        unsafe { draws_avx2(table, std, k, out, add) };
         return;
     }
-    draws(co, std, k, e)
+    draws(table, std, k, out, add)
 }
 
+/// The draws one at a time: `z = c0 + c1 f`, negated in the upper half.
+fn draws(table: &QuantileTable, std: f32, k: &[u32], out: &mut [f32], add: Option<f32>) {
+    for (out, &k) in out.iter_mut().zip(k) {
+        let bits = x_bits(k);
+        let [c0, c1] = table.lines[bin(bits)];
+        let z = c1 * in_bin(bits) + c0;
+        let e = std * if (k as i32) < 0 { -z } else { z };
+        *out = match add {
+            Some(max_range) => (*out + e).max(0.0).min(max_range),
+            None => e,
+        };
+    }
+}
+
+/// [`draws`] eight at a time: two gathers of four lines each.
 #[cfg(target_arch = "x86_64")]
-#[target_feature(enable = "avx2,fma")]
-unsafe fn draws_avx2(co: &Coefficients, std: f32, k: &[u32], e: &mut [f32]) {
-    draws(co, std, k, e)
-}
-
-#[inline(always)]
-fn draws(co: &Coefficients, std: f32, k: &[u32], e: &mut [f32]) {
-    let (a, b) = (&co.a, &co.b);
-    debug_assert!(k.len() == e.len() && k.len() <= CHUNK);
-    let mut in_tail = [0u8; CHUNK];
-    for ((e, &k), tail) in e.iter_mut().zip(k).zip(&mut in_tail) {
-        // q = u - 1/2 = (k - 2^31 + 1/2) / 2^32, exact in i32 first.
-        let q = (((k ^ 0x8000_0000) as i32) as f32 + 0.5) * (1.0 / 4_294_967_296.0);
-        let r = q * q;
-        let num = horner(r, a);
-        let den = horner(r, b).mul_add(r, 1.0);
-        *e = std * q * num / den;
-        *tail = (k.wrapping_add(K_LOW) < 2 * K_LOW) as u8;
+#[target_feature(enable = "avx2")]
+unsafe fn draws_avx2(
+    table: &QuantileTable,
+    std: f32,
+    k: &[u32],
+    out: &mut [f32],
+    add: Option<f32>,
+) {
+    use std::arch::x86_64::*;
+    assert_eq!(k.len(), out.len());
+    let lines = table.lines.as_ptr() as *const i64;
+    let all_ones = _mm256_set1_epi32(-1);
+    let half = _mm256_set1_ps(0.5);
+    let first_bin = _mm256_set1_epi32(126 << BIN_BITS);
+    let mantissa = _mm256_set1_epi32(0x007f_ffff);
+    let one_bits = _mm256_set1_epi32(0x3f80_0000);
+    let one = _mm256_set1_ps(1.0);
+    let sign = _mm256_set1_epi32(i32::MIN);
+    let vstd = _mm256_set1_ps(std);
+    let zero = _mm256_setzero_ps();
+    let vmax = _mm256_set1_ps(add.unwrap_or(0.0));
+    // [c0 c1] pairs of lanes 0..4 and 4..8 into c0s and c1s in lane order.
+    let order = _mm256_setr_epi32(0, 1, 4, 5, 2, 3, 6, 7);
+    let whole = k.len() / 8 * 8;
+    for at in (0..whole).step_by(8) {
+        let kv = _mm256_loadu_si256(k.as_ptr().add(at) as *const __m256i);
+        let j = _mm256_min_epu32(kv, _mm256_xor_si256(kv, all_ones));
+        let bits = _mm256_castps_si256(_mm256_add_ps(_mm256_cvtepi32_ps(j), half));
+        let i = _mm256_sub_epi32(
+            _mm256_srli_epi32::<{ 23 - BIN_BITS as i32 }>(bits),
+            first_bin,
+        );
+        let f = _mm256_sub_ps(
+            _mm256_castsi256_ps(_mm256_or_si256(
+                _mm256_and_si256(_mm256_slli_epi32::<{ BIN_BITS as i32 }>(bits), mantissa),
+                one_bits,
+            )),
+            one,
+        );
+        // Every bin is below BINS (x is at most 2^31).
+        let lo = _mm256_castsi256_ps(_mm256_i32gather_epi64::<8>(
+            lines,
+            _mm256_castsi256_si128(i),
+        ));
+        let hi = _mm256_castsi256_ps(_mm256_i32gather_epi64::<8>(
+            lines,
+            _mm256_extracti128_si256::<1>(i),
+        ));
+        let c0 = _mm256_permutevar8x32_ps(_mm256_shuffle_ps::<0b10_00_10_00>(lo, hi), order);
+        let c1 = _mm256_permutevar8x32_ps(_mm256_shuffle_ps::<0b11_01_11_01>(lo, hi), order);
+        let z = _mm256_add_ps(_mm256_mul_ps(c1, f), c0);
+        let z = _mm256_xor_ps(z, _mm256_castsi256_ps(_mm256_and_si256(kv, sign)));
+        let e = _mm256_mul_ps(vstd, z);
+        let p = out.as_mut_ptr().add(at);
+        let v = if add.is_some() {
+            _mm256_min_ps(
+                _mm256_max_ps(_mm256_add_ps(_mm256_loadu_ps(p), e), zero),
+                vmax,
+            )
+        } else {
+            e
+        };
+        _mm256_storeu_ps(p, v);
     }
-    // The few draws in a tail (5 %), found eight flags a word, then
-    // eight at a time through the tail's formula: independent vectors,
-    // so that one's latency hides behind the next.
-    let mut at = [0u16; CHUNK];
-    let mut taken = 0;
-    for (w, flags) in in_tail[..k.len().next_multiple_of(8)]
-        .chunks_exact(8)
-        .enumerate()
-    {
-        let mut word = u64::from_le_bytes(flags.try_into().expect("eight flags"));
-        while word != 0 {
-            at[taken] = (w * 8 + word.trailing_zeros() as usize / 8) as u16;
-            word &= word - 1;
-            taken += 1;
-        }
-    }
-    for group in at[..taken].chunks(TAIL_LANES) {
-        tails(co, std, group, k, e);
-    }
-}
-
-/// Tail draws a vector.
-const TAIL_LANES: usize = 8;
-
-/// The tail's formula for the draws at `at` (at most [`TAIL_LANES`]):
-/// the nearer end's `u' = min(u, 1 - u) = (j + 1/2) / 2^32` with
-/// `j = min(k, !k) < 2^31`, `t = sqrt(-2 ln u')`, `z = C(t) / D(t)`; the
-/// upper tail is the lower one negated.
-#[inline(always)]
-fn tails(co: &Coefficients, std: f32, at: &[u16], k: &[u32], e: &mut [f32]) {
-    let (c, d) = (&co.c, &co.d);
-    let mut kt = [0u32; TAIL_LANES];
-    for (kt, &i) in kt.iter_mut().zip(at) {
-        *kt = k[i as usize];
-    }
-    let mut z = [0.0f32; TAIL_LANES];
-    for (z, &k) in z.iter_mut().zip(&kt) {
-        let j = k.min(!k);
-        let t = (-2.0 * ln_scaled(j as i32 as f32 + 0.5)).sqrt();
-        let num = horner(t, c);
-        let den = horner(t, d).mul_add(t, 1.0);
-        let num = if (k as i32) < 0 { -num } else { num };
-        *z = std * (num / den);
-    }
-    for (&i, &z) in at.iter().zip(&z) {
-        e[i as usize] = z;
-    }
-}
-
-/// `p[0] x^(n-1) + ... + p[n-1]` by Horner's rule, fused multiply-adds
-/// (the same bits with or without the CPU's FMA).
-#[inline(always)]
-fn horner<const N: usize>(x: f32, p: &[f32; N]) -> f32 {
-    p[1..].iter().fold(p[0], |acc, &c| acc.mul_add(x, c))
-}
-
-/// `ln(x / 2^32)` for `1/2 <= x < 2^31`, in f32 with no branch: Cephes'
-/// `logf` (x = 2^e m with m in [sqrt(1/2), sqrt(2)), ln m by a degree-8
-/// polynomial in m - 1, ln 2 in two parts), the 2^32 taken off the
-/// exponent, where it is exact.
-#[inline(always)]
-fn ln_scaled(x: f32) -> f32 {
-    let bits = x.to_bits() as i32;
-    // x = 2^e m, m in [1/2, 1).
-    let mut e = (bits >> 23) - 126;
-    let mut m = f32::from_bits(((bits & 0x007f_ffff) | 0x3f00_0000) as u32);
-    let low = m < std::f32::consts::FRAC_1_SQRT_2;
-    e -= low as i32;
-    m = if low { m + m - 1.0 } else { m - 1.0 };
-    let e = (e - 32) as f32;
-    let z = m * m;
-    let p = (((((((7.037_683_6e-2 * m - 1.151_461e-1) * m + 1.167_699_9e-1) * m
-        - 1.242_014_1e-1)
-        * m
-        + 1.424_932_3e-1)
-        * m
-        - 1.666_805_8e-1)
-        * m
-        + 2.000_071_5e-1)
-        * m
-        - 2.499_999_4e-1)
-        * m
-        + 3.333_333e-1;
-    let y = p * m * z - 2.121_944_4e-4 * e - 0.5 * z;
-    m + y + 0.693_359_4 * e
+    draws(table, std, &k[whole..], &mut out[whole..], add);
 }
 
 #[cfg(test)]
@@ -329,41 +338,45 @@ mod tests {
     }
 
     #[test]
-    fn vector_draws_are_the_f64_quantile_to_f32_precision() {
-        // Integers all over, the tails' ends and both sides of each
-        // boundary between the formulas.
+    fn table_draws_are_the_f64_quantile_to_f32_precision() {
+        // Integers all over, both sides of every bin's edge (x = j + 1/2
+        // at the edge: j one below and at it), in both halves, and every
+        // power of two.
         let mut ks: Vec<u32> = (0..20_000u64)
             .map(|i| (i * 214_748_357 % (1 << 32)) as u32)
             .collect();
-        for b in [0, 1, 2, K_LOW - 1, K_LOW, K_LOW + 1, 1 << 31, (1 << 31) - 1] {
-            ks.extend([b, u32::MAX - b]);
-        }
-        ks.extend((0..30).map(|s| 1u32 << s));
-        let co = Coefficients::new();
-        let mut worst = 0.0f64;
-        for chunk in ks.chunks(CHUNK) {
-            let mut k = [0u32; CHUNK];
-            k[..chunk.len()].copy_from_slice(chunk);
-            let mut e = [0.0f32; CHUNK];
-            draws_dispatch(&co, 1.0, &k, &mut e);
-            let mut plain = [0.0f32; CHUNK];
-            draws(&co, 1.0, &k, &mut plain);
-            for ((&k, &e), &p) in k.iter().zip(&e).zip(&plain) {
-                assert_eq!(e.to_bits(), p.to_bits(), "k {k}: vector {e}, scalar {p}");
-                let z = normal_quantile(uniform(k));
-                let err = (e as f64 - z).abs() / z.abs().max(1e-3);
-                // The tails in f32 to a few units of its last place; the
-                // central formula (f32 too) loses more near its ends.
-                let tol = if k.wrapping_add(K_LOW) < 2 * K_LOW {
-                    1e-6
-                } else {
-                    1e-4
-                };
-                assert!(err < tol, "k {k}: draw {e}, quantile {z}");
-                worst = worst.max(err);
+        for i in 0..BINS {
+            let j = (bin_start(i) - 0.5).max(0.0) as u32;
+            for j in [j.saturating_sub(1), j, j + 1] {
+                let j = j.min(i32::MAX as u32);
+                ks.extend([j, !j]);
             }
         }
-        println!("worst relative error {worst:e}");
+        ks.extend((0..32).map(|s| 1u32 << s));
+        ks.extend([0, u32::MAX, (1 << 31) - 1, 1 << 31]);
+        let table = QuantileTable::new();
+        let (mut worst, mut worst_tail) = (0.0f64, 0.0f64);
+        for chunk in ks.chunks(CHUNK) {
+            let mut e = vec![0.0f32; chunk.len()];
+            draws_dispatch(&table, 1.0, chunk, &mut e, None);
+            let mut plain = vec![0.0f32; chunk.len()];
+            draws(&table, 1.0, chunk, &mut plain, None);
+            for ((&k, &e), &p) in chunk.iter().zip(&e).zip(&plain) {
+                assert_eq!(e.to_bits(), p.to_bits(), "k {k}: vector {e}, scalar {p}");
+                let z = normal_quantile(uniform(k));
+                // Relative to f32's rounding of z, or, near u = 1/2, of x
+                // (its spacing at 2^31 is 128: 7.5e-8 in z).
+                let err = (e as f64 - z).abs() / (z.abs() + 0.1);
+                // A line a bin: its error shrinks towards the tails.
+                let tol = if z.abs() > 1.96 { 1e-6 } else { 3e-6 };
+                assert!(err < tol, "k {k}: draw {e}, quantile {z}");
+                worst = worst.max(err);
+                if z.abs() > 1.96 {
+                    worst_tail = worst_tail.max(err);
+                }
+            }
+        }
+        println!("worst relative error {worst:e}, beyond 1.96 {worst_tail:e}");
     }
 
     #[test]

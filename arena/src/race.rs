@@ -18,11 +18,11 @@ use crate::centerline::Projection;
 use crate::collision::{footprint_hits_wall, footprints_overlap, Footprint};
 use crate::gym_scan::GymScan;
 use crate::lidar::{Lidar, LidarConfig, LidarModel};
+use crate::scan_rng::ScanRng;
 use crate::track::Track;
 use crate::ttc::Ttc;
 use crate::vehicle::{Integrator, State, Vehicle, VehicleParams};
 use rand::SeedableRng;
-use rand_xoshiro::Xoshiro256PlusPlus;
 use serde::{Deserialize, Serialize};
 use std::sync::Arc;
 
@@ -244,7 +244,7 @@ struct CarRuntime {
     spec: CarSpec,
     vehicle: Vehicle,
     /// The car's LiDAR noise stream ([`crate::noise`]).
-    rng: Xoshiro256PlusPlus,
+    rng: ScanRng,
     status: CarStatus,
     scan: Vec<f32>,
     proj: Projection,
@@ -345,7 +345,7 @@ impl Race {
                         ),
                     ),
                     spec,
-                    rng: Xoshiro256PlusPlus::seed_from_u64(
+                    rng: ScanRng::seed_from_u64(
                         settings
                             .seed
                             .wrapping_mul(0x9E37_79B9_7F4A_7C15)

@@ -68,7 +68,7 @@ pub fn run(
     race.set_scan_threads(threads).map_err(anyhow::Error::msg)?;
     let drivers: Vec<PurePursuit> = (0..cars).map(demo_driver).collect();
     let lidar = Lidar::new(lidar_cfg);
-    let mut rng = <rand_xoshiro::Xoshiro256PlusPlus as rand::SeedableRng>::seed_from_u64(1);
+    let mut rng = <arena::ScanRng as rand::SeedableRng>::seed_from_u64(1);
     let mut scan_buf = Vec::with_capacity(beams);
     let mut cmds = vec![Command::default(); cars];
     let mut step_us = Vec::with_capacity(steps);
