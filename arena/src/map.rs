@@ -56,6 +56,14 @@
 //! does (0.25 us apart), so `bench sim`'s `scan_us_p50` is what a race's
 //! own scan costs.
 //!
+//! Later (2026-12-23, perf on cpu-clock samples, this machine: an AMD
+//! EPYC with AVX2): 38 % of the cast's samples fall on the instruction
+//! after the step's gather, 8.4 % in a batch's load and 5.5 % at its end;
+//! every direction rotated before any stepping measured 0.25 us slower
+//! (the load's samples are the refill after a batch's mispredicted exit),
+//! and the boundary times as one multiply-add from the origin's cell
+//! (four operations fewer a step) 1.5 % faster: neither kept.
+//!
 //! Counted, not built (2026-12-23, a scalar model of this caster, 200
 //! poses along each of four shared centerlines): a beam may start where
 //! its neighbour's free disks still cover it (disk k, at `t_k` with radius
