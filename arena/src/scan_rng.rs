@@ -1,8 +1,10 @@
 //! The LiDAR noise's generator: xoshiro256++ (Blackman and Vigna, the
 //! `rand_xoshiro` crate's `Xoshiro256PlusPlus`) as eight streams stepped
 //! together, each 2^128 outputs after the one before (the generator's
-//! `jump`), so that one step is a dozen vector instructions for eight
-//! 64-bit outputs instead of eight dependent scalar steps:
+//! `jump`), four lanes a 256-bit vector: a step is fourteen vector
+//! instructions for four 64-bit outputs (AVX2 has no 64-bit rotate: two
+//! shifts and an or each), and the two vectors' chains overlap, where one
+//! stream makes its outputs one dependent scalar step at a time:
 //!
 //! ```text
 //! out = rotl(s0 + s3, 23) + s0
