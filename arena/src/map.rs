@@ -62,7 +62,10 @@
 //! every direction rotated before any stepping measured 0.25 us slower
 //! (the load's samples are the refill after a batch's mispredicted exit),
 //! and the boundary times as one multiply-add from the origin's cell
-//! (four operations fewer a step) 1.5 % faster: neither kept.
+//! (four operations fewer a step) 1.5 % faster: neither kept. Here an
+//! eight-lane gather from L1 costs 3.4 ns when independent and 9 ns in a
+//! dependent chain (a loop of nothing else), so a scan's ~1,500 gathers
+//! take at least 5 us of the cast's 14.
 //!
 //! Counted, not built (2026-12-23, a scalar model of this caster, 200
 //! poses along each of four shared centerlines): a beam may start where
