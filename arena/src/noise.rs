@@ -25,8 +25,8 @@
 //! large) the cast after it lost 0.1 to 0.3 us to the caches.
 //!
 //! With AVX2 a vector holds eight draws, the lines come by two 64-bit
-//! gathers of four, and the rest is a dozen integer and float operations
-//! with no branch; elsewhere the same operations one draw at a time (no
+//! gathers of four, and the rest is about twenty integer, float and
+//! shuffle operations with no branch; elsewhere the same operations one draw at a time (no
 //! fused multiply-add anywhere: the same bits on every CPU). The
 //! integers come from [`crate::scan_rng::ScanRng`], eight xoshiro256++
 //! streams stepped together. A 1080-beam scan's noise measured 1.15 us
