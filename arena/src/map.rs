@@ -67,6 +67,29 @@
 //! dependent chain (a loop of nothing else), so a scan's ~1,500 gathers
 //! take at least 5 us of the cast's 14.
 //!
+//! Built and measured, not kept (2026-12-23): a cone field, sixteen
+//! planes the field's size, one a direction sector of 22.5 degrees, each
+//! cell holding how far a ray of that sector may go from any point of the
+//! cell (a march along the sector's axis, covering the widening cone by
+//! the clearance field's disks; the larger of that and the cell's own
+//! clearance), built only over the corridor the centerline runs in (a
+//! flood fill; 0.3 s a track), each lane reading its sector's plane (its
+//! sector from the beam's angle, five operations a batch). In a scalar
+//! model (200 centerline poses, 1,080 beams over 270 degrees) the reads a
+//! beam fell from 9.27 to 7.41 on Spielberg (8.76 to 7.17 on Monza, 9.21
+//! to 7.48 on Catalunya; the 2.42 cell steps a beam near walls stay), and
+//! in this caster the batch steps a beam from 9.75 to 8.05 (a walk of
+//! 3,433 poses 10 cm apart along Spielberg). The cast gained 1.5 % (ten
+//! alternated walks), 3.5 % with the planes on 2 MiB pages
+//! (`madvise(MADV_HUGEPAGE)`; 63 MB of huge pages in use), the clearance
+//! field's own speed unchanged on them. The planes holding copies of the
+//! plain clearance (the same steps) cast 8 % slower even on huge pages,
+//! and as fast as the field when every lane read the first plane: what a
+//! step costs grows with the planes a scan reads, in the caches, not the
+//! TLB. Eight sectors (8.77 steps) and 32 (7.66 steps, 1.7 s to build)
+//! gained nothing either. For 3.5 % the planes cost 64 MB a map of 2000 x
+//! 2000 cells and a third of a second a load.
+//!
 //! Counted, not built (2026-12-23, a scalar model of this caster, 200
 //! poses along each of four shared centerlines): a beam may start where
 //! its neighbour's free disks still cover it (disk k, at `t_k` with radius
