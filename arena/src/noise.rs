@@ -35,6 +35,12 @@
 //! of it the generator, 0.18 us now); `bench sim`'s scan p50 went from
 //! 17.66 to 16.10 us (three alternated runs of each build). The same seed
 //! gives the same noise; the draws are not the bits of the builds before.
+//! Tried and not kept (2026-12-23): each batch's eight draws added in
+//! the caster as it stores the batch's ranges (every integer drawn
+//! first, the same operations, checked the same bits on 200 poses): no
+//! faster than this pass after the cast (eight alternated walks along
+//! Spielberg, 23.96 to 27.20 against 24.40 to 26.33 us a scan, a slow
+//! window), so the noise stays a pass of its own.
 
 use rand::RngCore;
 
