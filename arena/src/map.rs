@@ -84,7 +84,7 @@
 //! (`madvise(MADV_HUGEPAGE)`; 63 MB of huge pages in use), the clearance
 //! field's own speed unchanged on them. The planes holding copies of the
 //! plain clearance (the same steps) cast 8 % slower even on huge pages,
-//! and as fast as the field when every lane read the first plane: what a
+//! and about as fast as the field when every lane read the first plane: what a
 //! step costs grows with the planes a scan reads, in the caches, not the
 //! TLB. Eight sectors (8.77 steps) and 32 (7.66 steps, 1.7 s to build)
 //! gained nothing either. For 3.5 % the planes cost 64 MB a map of 2000 x
